@@ -1,0 +1,103 @@
+"""The Dagster ``Definitions`` of howto3d.
+
+Car models are found by scanning the data root when the code location loads; each car gets
+its own asset group, video partitions, jobs and re-scan schedule (a new *video* needs no
+reload: the sensor adds its partition; a new *car model* needs a code-location reload).
+
+Environment (for ``dagster dev -w workspace.yaml``): ``HOWTO3D_DATA`` (data root, default
+``./data``), ``HOWTO3D_STORE`` (artifact root, default ``./store``; any shared filesystem
+path), ``HOWTO3D_FEATURES`` (local-feature backend, default ``xfeat``), ``HOWTO3D_MATCHER``
+(``mnn`` or ``lightglue``), ``HOWTO3D_NUM_FRAMES`` (frames sampled per video, default 40).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dagster import AssetSelection, Definitions, IOManager, define_asset_job, multiprocess_executor
+
+from pipeline.artifacts import store_artifact_root
+from pipeline.data_root import car_models, scan_data_root
+from resources.io_managers import StoreIOManager
+from resources.models import DataRootResource, LocalFeaturesResource, MatcherResource, ReconstructionSettings
+
+from .partitions import car_job_name, video_job_name, video_partitions
+from .reconstruction import build_car_assets, build_video_assets
+from .sensors import build_new_video_sensor, build_rescan_schedule
+
+
+@dataclass(frozen=True)
+class Howto3dConfig:
+    data_root: str
+    store_root: str
+    features: str = "xfeat"
+    max_keypoints: int = 4096
+    matcher: str = "mnn"
+    num_frames: int = 40
+    sampling: str = "sharpness"
+    max_long_side: int = 1024
+    seed: int = 0
+
+    @staticmethod
+    def from_env() -> Howto3dConfig:
+        return Howto3dConfig(
+            data_root=os.environ.get("HOWTO3D_DATA", "data"),
+            store_root=os.environ.get("HOWTO3D_STORE", "store"),
+            features=os.environ.get("HOWTO3D_FEATURES", "xfeat"),
+            matcher=os.environ.get("HOWTO3D_MATCHER", "mnn"),
+            num_frames=int(os.environ.get("HOWTO3D_NUM_FRAMES", "40")),
+        )
+
+    def resources(self, io_manager: IOManager | None = None) -> dict[str, Any]:
+        return {
+            "io_manager": io_manager or StoreIOManager(root=str(store_artifact_root(self.store_root))),
+            "data_root": DataRootResource(path=str(Path(self.data_root).absolute())),
+            "features": LocalFeaturesResource(backend=self.features, max_keypoints=self.max_keypoints),
+            "matcher": MatcherResource(name=self.matcher, features=self.features),
+            "settings": ReconstructionSettings(num_frames=self.num_frames, sampling=self.sampling,
+                                               max_long_side=self.max_long_side, seed=self.seed),
+        }
+
+
+def discover_cars(data_root: str) -> list[str]:
+    """Car keys present in the data root (empty when the root does not exist yet)."""
+    try:
+        return list(car_models(scan_data_root(data_root)))
+    except FileNotFoundError:
+        return []
+
+
+def build_definitions(config: Howto3dConfig, cars: list[str] | None = None,
+                      io_manager: IOManager | None = None) -> Definitions:
+    """Definitions for ``cars`` (default: every car model found in the data root)."""
+    cars = discover_cars(config.data_root) if cars is None else cars
+    assets, jobs, schedules = [], [], []
+    for car in cars:
+        video_assets = build_video_assets(car)
+        assets += video_assets + build_car_assets(car)
+        video_job = define_asset_job(video_job_name(car), selection=AssetSelection.assets(*video_assets),
+                                     partitions_def=video_partitions(car))
+        car_job = define_asset_job(car_job_name(car), selection=AssetSelection.groups(car)
+                                   - AssetSelection.assets(*video_assets))
+        jobs += [video_job, car_job]
+        schedules.append(build_rescan_schedule(config.data_root, car, video_job))
+    sensors = [build_new_video_sensor(config.data_root, cars, [j for j in jobs if j.name.endswith("videos")])]
+    return Definitions(
+        assets=assets,
+        jobs=jobs,
+        schedules=schedules,
+        sensors=sensors if cars else [],
+        resources=config.resources(io_manager),
+        executor=multiprocess_executor.configured({"max_concurrent": int(os.environ.get("HOWTO3D_WORKERS", "2"))}),
+    )
+
+
+def load_definitions() -> Definitions:
+    """Entry point for ``workspace.yaml`` / ``dagster dev``, configured from the environment."""
+    return build_definitions(Howto3dConfig.from_env())
+
+
+defs = load_definitions()

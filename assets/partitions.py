@@ -1,0 +1,31 @@
+"""Partitioning: one dynamic partitions definition of videos *per car model*.
+
+Why not ``MultiPartitionsDefinition(car x video)``: it is a full cross product, so most
+(car, video) combinations would not exist, the UI would show them, IO managers would fail
+on the holes and per-car fan-in would request them (see docs/orchestration.md). With a
+per-car definition every partition is a real video and a per-car asset reads exactly its
+car's videos through the default all-partitions mapping.
+"""
+
+from __future__ import annotations
+
+from dagster import DynamicPartitionsDefinition
+
+VIDEO_ASSETS = ("frames", "narration", "local_features", "feature_matches", "sfm_model")
+CAR_ASSETS = ("sfm_report",)
+
+
+def video_partitions_name(car_key: str) -> str:
+    return f"{car_key}__videos"
+
+
+def video_partitions(car_key: str) -> DynamicPartitionsDefinition:
+    return DynamicPartitionsDefinition(name=video_partitions_name(car_key))
+
+
+def video_job_name(car_key: str) -> str:
+    return f"{car_key}__reconstruct_videos"
+
+
+def car_job_name(car_key: str) -> str:
+    return f"{car_key}__car_reports"

@@ -1,0 +1,164 @@
+"""Per-video reconstruction assets of one car model (paper section 3.1).
+
+video file -> frames -> local_features -> feature_matches -> sfm_model, plus the
+independent narration asset, all partitioned by the car's videos; and the per-car
+``sfm_report`` that fans in over every video of that car. The assets are thin: they
+resolve the partition to a video, call ``pipeline`` functions and attach metadata.
+"""
+
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pandas as pd
+from dagster import (
+    AssetExecutionContext,
+    AssetIn,
+    AssetKey,
+    AssetsDefinition,
+    AutomationCondition,
+    Failure,
+    MetadataValue,
+    Output,
+    asset,
+)
+
+from pipeline.frames import FrameSet, VideoDecodeError, sample_frames
+from pipeline.matching import match_exhaustive
+from pipeline.narration import Narration, NarrationError, load_narration
+from pipeline.pictures import draw_keypoints, draw_top_view, png_markdown
+from pipeline.report import ReportTable
+from pipeline.sfm import ReconstructionError, SfmModel, reconstruct_video
+from pipeline.video_features import VideoFeatures, VideoMatches
+from resources.models import DataRootResource, LocalFeaturesResource, MatcherResource, ReconstructionSettings
+
+from .partitions import video_partitions, video_partitions_name
+
+FINGERPRINT = "source_fingerprint"
+
+
+def _fail_cleanly(label: str, fn: Callable[[], object]) -> object:
+    """Run ``fn``; known bad-input errors become a Dagster Failure whose text names the video."""
+    try:
+        return fn()
+    except (VideoDecodeError, ReconstructionError, NarrationError) as exc:
+        raise Failure(description=str(exc), metadata={"video": label, "reason": type(exc).__name__}) from exc
+
+
+def build_video_assets(car_key: str) -> list[AssetsDefinition]:
+    """The per-video assets of car model ``car_key`` (asset keys ``[car_key, name]``)."""
+    parts = video_partitions(car_key)
+    common = {"key_prefix": [car_key], "partitions_def": parts, "group_name": car_key}
+
+    @asset(name="frames", code_version="1", kinds={"python"}, **common,
+           description="N frames sampled from the video (PNG + frames.parquet with source names and times).")
+    def frames(context: AssetExecutionContext, data_root: DataRootResource,
+               settings: ReconstructionSettings) -> Output[FrameSet]:
+        source = data_root.video(car_key, context.partition_key)
+        t0 = time.perf_counter()
+        result = _fail_cleanly(source.label, lambda: sample_frames(source, settings.sampling_config()))
+        assert isinstance(result, FrameSet)
+        context.log.info(f"{source.label}: sampled {len(result)} frames ({settings.sampling})")
+        return Output(result, metadata={
+            "video": source.label, "frames": len(result), "strategy": settings.sampling,
+            "duration_s": float(max(result.times) if result.times else 0.0),
+            "seconds": time.perf_counter() - t0, FINGERPRINT: source.fingerprint("video"),
+            "preview": MetadataValue.md(png_markdown(result.images[len(result) // 2], "middle frame")),
+        })
+
+    @asset(name="narration", code_version="1", **common,
+           description="Narration segments parsed from the .srt/.vtt beside the video (empty without one).")
+    def narration(context: AssetExecutionContext, data_root: DataRootResource) -> Output[Narration]:
+        source = data_root.video(car_key, context.partition_key)
+        result = _fail_cleanly(source.label, lambda: load_narration(source.label, source.narration))
+        assert isinstance(result, Narration)
+        return Output(result, metadata={
+            "video": source.label, "segments": len(result.segments), "file": source.narration.name
+            if source.narration else "(none)", FINGERPRINT: source.fingerprint("narration"),
+            "first_segments": MetadataValue.md(result.table().head(8).to_markdown(index=False)
+                                               if result.segments else "(no narration)"),
+        })
+
+    @asset(name="local_features", code_version="1", **common,
+           ins={"frames": AssetIn(key=AssetKey([car_key, "frames"]))},
+           description="Local features L of every sampled frame (features.parquet).")
+    def local_features(context: AssetExecutionContext, frames: FrameSet,
+                       features: LocalFeaturesResource) -> Output[VideoFeatures]:
+        t0 = time.perf_counter()
+        extractor = features.extractor()
+        feats = [extractor.extract(im) for im in frames.images]
+        counts = [len(f) for f in feats]
+        context.log.info(f"{frames.video}: {features.backend} median {int(np.median(counts))} keypoints/frame")
+        middle = len(frames) // 2
+        return Output(VideoFeatures(frames.video, features.backend, frames.names, feats), metadata={
+            "backend": features.backend, "median_keypoints": int(np.median(counts)),
+            "min_keypoints": int(min(counts)), "seconds": time.perf_counter() - t0,
+            "seconds_per_frame": (time.perf_counter() - t0) / max(len(feats), 1),
+            "keypoints_picture": MetadataValue.md(png_markdown(
+                draw_keypoints(frames.images[middle], feats[middle].keypoints), "keypoints")),
+        })
+
+    @asset(name="feature_matches", code_version="1", **common,
+           ins={"local_features": AssetIn(key=AssetKey([car_key, "local_features"]))},
+           description="Exhaustive in-video matching (mutual nearest neighbours by default).")
+    def feature_matches(context: AssetExecutionContext, local_features: VideoFeatures,
+                        matcher: MatcherResource) -> Output[VideoMatches]:
+        t0 = time.perf_counter()
+        pairs = match_exhaustive(local_features.features, matcher.matcher())
+        result = VideoMatches(local_features.video, matcher.name, pairs)
+        sizes = [len(m) for m in pairs.values()] or [0]
+        context.log.info(f"{local_features.video}: {len(pairs)} pairs, {result.num_matches()} matches")
+        return Output(result, metadata={
+            "matcher": matcher.name, "pairs": len(pairs), "matches": result.num_matches(),
+            "median_matches_per_pair": float(np.median(sizes)), "seconds": time.perf_counter() - t0,
+        })
+
+    @asset(name="sfm_model", code_version="1", **common,
+           ins={"frames": AssetIn(key=AssetKey([car_key, "frames"])),
+                "local_features": AssetIn(key=AssetKey([car_key, "local_features"])),
+                "feature_matches": AssetIn(key=AssetKey([car_key, "feature_matches"]))},
+           description="Per-video COLMAP model (largest one kept; model/ binary, points.ply).")
+    def sfm_model(context: AssetExecutionContext, data_root: DataRootResource, settings: ReconstructionSettings,
+                  frames: FrameSet, local_features: VideoFeatures,
+                  feature_matches: VideoMatches) -> Output[SfmModel]:
+        source = data_root.video(car_key, context.partition_key)
+        images = dict(zip(frames.names, frames.images, strict=True))
+        model = _fail_cleanly(source.label, lambda: reconstruct_video(
+            source.label, frames.names, local_features.features, feature_matches.pairs, images,
+            settings.sfm_config(), progress=context.log.info))
+        assert isinstance(model, SfmModel)
+        s = model.stats
+        context.log.info(f"{source.label}: registered {s['registered']}/{s['frames']} frames, "
+                         f"{s['points3D']} points, {s['mean_reprojection_error_px']:.2f} px")
+        return Output(model, metadata={
+            "frames_registered": int(s["registered"]), "frames_sampled": int(s["frames"]),
+            "points3D": int(s["points3D"]), "mean_reprojection_error_px": float(s["mean_reprojection_error_px"]),
+            "mean_track_length": float(s["mean_track_length"]), "seconds": float(s["sfm_seconds"]),
+            "discarded_models": len(model.discarded), FINGERPRINT: source.fingerprint("video"),
+            "top_view": MetadataValue.md(png_markdown(draw_top_view(model.reconstruction), "top view")),
+        })
+
+    return [frames, narration, local_features, feature_matches, sfm_model]
+
+
+def build_car_assets(car_key: str) -> list[AssetsDefinition]:
+    """Per-car assets that fan in over all of the car's videos."""
+
+    @asset(name="sfm_report", key_prefix=[car_key], group_name=car_key, code_version="1",
+           ins={"sfm_model": AssetIn(key=AssetKey([car_key, "sfm_model"]))},
+           automation_condition=AutomationCondition.eager(),
+           description="One row per video of the car: registration and model statistics; lists failures.")
+    def sfm_report(context: AssetExecutionContext, sfm_model: dict[str, SfmModel]) -> Output[ReportTable]:
+        known = context.instance.get_dynamic_partitions(video_partitions_name(car_key))
+        rows = [{"video": key, "status": "ok", **sfm_model[key].stats} if key in sfm_model
+                else {"video": key, "status": "missing"} for key in known]
+        table = pd.DataFrame(rows)
+        missing = [r["video"] for r in rows if r["status"] != "ok"]
+        return Output(ReportTable("sfm_report", table), metadata={
+            "videos": len(rows), "reconstructed": len(rows) - len(missing),
+            "missing": ", ".join(missing) or "(none)",
+            "table": MetadataValue.md(table.to_markdown(index=False, floatfmt=".3g") if len(table) else "(empty)"),
+        })
+
+    return [sfm_report]

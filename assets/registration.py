@@ -1,0 +1,100 @@
+"""Registration of the data root's videos as partitions, and what each one still needs.
+
+One function plans for all three callers — the new-video sensor, the re-scan schedule and
+``howto3d run`` — so they always agree: a video gets a partition of its car's dynamic
+partitions definition; its reconstruction chain is (re)requested when ``sfm_model`` has no
+materialisation for the video file's current fingerprint, its narration when
+``narration`` has none for the subtitle file's fingerprint. Unchanged videos are left
+alone, so adding a video runs only that video (and the per-car assets that depend on it).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from dagster import AssetKey, AssetRecordsFilter, DagsterInstance
+
+from pipeline.data_root import VideoSource
+
+from .partitions import video_partitions_name
+
+RECONSTRUCTION_CHAIN = ("frames", "local_features", "feature_matches", "sfm_model")
+FINGERPRINT = "source_fingerprint"
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    car_key: str
+    video_key: str
+    label: str
+    asset_names: tuple[str, ...]
+    reason: str
+    run_key: str
+
+    def asset_keys(self) -> list[AssetKey]:
+        return [AssetKey([self.car_key, name]) for name in self.asset_names]
+
+
+@dataclass
+class RegistrationPlan:
+    new_partitions: dict[str, list[str]] = field(default_factory=dict)  # partitions def name -> keys
+    runs: list[PlannedRun] = field(default_factory=list)
+    unknown_cars: list[str] = field(default_factory=list)  # car folders the loaded definitions lack
+
+    def apply_partitions(self, instance: DagsterInstance) -> None:
+        for name, keys in self.new_partitions.items():
+            instance.add_dynamic_partitions(name, keys)
+
+
+def latest_fingerprint(instance: DagsterInstance, key: AssetKey, partition: str) -> str | None:
+    """The source fingerprint recorded by the latest materialisation of ``key[partition]``."""
+    result = instance.fetch_materializations(AssetRecordsFilter(asset_key=key, asset_partitions=[partition]),
+                                             limit=1)
+    if not result.records:
+        return None
+    meta = result.records[0].asset_materialization.metadata
+    value = meta.get(FINGERPRINT)
+    return None if value is None else str(value.value)
+
+
+def _needs(instance: DagsterInstance, video: VideoSource) -> tuple[tuple[str, ...], str]:
+    names: tuple[str, ...] = ()
+    reasons = []
+    recorded = latest_fingerprint(instance, AssetKey([video.car_key, "sfm_model"]), video.video_key)
+    if recorded != video.fingerprint("video"):
+        names += RECONSTRUCTION_CHAIN
+        reasons.append("new video" if recorded is None else "video changed")
+    recorded = latest_fingerprint(instance, AssetKey([video.car_key, "narration"]), video.video_key)
+    if recorded != video.fingerprint("narration"):
+        names = ("narration", *names)
+        reasons.append("narration new or changed")
+    return names, ", ".join(reasons)
+
+
+def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
+                      known_cars: set[str] | None = None) -> RegistrationPlan:
+    """Partitions to add and runs to request so every video in ``videos`` is up to date.
+
+    ``known_cars`` are the car keys the loaded definitions have assets for; videos of other
+    cars are reported in ``unknown_cars`` (a new car model needs a code-location reload).
+    """
+    plan = RegistrationPlan()
+    existing: dict[str, set[str]] = {}
+    for video in videos:
+        if known_cars is not None and video.car_key not in known_cars:
+            if video.car_model not in plan.unknown_cars:
+                plan.unknown_cars.append(video.car_model)
+            continue
+        name = video_partitions_name(video.car_key)
+        if name not in existing:
+            existing[name] = set(instance.get_dynamic_partitions(name))
+        if video.video_key not in existing[name]:
+            plan.new_partitions.setdefault(name, []).append(video.video_key)
+            existing[name].add(video.video_key)
+        assets, reason = _needs(instance, video)
+        if assets:
+            stamp = f"{video.fingerprint('video')}-{video.fingerprint('narration')}"
+            plan.runs.append(PlannedRun(video.car_key, video.video_key, video.label, assets, reason,
+                                        run_key=f"{video.car_key}/{video.video_key}/{stamp}"))
+    return plan

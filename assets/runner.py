@@ -1,0 +1,153 @@
+"""``howto3d run``: register the data root's videos and materialise the asset graph.
+
+Runs go through the same Dagster instance the UI reads (``STORE/.dagster``), one run per
+video partition so that a bad video fails only its own run, then the per-car assets. A
+progress line is printed for every step.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+from dagster import DagsterEvent, DagsterInstance, Definitions, logger
+
+from pipeline.artifacts import MANIFEST, artifact_folder
+from pipeline.data_root import car_models, scan_data_root
+
+from .definitions import Howto3dConfig, build_definitions
+from .partitions import car_job_name, video_job_name
+from .registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_registration
+
+Printer = Callable[[str], None]
+
+
+def store_instance(store_root: str | Path) -> DagsterInstance:
+    """The persistent Dagster instance of a store (``STORE/.dagster``; point DAGSTER_HOME at it
+    to see the same runs in ``dagster dev``)."""
+    home = Path(store_root).absolute() / ".dagster"
+    home.mkdir(parents=True, exist_ok=True)
+    yaml = home / "dagster.yaml"
+    if not yaml.exists():
+        yaml.write_text("telemetry:\n  enabled: false\n")
+    return DagsterInstance.from_config(str(home))
+
+
+class _ProgressHandler(logging.Handler):
+    """Turns Dagster's event stream into one short line per step (and user progress messages)."""
+
+    def __init__(self, label: str, out: Printer) -> None:
+        super().__init__(logging.DEBUG)
+        self.label, self.out = label, out
+
+    def emit(self, record: logging.LogRecord) -> None:
+        meta = record.__dict__.get("dagster_meta") or {}
+        event: DagsterEvent | None = meta.get("dagster_event")
+        step = (meta.get("step_key") or "").split(".")[-1]
+        if event is None:
+            if record.levelno >= logging.INFO and not meta.get("orig_message", "").startswith("Writing"):
+                self.out(f"    {meta.get('orig_message', record.getMessage())}")
+            return
+        kind = event.event_type_value
+        if kind == "STEP_START":
+            self.out(f"  [{self.label}] {step} ...")
+        elif kind == "STEP_SUCCESS":
+            self.out(f"  [{self.label}] {step} done in {event.event_specific_data.duration_ms / 1000:.1f} s")
+        elif kind == "STEP_FAILURE":
+            data = event.step_failure_data
+            why = data.user_failure_data.description if data.user_failure_data else data.error.message.strip()
+            self.out(f"  [{self.label}] {step} FAILED: {why}")
+        elif kind == "STEP_SKIPPED":
+            self.out(f"  [{self.label}] {step} skipped (an upstream step failed)")
+
+
+def _progress_logger(label: str, out: Printer):  # noqa: ANN202 - a Dagster LoggerDefinition
+    @logger
+    def progress(_init_context) -> logging.Logger:  # noqa: ANN001
+        lg = logging.Logger(f"howto3d.{label}")
+        lg.addHandler(_ProgressHandler(label, out))
+        lg.setLevel(logging.DEBUG)
+        return lg
+
+    return progress
+
+
+@dataclass
+class RunOutcome:
+    label: str
+    job: str
+    success: bool
+    seconds: float
+    failures: dict[str, str] = field(default_factory=dict)  # step -> reason
+
+
+def _execute(defs: Definitions, instance: DagsterInstance, job_name: str, label: str, out: Printer,
+             partition_key: str | None = None, asset_selection: list | None = None) -> RunOutcome:
+    job = defs.resolve_job_def(job_name).with_logger_defs({"progress": _progress_logger(label, out)})
+    t0 = time.perf_counter()
+    result = job.execute_in_process(instance=instance, partition_key=partition_key, asset_selection=asset_selection,
+                                    raise_on_error=False, run_config={"loggers": {"progress": {}}},
+                                    tags={"howto3d/video": label})
+    failures = {}
+    for ev in result.all_events:
+        if ev.is_step_failure and ev.step_key:
+            data = ev.step_failure_data
+            failures[ev.step_key.split(".")[-1]] = (data.user_failure_data.description if data.user_failure_data
+                                                    else data.error.message.strip().splitlines()[-1])
+    return RunOutcome(label, job_name, result.success, time.perf_counter() - t0, failures)
+
+
+def _force_runs(videos: list) -> list[PlannedRun]:  # noqa: ANN001 - VideoSource list
+    return [PlannedRun(v.car_key, v.video_key, v.label, ("narration", *RECONSTRUCTION_CHAIN), "forced", "")
+            for v in videos]
+
+
+def run_pipeline(config: Howto3dConfig, car: str | None = None, force: bool = False,
+                 out: Printer = print) -> list[RunOutcome]:
+    """Register and materialise everything under ``config.data_root`` (optionally one car)."""
+    videos = scan_data_root(config.data_root, car=car)
+    if not videos:
+        raise FileNotFoundError(f"no videos found under {config.data_root}" + (f" for car {car}" if car else ""))
+    cars = list(car_models(videos))
+    instance = store_instance(config.store_root)
+    defs = build_definitions(config, cars)
+    plan = plan_registration(instance, videos, known_cars=set(cars))
+    plan.apply_partitions(instance)
+    runs = _force_runs(videos) if force else plan.runs
+    out(f"{len(videos)} video(s) of {len(cars)} car model(s); {len(runs)} need work "
+        f"({len(videos) - len(runs)} up to date)")
+    outcomes = []
+    for i, run in enumerate(runs, 1):
+        out(f"[{i}/{len(runs)}] {run.label}: {run.reason}")
+        outcomes.append(_execute(defs, instance, video_job_name(run.car_key), run.label, out,
+                                 partition_key=run.video_key, asset_selection=run.asset_keys()))
+    for car_key in cars:
+        out(f"[car] {car_key}: per-car assets")
+        outcomes.append(_execute(defs, instance, car_job_name(car_key), car_key, out))
+    return outcomes
+
+
+def reconstruction_summary(config: Howto3dConfig, outcomes: list[RunOutcome], car: str | None = None) -> pd.DataFrame:
+    """One row per video: status (ok / FAILED step) and its model statistics from the store."""
+    failures = {o.label: o.failures for o in outcomes if o.failures}
+    rows = []
+    for video in scan_data_root(config.data_root, car=car):
+        folder = artifact_folder(config.store_root, video.car_key, "sfm_model", video.video_key)
+        row: dict[str, object] = {"video": video.label}
+        if (folder / MANIFEST).is_file():
+            stats = json.loads((folder / "stats.json").read_text())["stats"]
+            row.update(status="ok", registered=f"{int(stats['registered'])}/{int(stats['frames'])}",
+                       points3D=int(stats["points3D"]), reproj_px=float(stats["mean_reprojection_error_px"]),
+                       sfm_s=float(stats["sfm_seconds"]))
+        else:
+            row.update(status="no model")
+        failed = failures.get(video.label)
+        if failed:
+            row["status"] = "FAILED " + ",".join(failed)
+        rows.append(row)
+    return pd.DataFrame(rows)

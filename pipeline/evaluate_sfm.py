@@ -1,0 +1,116 @@
+"""Scoring of per-video models against ground-truth cameras.
+
+Per video: the fraction of sampled frames registered, and after a robust Sim(3) fit of the
+estimated camera centres onto the true ones, the median camera-centre error (cm) and the
+median rotation error (degrees) over the registered frames.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pycolmap
+
+from pipeline.artifacts import MANIFEST, artifact_folder, load_artifact
+from pipeline.data_root import scan_data_root
+from pipeline.groundtruth import GroundTruth, load_ground_truth
+from pipeline.similarity import Sim3, ransac_umeyama, rotation_angle_deg, umeyama
+
+UNIT_TO_CM = {"m": 100.0, "cm": 1.0, "mm": 0.1}
+
+
+def registered_poses(rec: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Frame name -> (R (3, 3) cam_from_world, centre (3,)) for every registered image."""
+    poses = {}
+    for im in rec.images.values():
+        if im.has_pose:
+            pose = im.cam_from_world()
+            poses[im.name] = (pose.rotation.matrix(), np.asarray(im.projection_center()))
+    return poses
+
+
+def fit_model_to_truth(est_centres: np.ndarray, true_centres: np.ndarray) -> Sim3:
+    """Sim(3) taking the model's camera centres (N, 3) onto the true ones (N, 3), robustly."""
+    spread = float(np.median(np.linalg.norm(true_centres - true_centres.mean(0), axis=1)))
+    result = ransac_umeyama(est_centres, true_centres, threshold=max(0.05 * spread, 1e-6),
+                            iterations=300, min_inliers=3)
+    return result.sim if result.sim is not None else umeyama(est_centres, true_centres)
+
+
+def score_model(video: str, rec: pycolmap.Reconstruction, sampled: Sequence[str], gt: GroundTruth) -> dict[str, object]:
+    """One evaluation row for ``video``: registration and pose errors against ``gt``."""
+    poses = {n: p for n, p in registered_poses(rec).items() if n in gt.frames}
+    row: dict[str, object] = {
+        "video": video,
+        "frames": len(sampled),
+        "registered": len(poses),
+        "registered_fraction": len(poses) / max(len(sampled), 1),
+        "median_centre_error_cm": float("nan"),
+        "median_rotation_error_deg": float("nan"),
+        "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+    }
+    missing = [n for n in sampled if n not in gt.frames]
+    if missing:
+        row["note"] = f"{len(missing)} sampled frame(s) without ground truth (e.g. {missing[0]})"
+    if len(poses) < 3:
+        return row
+    names = sorted(poses)
+    est_c = np.array([poses[n][1] for n in names])
+    true_c = np.array([gt.frames[n].centre for n in names])
+    sim = fit_model_to_truth(est_c, true_c)
+    centre_err = np.linalg.norm(sim.apply(est_c) - true_c, axis=1) * UNIT_TO_CM.get(gt.units, 100.0)
+    rot_err = [
+        rotation_angle_deg(gt.frames[n].cam_from_world[:, :3].T @ poses[n][0] @ sim.rotation.T) for n in names
+    ]
+    row["median_centre_error_cm"] = float(np.median(centre_err))
+    row["median_rotation_error_deg"] = float(np.median(rot_err))
+    return row
+
+
+def summarise(rows: Sequence[dict[str, object]]) -> dict[str, float]:
+    """Pooled registered fraction and medians over all videos' per-video medians."""
+    frames = sum(int(r["frames"]) for r in rows)
+    registered = sum(int(r["registered"]) for r in rows)
+    centre = [float(r["median_centre_error_cm"]) for r in rows if np.isfinite(float(r["median_centre_error_cm"]))]
+    rot = [float(r["median_rotation_error_deg"]) for r in rows if np.isfinite(float(r["median_rotation_error_deg"]))]
+    return {
+        "videos": len(rows),
+        "frames": frames,
+        "registered": registered,
+        "registered_fraction": registered / max(frames, 1),
+        "median_centre_error_cm": float(np.median(centre)) if centre else float("nan"),
+        "median_rotation_error_deg": float(np.median(rot)) if rot else float("nan"),
+    }
+
+
+def sampled_frame_names(store_root: Path | str, car_key: str, video_key: str) -> list[str]:
+    """Names of the frames the pipeline sampled for a video (empty if frames never materialised)."""
+    table = artifact_folder(store_root, car_key, "frames", video_key) / "frames.parquet"
+    return [str(n) for n in pd.read_parquet(table, columns=["name"])["name"]] if table.is_file() else []
+
+
+def evaluate_store(data_root: Path | str, store_root: Path | str,
+                   car: str | None = None) -> tuple[list[dict[str, object]], dict[str, float]]:
+    """Score every video with ground truth in ``data_root`` against its model in ``store_root``.
+
+    A video whose model is missing (failed or never run) counts as 0 registered frames.
+    """
+    rows = []
+    for video in scan_data_root(data_root, car=car):
+        if video.ground_truth is None:
+            continue
+        gt = load_ground_truth(video.ground_truth)
+        folder = artifact_folder(store_root, video.car_key, "sfm_model", video.video_key)
+        sampled = sampled_frame_names(store_root, video.car_key, video.video_key)
+        if (folder / MANIFEST).is_file():
+            model = load_artifact(folder)
+            row = score_model(video.label, model.reconstruction, model.frame_names, gt)
+        else:
+            row = {"video": video.label, "frames": len(sampled), "registered": 0, "registered_fraction": 0.0,
+                   "median_centre_error_cm": float("nan"), "median_rotation_error_deg": float("nan"),
+                   "mean_reprojection_error_px": float("nan"), "note": "no model"}
+        rows.append(row)
+    return rows, summarise(rows)

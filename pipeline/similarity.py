@@ -1,0 +1,137 @@
+"""Similarity transforms Sim(3) and the paper's solver U: RANSAC around Umeyama's fit."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+@dataclass(frozen=True)
+class Sim3:
+    """x' = scale * rotation @ x + translation."""
+
+    scale: float
+    rotation: np.ndarray  # (3, 3)
+    translation: np.ndarray  # (3,)
+
+    @staticmethod
+    def identity() -> Sim3:
+        return Sim3(1.0, np.eye(3), np.zeros(3))
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Transform (N, 3) points (or one (3,) point)."""
+        pts = np.asarray(points, dtype=float)
+        return self.scale * pts @ self.rotation.T + self.translation
+
+    def inverse(self) -> Sim3:
+        r_inv = self.rotation.T
+        return Sim3(1.0 / self.scale, r_inv, -(r_inv @ self.translation) / self.scale)
+
+    def compose(self, first: Sim3) -> Sim3:
+        """The transform that applies ``first`` then ``self``."""
+        return Sim3(
+            self.scale * first.scale,
+            self.rotation @ first.rotation,
+            self.scale * self.rotation @ first.translation + self.translation,
+        )
+
+    def matrix(self) -> np.ndarray:
+        m = np.eye(4)
+        m[:3, :3] = self.scale * self.rotation
+        m[:3, 3] = self.translation
+        return m
+
+    def quaternion_wxyz(self) -> np.ndarray:
+        x, y, z, w = Rotation.from_matrix(self.rotation).as_quat()
+        return np.array([w, x, y, z])
+
+
+def umeyama(src: np.ndarray, dst: np.ndarray) -> Sim3:
+    """Least-squares similarity mapping ``src`` (N, 3) onto ``dst`` (N, 3), N >= 3 (Umeyama 1991)."""
+    src = np.asarray(src, float)
+    dst = np.asarray(dst, float)
+    if len(src) < 3 or src.shape != dst.shape:
+        raise ValueError(f"umeyama needs two (N>=3, 3) arrays of equal shape, got {src.shape} and {dst.shape}")
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    xs, xd = src - mu_s, dst - mu_d
+    var_s = (xs**2).sum() / len(src)
+    if var_s < 1e-18:
+        raise ValueError("umeyama: source points are all identical")
+    cov = xd.T @ xs / len(src)
+    u, d, vt = np.linalg.svd(cov)
+    sign = np.eye(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+        sign[2, 2] = -1
+    rot = u @ sign @ vt
+    scale = float(np.trace(np.diag(d) @ sign) / var_s)
+    return Sim3(scale, rot, mu_d - scale * rot @ mu_s)
+
+
+def _is_degenerate(points: np.ndarray, tol: float = 1e-3) -> bool:
+    """True when the points are (nearly) collinear: a Sim(3) is then not determined."""
+    centred = points - points.mean(0)
+    s = np.linalg.svd(centred, compute_uv=False)
+    return s[0] < 1e-12 or s[1] / s[0] < tol
+
+
+@dataclass(frozen=True)
+class RansacResult:
+    sim: Sim3 | None
+    inliers: np.ndarray  # (N,) bool
+    residuals: np.ndarray  # (N,) distances in the destination frame after the final fit
+    reason: str = ""
+
+    @property
+    def num_inliers(self) -> int:
+        return int(self.inliers.sum())
+
+
+def ransac_umeyama(src: np.ndarray, dst: np.ndarray, threshold: float, iterations: int = 1000,
+                   min_inliers: int = 6, seed: int = 0) -> RansacResult:
+    """Robust Sim(3) from 3D-3D matches ``src`` (N, 3) -> ``dst`` (N, 3).
+
+    ``threshold`` is the inlier distance in ``dst`` units. Returns ``sim=None`` with a
+    ``reason`` (too few matches, degenerate geometry, too few inliers) instead of raising.
+    """
+    src = np.asarray(src, float).reshape(-1, 3)
+    dst = np.asarray(dst, float).reshape(-1, 3)
+    n = len(src)
+    none = np.zeros(n, bool)
+    if n < max(3, min_inliers):
+        return RansacResult(None, none, np.full(n, np.inf), f"only {n} 3D-3D matches (need {max(3, min_inliers)})")
+    rng = np.random.default_rng(seed)
+    best = none
+    for _ in range(iterations):
+        sample = rng.choice(n, 3, replace=False)
+        if _is_degenerate(src[sample], 1e-2) or _is_degenerate(dst[sample], 1e-2):
+            continue
+        candidate = umeyama(src[sample], dst[sample])
+        inl = np.linalg.norm(candidate.apply(src) - dst, axis=1) < threshold
+        if inl.sum() > best.sum():
+            best = inl
+    if best.sum() < max(3, min_inliers):
+        return RansacResult(None, best, np.full(n, np.inf), f"{int(best.sum())} inliers (need {min_inliers})")
+    if _is_degenerate(src[best]):
+        return RansacResult(None, best, np.full(n, np.inf), "degenerate: inlier matches are collinear")
+    sim, inl = _refine(src, dst, best, threshold)
+    return RansacResult(sim, inl, np.linalg.norm(sim.apply(src) - dst, axis=1))
+
+
+def _refine(src: np.ndarray, dst: np.ndarray, inliers: np.ndarray, threshold: float) -> tuple[Sim3, np.ndarray]:
+    """Refit on the inliers until the inlier set stops changing (local optimisation)."""
+    sim = umeyama(src[inliers], dst[inliers])
+    for _ in range(5):
+        new = np.linalg.norm(sim.apply(src) - dst, axis=1) < threshold
+        if new.sum() < 3 or np.array_equal(new, inliers):
+            break
+        inliers = new
+        sim = umeyama(src[inliers], dst[inliers])
+    return sim, inliers
+
+
+def rotation_angle_deg(r: np.ndarray) -> float:
+    """Angle of a rotation matrix in degrees."""
+    cos = (np.trace(r) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))

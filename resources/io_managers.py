@@ -1,0 +1,105 @@
+"""IO managers: the artifact store on a (shared) filesystem, and an in-memory twin for tests.
+
+Both key artifacts by asset key and partition (never by run id), so a later run — in any
+process, on any machine that mounts the store — loads what an earlier one wrote. Fan-in
+inputs (an unpartitioned per-car asset reading all video partitions) arrive as a dict
+``{partition_key: value}`` that simply omits partitions that failed or were never
+materialised; the downstream asset reports them instead of crashing.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from dagster import ConfigurableIOManager, InputContext, IOManager, OutputContext
+
+from pipeline.artifacts import MANIFEST, UNPARTITIONED, Artifact, load_artifact, save_artifact
+
+
+def _asset_parts(context: OutputContext | InputContext) -> tuple[str, ...]:
+    return tuple(context.asset_key.path)
+
+
+def _wants_single(context: InputContext) -> bool:
+    """A same-partition input (video -> video) gets the bare value; anything else a dict."""
+    if not context.has_asset_partitions:
+        return True
+    keys = context.asset_partition_keys
+    return len(keys) == 1 and context.has_partition_key and context.partition_key == keys[0]
+
+
+class _KeyedIOManager:
+    """Shared load/store logic; subclasses say how to read, write and test one key."""
+
+    def _write(self, key: tuple[str, ...], obj: Any) -> None:
+        raise NotImplementedError
+
+    def _read(self, key: tuple[str, ...]) -> Any:
+        raise NotImplementedError
+
+    def _exists(self, key: tuple[str, ...]) -> bool:
+        raise NotImplementedError
+
+    def handle_output(self, context: OutputContext, obj: Any) -> None:
+        if obj is None:
+            return
+        partition = context.partition_key if context.has_asset_partitions else UNPARTITIONED
+        self._write((*_asset_parts(context), partition), obj)
+
+    def load_input(self, context: InputContext) -> Any:
+        parts = _asset_parts(context)
+        if not context.has_asset_partitions:
+            return self._read((*parts, UNPARTITIONED))
+        if _wants_single(context):
+            return self._read((*parts, context.asset_partition_keys[0]))
+        loaded = {}
+        for key in context.asset_partition_keys:
+            if self._exists((*parts, key)):
+                loaded[key] = self._read((*parts, key))
+            else:
+                context.log.warning(f"{'/'.join(parts)}[{key}] has no materialisation; left out")
+        return loaded
+
+
+class StoreIOManager(_KeyedIOManager, ConfigurableIOManager):
+    """Artifacts under ``root/<car>/<asset>/<video>/`` in open formats (see docs/artifacts.md).
+
+    ``root`` may be any path every worker can reach (local disk, NFS/EFS, a FUSE-mounted
+    bucket): nothing is kept in process memory between steps.
+    """
+
+    root: str
+
+    def folder(self, key: tuple[str, ...]) -> Path:
+        return Path(self.root).joinpath(*key)
+
+    def _write(self, key: tuple[str, ...], obj: Any) -> None:
+        if not isinstance(obj, Artifact):
+            raise TypeError(f"{'/'.join(key)}: {type(obj).__name__} is not an Artifact (needs save/load)")
+        save_artifact(obj, self.folder(key))
+
+    def _read(self, key: tuple[str, ...]) -> Any:
+        return load_artifact(self.folder(key))
+
+    def _exists(self, key: tuple[str, ...]) -> bool:
+        return (self.folder(key) / MANIFEST).is_file()
+
+
+class InMemoryIOManager(_KeyedIOManager, IOManager):
+    """Keeps values in a dict keyed by (asset key, partition); reuse one instance across
+    ``materialize`` calls in a test to chain runs (Dagster's mem_io_manager keys by run id)."""
+
+    def __init__(self) -> None:
+        self.values: dict[tuple[str, ...], Any] = {}
+
+    def _write(self, key: tuple[str, ...], obj: Any) -> None:
+        self.values[key] = obj
+
+    def _read(self, key: tuple[str, ...]) -> Any:
+        if key not in self.values:
+            raise KeyError(f"nothing stored for {'/'.join(key)}")
+        return self.values[key]
+
+    def _exists(self, key: tuple[str, ...]) -> bool:
+        return key in self.values
