@@ -1,0 +1,170 @@
+"""Asset-level tests on the tiny synthetic preset: in-memory IO manager, incremental
+materialisation when a video is added, the sensor's requests, and per-partition failure."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from dagster import AssetKey, DagsterInstance, SensorResult, build_sensor_context, materialize
+
+from assets.definitions import Howto3dConfig, build_definitions
+from assets.partitions import video_partitions_name
+from assets.runner import run_pipeline, store_instance
+from pipeline.data_root import scan_data_root
+from pipeline.evaluate_sfm import score_model
+from pipeline.groundtruth import load_ground_truth
+from resources.io_managers import InMemoryIOManager
+from tests.conftest import textured_frames, write_video
+
+NUM_FRAMES = 16
+
+
+def _config(data: Path, store: Path) -> Howto3dConfig:
+    return Howto3dConfig(data_root=str(data), store_root=str(store), features="xfeat", max_keypoints=2048,
+                         num_frames=NUM_FRAMES)
+
+
+def _copy_video(src_root: Path, dst_root: Path, stem: str, new_stem: str | None = None) -> None:
+    (src,) = [v for v in scan_data_root(src_root) if v.video_id == stem]
+    car_dir = dst_root / src.car_model
+    car_dir.mkdir(parents=True, exist_ok=True)
+    new_stem = new_stem or stem
+    for f in src.path.parent.glob(f"{stem}.*"):
+        shutil.copy(f, car_dir / (new_stem + f.name[len(stem):]))
+
+
+def _materialisations(instance: DagsterInstance, car: str, asset: str, partition: str) -> int:
+    from dagster import AssetRecordsFilter
+
+    records = instance.fetch_materializations(
+        AssetRecordsFilter(asset_key=AssetKey([car, asset]), asset_partitions=[partition]), limit=100)
+    return len(records.records)
+
+
+@pytest.fixture(scope="module")
+def tiny_videos(tiny_data: Path) -> list:
+    videos = scan_data_root(tiny_data)
+    assert len(videos) >= 2
+    return videos
+
+
+def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos: list, tmp_path: Path) -> None:
+    first = tiny_videos[0]
+    car = first.car_key
+    memory = InMemoryIOManager()
+    defs = build_definitions(_config(tiny_data, tmp_path), [car], io_manager=memory)
+    instance = DagsterInstance.ephemeral()
+    instance.add_dynamic_partitions(video_partitions_name(car), [v.video_key for v in tiny_videos])
+    all_assets = list(defs.assets)
+    video_keys = [AssetKey([car, n]) for n in ("frames", "narration", "local_features", "feature_matches",
+                                               "sfm_model")]
+    result = materialize(all_assets, selection=video_keys, partition_key=first.video_key, instance=instance,
+                         resources=defs.resources)
+    assert result.success
+    frames = memory.values[(car, "frames", first.video_key)]
+    feats = memory.values[(car, "local_features", first.video_key)]
+    matches = memory.values[(car, "feature_matches", first.video_key)]
+    model = memory.values[(car, "sfm_model", first.video_key)]
+    narration = memory.values[(car, "narration", first.video_key)]
+    assert len(frames) == NUM_FRAMES and feats.names == frames.names
+    assert min(feats.keypoint_counts()) > 300
+    assert len(matches.pairs) == NUM_FRAMES * (NUM_FRAMES - 1) // 2
+    assert len(narration.segments) > 0
+    row = score_model(first.label, model.reconstruction, model.frame_names, load_ground_truth(first.ground_truth))
+    assert row["registered_fraction"] >= 0.95
+    assert row["median_centre_error_cm"] < 1.0
+    assert row["median_rotation_error_deg"] < 0.5
+    mat = result.asset_materializations_for_node(f"{car}__sfm_model")[0]
+    assert mat.metadata["frames_registered"].value == row["registered"]
+    assert "data:image/png;base64" in mat.metadata["top_view"].value
+
+    # The per-car fan-in sees exactly this car's partitions and reports the missing one.
+    result = materialize(all_assets, selection=[AssetKey([car, "sfm_report"])], instance=instance,
+                         resources=defs.resources)
+    assert result.success
+    table = memory.values[(car, "sfm_report", "_")].table
+    assert dict(zip(table["video"], table["status"], strict=True)) == {
+        first.video_key: "ok", tiny_videos[1].video_key: "missing"}
+
+
+def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_videos: list, tmp_path: Path) -> None:
+    data, store = tmp_path / "data", tmp_path / "store"
+    first, second = tiny_videos[0], tiny_videos[1]
+    _copy_video(tiny_data, data, first.video_id)
+    config = _config(data, store)
+    outcomes = run_pipeline(config, out=lambda _s: None)
+    assert all(o.success for o in outcomes)
+    car = first.car_key
+
+    _copy_video(tiny_data, data, second.video_id)
+    # The sensor sees the new video only: one partition to add, one run to request.
+    defs = build_definitions(config, [car])
+    instance = store_instance(store)
+    sensor = defs.get_sensor_def("new_video_sensor")
+    tick = sensor(build_sensor_context(instance=instance))
+    assert isinstance(tick, SensorResult)
+    assert [r.partition_key for r in tick.run_requests] == [second.video_key]
+    assert [req.partition_keys for req in tick.dynamic_partitions_requests] == [[second.video_key]]
+
+    outcomes = run_pipeline(config, out=lambda _s: None)
+    assert [o.label for o in outcomes] == [second.label, car]
+    assert all(o.success for o in outcomes)
+    for asset in ("frames", "local_features", "feature_matches", "sfm_model", "narration"):
+        assert _materialisations(instance, car, asset, first.video_key) == 1
+        assert _materialisations(instance, car, asset, second.video_key) == 1
+    # Nothing changed: a third run does no per-video work.
+    outcomes = run_pipeline(config, out=lambda _s: None)
+    assert [o.label for o in outcomes] == [car]
+
+
+def _write_bad_inputs(car_dir: Path) -> None:
+    car_dir.mkdir(parents=True, exist_ok=True)
+    (car_dir / "empty.mp4").write_bytes(b"")
+    (car_dir / "corrupt.mp4").write_bytes(np.random.default_rng(0).bytes(40_000))
+    single = car_dir / "single_image"
+    single.mkdir()
+    import cv2
+
+    cv2.imwrite(str(single / "0001.png"), textured_frames(1)[0])
+    blank = [np.full((240, 320, 3), 128, np.uint8) for _ in range(30)]
+    write_video(car_dir / "blank.avi", blank)
+
+
+def test_bad_inputs_fail_only_their_partition_and_recover(tiny_data: Path, tiny_videos: list,
+                                                          tmp_path: Path) -> None:
+    data, store = tmp_path / "data", tmp_path / "store"
+    good = tiny_videos[0]
+    _copy_video(tiny_data, data, good.video_id)
+    _copy_video(tiny_data, data, good.video_id, "bad_subtitles")
+    car_dir = data / good.car_model
+    (car_dir / "bad_subtitles.srt").write_bytes(b"\x00\xff\x00 not subtitles" * 20)
+    _write_bad_inputs(car_dir)
+    lines: list[str] = []
+    outcomes = {o.label: o for o in run_pipeline(_config(data, store), out=lines.append)}
+    car = good.car_model
+    assert outcomes[good.label].success
+    expected = {"empty": ("frames", "empty"), "corrupt": ("frames", "corrupt"),
+                "single_image": ("frames", "1 image"), "blank": ("sfm_model", "featureless")}
+    for stem, (step, words) in expected.items():
+        outcome = outcomes[f"{car}/{stem}"]
+        assert not outcome.success
+        (failed_step, reason), = outcome.failures.items()
+        assert failed_step == step and f"{car}/{stem}" in reason and words in reason, reason
+    subs = outcomes[f"{car}/bad_subtitles"]
+    assert list(subs.failures) == ["narration"] and "bad_subtitles" in subs.failures["narration"]
+    model_dir = store / "artifacts" / good.car_key / "sfm_model"
+    assert (model_dir / "bad_subtitles" / "_artifact.json").is_file()  # reconstruction went on
+    assert outcomes[good.car_key].success  # the per-car report still materialises
+    assert any("FAILED" in line and "empty" in line for line in lines)
+
+    # Fix the inputs: replace the empty video by a good one, the subtitles by valid ones.
+    (car_dir / "empty.mp4").unlink()
+    _copy_video(tiny_data, data, good.video_id, "empty")
+    (car_dir / "bad_subtitles.srt").write_text("1\n00:00:01,000 --> 00:00:02,000\ncheck the dipstick\n")
+    outcomes = {o.label: o for o in run_pipeline(_config(data, store), out=lambda _s: None)}
+    assert outcomes[f"{car}/empty"].success and outcomes[f"{car}/bad_subtitles"].success
+    assert list(outcomes[f"{car}/bad_subtitles"].failures) == []
+    assert good.label not in outcomes  # untouched
