@@ -1,8 +1,8 @@
 """Scoring of per-video models against ground-truth cameras.
 
-Per video: the fraction of sampled frames registered, and after a robust Sim(3) fit of the
-estimated camera centres onto the true ones, the median camera-centre error (cm) and the
-median rotation error (degrees) over the registered frames.
+Per video: the fraction of sampled frames registered; after a robust Sim(3) fit of the
+estimated camera centres onto the true ones, the median camera-centre error (cm); and after
+aligning orientations by the mean relative rotation, the median rotation error (degrees).
 """
 
 from __future__ import annotations
@@ -30,6 +30,13 @@ def registered_poses(rec: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray
             pose = im.cam_from_world()
             poses[im.name] = (pose.rotation.matrix(), np.asarray(im.projection_center()))
     return poses
+
+
+def mean_rotation(rotations: Sequence[np.ndarray]) -> np.ndarray:
+    """Chordal L2 mean of (3, 3) rotation matrices."""
+    u, _, vt = np.linalg.svd(np.sum(rotations, axis=0))
+    fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    return u @ fix @ vt
 
 
 def fit_model_to_truth(est_centres: np.ndarray, true_centres: np.ndarray) -> Sim3:
@@ -62,9 +69,11 @@ def score_model(video: str, rec: pycolmap.Reconstruction, sampled: Sequence[str]
     true_c = np.array([gt.frames[n].centre for n in names])
     sim = fit_model_to_truth(est_c, true_c)
     centre_err = np.linalg.norm(sim.apply(est_c) - true_c, axis=1) * UNIT_TO_CM.get(gt.units, 100.0)
-    rot_err = [
-        rotation_angle_deg(gt.frames[n].cam_from_world[:, :3].T @ poses[n][0] @ sim.rotation.T) for n in names
-    ]
+    # The aligning rotation comes from the camera orientations, not from the centres: a video's
+    # camera path is often nearly a line, which leaves the rotation about it ill-determined.
+    relative = [gt.frames[n].cam_from_world[:, :3].T @ poses[n][0] for n in names]  # = R_align if exact
+    r_align = mean_rotation(relative)
+    rot_err = [rotation_angle_deg(r_align.T @ r) for r in relative]
     row["median_centre_error_cm"] = float(np.median(centre_err))
     row["median_rotation_error_deg"] = float(np.median(rot_err))
     return row

@@ -1,0 +1,171 @@
+"""The 3D alignment graph (paper section 3.4 and appendix A).
+
+One node per video model, one edge per accepted pairwise alignment ``S_ab`` (maps points of
+model a into model b's frame). Any two connected models are aligned by composing the
+similarities along the shortest path (Dijkstra); every video of a car model is brought
+into the frame of one *reference* node. Edges are weighted by ``1 / inliers`` so that paths
+prefer well-supported alignments. A cycle-consistency check compares every edge with the
+best alternative path between its end nodes and flags (or drops) edges that disagree.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+
+from pipeline.similarity import Sim3, rotation_angle_deg
+
+
+@dataclass(frozen=True)
+class AlignmentEdge:
+    """An accepted alignment: ``sim`` maps model ``source`` into model ``target``'s frame."""
+
+    source: str
+    target: str
+    sim: Sim3
+    num_inliers: int
+    inlier_ratio: float = 1.0
+    median_residual: float = 0.0  # relative to the target model's extent
+
+    @property
+    def weight(self) -> float:
+        return 1.0 / max(self.num_inliers, 1)
+
+
+@dataclass(frozen=True)
+class CycleCheck:
+    source: str
+    target: str
+    rotation_deg: float
+    scale_ratio: float
+    translation_rel: float  # disagreement at the source model's extent, relative to the target's extent
+    consistent: bool
+
+
+@dataclass
+class AlignmentGraph:
+    """Nodes, accepted edges and the derived per-video similarities to the reference."""
+
+    nodes: list[str]
+    edges: list[AlignmentEdge]
+    extents: dict[str, float] = field(default_factory=dict)  # node -> model extent (median point radius)
+    reference: str | None = None
+    to_reference: dict[str, Sim3] = field(default_factory=dict)
+    paths: dict[str, list[str]] = field(default_factory=dict)
+    dropped: list[CycleCheck] = field(default_factory=list)
+    checks: list[CycleCheck] = field(default_factory=list)
+
+    def graph(self) -> nx.Graph:
+        g = nx.Graph()
+        g.add_nodes_from(self.nodes)
+        for e in self.edges:
+            g.add_edge(e.source, e.target, weight=e.weight, edge=e)
+        return g
+
+    @property
+    def disconnected(self) -> list[str]:
+        return sorted(n for n in self.nodes if n not in self.to_reference)
+
+    def connected_fraction(self) -> float:
+        return len(self.to_reference) / max(len(self.nodes), 1)
+
+    def sim_between(self, source: str, target: str) -> Sim3 | None:
+        """S mapping model ``source`` into model ``target`` through the graph, or None."""
+        return path_sim(self.graph(), source, target)
+
+
+def _edge_sim(g: nx.Graph, a: str, b: str) -> Sim3:
+    edge: AlignmentEdge = g.edges[a, b]["edge"]
+    return edge.sim if edge.source == a else edge.sim.inverse()
+
+
+def compose_path(g: nx.Graph, path: Sequence[str]) -> Sim3:
+    """Compose the edge similarities along ``path`` (maps path[0]'s frame into path[-1]'s)."""
+    sim = Sim3.identity()
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        sim = _edge_sim(g, a, b).compose(sim)
+    return sim
+
+
+def path_sim(g: nx.Graph, source: str, target: str) -> Sim3 | None:
+    if source == target:
+        return Sim3.identity()
+    try:
+        path = nx.dijkstra_path(g, source, target, weight="weight")
+    except (nx.NetworkXNoPath, nx.NodeNotFound):
+        return None
+    return compose_path(g, path)
+
+
+def choose_reference(g: nx.Graph) -> str | None:
+    """The node of the largest connected component with the most total inliers (ties: name).
+
+    The best-connected video minimises path lengths, so composed errors stay small.
+    """
+    if g.number_of_nodes() == 0:
+        return None
+    components = sorted(nx.connected_components(g), key=lambda c: (-len(c), min(c)))
+    best = components[0]  # the largest; among equals, deterministic by name
+
+    def support(n: str) -> float:
+        return sum(g.edges[n, m]["edge"].num_inliers for m in g.neighbors(n))
+
+    return sorted(best, key=lambda n: (-support(n), n))[0]
+
+
+def check_edge(g: nx.Graph, edge: AlignmentEdge, extents: dict[str, float], max_rotation_deg: float,
+               max_translation_rel: float) -> CycleCheck | None:
+    """Compare ``edge`` with the best path between its nodes that avoids it (None if no cycle)."""
+    h = g.copy()
+    h.remove_edge(edge.source, edge.target)
+    alternative = path_sim(h, edge.source, edge.target)
+    if alternative is None:
+        return None
+    rot = rotation_angle_deg(edge.sim.rotation.T @ alternative.rotation)
+    scale_ratio = alternative.scale / edge.sim.scale
+    probe = _probe_points(extents.get(edge.source, 1.0))
+    gap = np.linalg.norm(edge.sim.apply(probe) - alternative.apply(probe), axis=1).max()
+    rel = float(gap / max(extents.get(edge.target, 1.0), 1e-9))
+    ok = rot <= max_rotation_deg and rel <= max_translation_rel
+    return CycleCheck(edge.source, edge.target, rot, float(scale_ratio), rel, ok)
+
+
+def _probe_points(extent: float) -> np.ndarray:
+    """Origin and the six axis points at ``extent``: where two similarities are compared."""
+    return np.vstack([np.zeros(3), extent * np.eye(3), -extent * np.eye(3)])
+
+
+def build_alignment_graph(nodes: Sequence[str], edges: Sequence[AlignmentEdge], extents: dict[str, float] | None = None,
+                          reference: str | None = None, max_rotation_deg: float = 5.0,
+                          max_translation_rel: float = 0.1, drop_inconsistent: bool = True) -> AlignmentGraph:
+    """Build the graph, check cycles, pick the reference and derive every video's Sim(3) to it.
+
+    Inconsistent edges (rotation or relative translation disagreement with an alternative
+    path above the thresholds) are dropped one at a time, weakest first, when
+    ``drop_inconsistent``; otherwise only flagged in ``checks``.
+    """
+    result = AlignmentGraph(nodes=sorted(nodes), edges=list(edges), extents=dict(extents or {}))
+    while True:
+        g = result.graph()
+        checks = [c for e in result.edges if (c := check_edge(g, e, result.extents, max_rotation_deg,
+                                                              max_translation_rel)) is not None]
+        result.checks = checks
+        bad = [c for c in checks if not c.consistent]
+        if not bad or not drop_inconsistent:
+            break
+        weakest = min(bad, key=lambda c: (g.edges[c.source, c.target]["edge"].num_inliers, -c.rotation_deg))
+        result.dropped.append(weakest)
+        result.edges = [e for e in result.edges if {e.source, e.target} != {weakest.source, weakest.target}]
+    g = result.graph()
+    result.reference = reference if reference in g else choose_reference(g)
+    if result.reference is None:
+        return result
+    _, paths = nx.single_source_dijkstra(g, result.reference, weight="weight")
+    for node, path in paths.items():
+        back = list(reversed(path))  # node -> ... -> reference
+        result.paths[node] = back
+        result.to_reference[node] = compose_path(g, back)
+    return result

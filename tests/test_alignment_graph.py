@@ -1,0 +1,57 @@
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from pipeline.alignment_graph import AlignmentEdge, build_alignment_graph
+from pipeline.similarity import Sim3, rotation_angle_deg
+
+
+def _world_from(rng: np.random.Generator) -> Sim3:
+    """A random model frame: maps model coordinates into a common world."""
+    return Sim3(float(rng.uniform(0.5, 2)), Rotation.random(random_state=int(rng.integers(1e6))).as_matrix(),
+                rng.normal(size=3))
+
+
+def _edge(worlds: dict[str, Sim3], a: str, b: str, inliers: int = 100, noise: Sim3 | None = None) -> AlignmentEdge:
+    sim = worlds[b].inverse().compose(worlds[a])  # a -> world -> b
+    if noise is not None:
+        sim = noise.compose(sim)
+    return AlignmentEdge(a, b, sim, inliers)
+
+
+def _close(s: Sim3, t: Sim3) -> bool:
+    x = np.random.default_rng(0).normal(size=(20, 3))
+    return np.abs(s.apply(x) - t.apply(x)).max() < 1e-6
+
+
+def test_chain_gives_every_video_the_composed_similarity_to_the_reference() -> None:
+    rng = np.random.default_rng(0)
+    worlds = {n: _world_from(rng) for n in "abcd"}
+    edges = [_edge(worlds, "a", "b", 50), _edge(worlds, "b", "c", 300), _edge(worlds, "c", "d", 40)]
+    graph = build_alignment_graph(list(worlds) + ["e"], edges)
+    assert graph.reference in {"b", "c"}
+    ref = graph.reference
+    for n in "abcd":
+        assert _close(graph.to_reference[n], worlds[ref].inverse().compose(worlds[n]))
+    assert graph.disconnected == ["e"] and graph.connected_fraction() == 0.8
+    assert _close(graph.sim_between("a", "d"), worlds["d"].inverse().compose(worlds["a"]))
+    assert graph.sim_between("a", "e") is None
+    assert graph.paths["a"][0] == "a" and graph.paths["a"][-1] == ref
+
+
+def test_inconsistent_edge_in_a_cycle_is_dropped() -> None:
+    rng = np.random.default_rng(1)
+    worlds = {n: _world_from(rng) for n in "abcd"}
+    wrong = Sim3(1.0, Rotation.from_euler("z", 30, degrees=True).as_matrix(), np.zeros(3))
+    edges = [_edge(worlds, "a", "b"), _edge(worlds, "b", "c"), _edge(worlds, "c", "a"),
+             _edge(worlds, "c", "d"), _edge(worlds, "a", "d", 20, noise=wrong)]
+    graph = build_alignment_graph(list(worlds), edges, extents={n: 1.0 for n in worlds})
+    assert [(d.source, d.target) for d in graph.dropped] == [("a", "d")]
+    assert all(c.consistent for c in graph.checks)
+    truth = worlds[graph.reference].inverse().compose(worlds["d"])
+    assert rotation_angle_deg(graph.to_reference["d"].rotation.T @ truth.rotation) < 1e-4
+
+
+def test_single_video_is_its_own_reference_and_empty_graph_has_none() -> None:
+    graph = build_alignment_graph(["only"], [])
+    assert graph.reference == "only" and graph.connected_fraction() == 1.0
+    assert build_alignment_graph([], []).reference is None
