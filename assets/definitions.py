@@ -22,9 +22,18 @@ from dagster import AssetSelection, Definitions, IOManager, define_asset_job, mu
 from pipeline.artifacts import store_artifact_root
 from pipeline.data_root import car_models, scan_data_root
 from resources.io_managers import StoreIOManager
-from resources.models import DataRootResource, LocalFeaturesResource, MatcherResource, ReconstructionSettings
+from resources.models import (
+    AlignmentSettings,
+    DataRootResource,
+    DenseFlowResource,
+    GlobalDescriptorResource,
+    LocalFeaturesResource,
+    MatcherResource,
+    ReconstructionSettings,
+)
 
-from .partitions import car_job_name, video_job_name, video_partitions
+from .alignment import build_alignment_assets, build_car_alignment_assets
+from .partitions import car_job_name, pair_job_name, pair_partitions, video_job_name, video_partitions
 from .reconstruction import build_car_assets, build_video_assets
 from .sensors import build_new_video_sensor, build_rescan_schedule
 
@@ -36,6 +45,10 @@ class Howto3dConfig:
     features: str = "xfeat"
     max_keypoints: int = 4096
     matcher: str = "mnn"
+    global_descriptor: str = "gem_xfeat"
+    dense_flow: str = "pixelmap"
+    match_mode: str = "combined"
+    num_frame_pairs: int = 20
     num_frames: int = 40
     sampling: str = "sharpness"
     max_long_side: int = 1024
@@ -48,6 +61,8 @@ class Howto3dConfig:
             store_root=os.environ.get("HOWTO3D_STORE", "store"),
             features=os.environ.get("HOWTO3D_FEATURES", "xfeat"),
             matcher=os.environ.get("HOWTO3D_MATCHER", "mnn"),
+            global_descriptor=os.environ.get("HOWTO3D_GLOBAL_DESCRIPTOR", "gem_xfeat"),
+            dense_flow=os.environ.get("HOWTO3D_DENSE_FLOW", "pixelmap"),
             num_frames=int(os.environ.get("HOWTO3D_NUM_FRAMES", "40")),
         )
 
@@ -59,6 +74,9 @@ class Howto3dConfig:
             "matcher": MatcherResource(name=self.matcher, features=self.features),
             "settings": ReconstructionSettings(num_frames=self.num_frames, sampling=self.sampling,
                                                max_long_side=self.max_long_side, seed=self.seed),
+            "descriptor": GlobalDescriptorResource(backend=self.global_descriptor),
+            "flow": DenseFlowResource(backend=self.dense_flow),
+            "alignment": AlignmentSettings(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode),
         }
 
 
@@ -76,15 +94,18 @@ def build_definitions(config: Howto3dConfig, cars: list[str] | None = None,
     cars = discover_cars(config.data_root) if cars is None else cars
     assets, jobs, schedules = [], [], []
     for car in cars:
-        video_assets = build_video_assets(car)
-        assets += video_assets + build_car_assets(car)
+        descriptors, *pair_assets = build_alignment_assets(car)
+        video_assets = [*build_video_assets(car), descriptors]
+        car_assets = build_car_assets(car) + build_car_alignment_assets(car)
+        assets += video_assets + pair_assets + car_assets
         video_job = define_asset_job(video_job_name(car), selection=AssetSelection.assets(*video_assets),
                                      partitions_def=video_partitions(car))
-        car_job = define_asset_job(car_job_name(car), selection=AssetSelection.groups(car)
-                                   - AssetSelection.assets(*video_assets))
-        jobs += [video_job, car_job]
+        pair_job = define_asset_job(pair_job_name(car), selection=AssetSelection.assets(*pair_assets),
+                                    partitions_def=pair_partitions(car))
+        car_job = define_asset_job(car_job_name(car), selection=AssetSelection.assets(*car_assets))
+        jobs += [video_job, pair_job, car_job]
         schedules.append(build_rescan_schedule(config.data_root, car, video_job))
-    sensors = [build_new_video_sensor(config.data_root, cars, [j for j in jobs if j.name.endswith("videos")])]
+    sensors = [build_new_video_sensor(config.data_root, cars, [j for j in jobs if not j.name.endswith("reports")])]
     return Definitions(
         assets=assets,
         jobs=jobs,

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 from dagster import DynamicPartitionsDefinition
 
-VIDEO_ASSETS = ("frames", "narration", "local_features", "feature_matches", "sfm_model")
-CAR_ASSETS = ("sfm_report",)
+VIDEO_ASSETS = ("frames", "narration", "local_features", "feature_matches", "sfm_model", "global_descriptors")
+PAIR_ASSETS = ("matches_3d", "similarity_edge")
+CAR_ASSETS = ("sfm_report", "alignment_graph", "merged_model")
 
 
 def video_partitions_name(car_key: str) -> str:
@@ -29,3 +30,20 @@ def video_job_name(car_key: str) -> str:
 
 def car_job_name(car_key: str) -> str:
     return f"{car_key}__car_reports"
+
+
+def pair_partitions_name(car_key: str) -> str:
+    return f"{car_key}__video_pairs"
+
+
+def pair_partitions(car_key: str) -> DynamicPartitionsDefinition:
+    """Unordered video pairs ``a~b`` (a < b) of one car model."""
+    return DynamicPartitionsDefinition(name=pair_partitions_name(car_key))
+
+
+def pair_key(a: str, b: str) -> str:
+    return "~".join(sorted((a, b)))
+
+
+def pair_job_name(car_key: str) -> str:
+    return f"{car_key}__align_pairs"

@@ -34,8 +34,7 @@ from pipeline.video_features import VideoFeatures, VideoMatches
 from resources.models import DataRootResource, LocalFeaturesResource, MatcherResource, ReconstructionSettings
 
 from .partitions import video_partitions, video_partitions_name
-
-FINGERPRINT = "source_fingerprint"
+from .registration import FINGERPRINT
 
 
 def _fail_cleanly(label: str, fn: Callable[[], object]) -> object:

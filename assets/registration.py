@@ -17,9 +17,10 @@ from dagster import AssetKey, AssetRecordsFilter, DagsterInstance
 
 from pipeline.data_root import VideoSource
 
-from .partitions import video_partitions_name
+from .partitions import pair_key, pair_partitions_name, video_partitions_name
 
-RECONSTRUCTION_CHAIN = ("frames", "local_features", "feature_matches", "sfm_model")
+RECONSTRUCTION_CHAIN = ("frames", "local_features", "feature_matches", "sfm_model", "global_descriptors")
+PAIR_CHAIN = ("matches_3d", "similarity_edge")
 FINGERPRINT = "source_fingerprint"
 
 
@@ -31,6 +32,7 @@ class PlannedRun:
     asset_names: tuple[str, ...]
     reason: str
     run_key: str
+    kind: str = "video"  # "video": partition is a video key; "pair": an ``a~b`` pair key
 
     def asset_keys(self) -> list[AssetKey]:
         return [AssetKey([self.car_key, name]) for name in self.asset_names]
@@ -41,6 +43,12 @@ class RegistrationPlan:
     new_partitions: dict[str, list[str]] = field(default_factory=dict)  # partitions def name -> keys
     runs: list[PlannedRun] = field(default_factory=list)
     unknown_cars: list[str] = field(default_factory=list)  # car folders the loaded definitions lack
+
+    def merged(self, other: RegistrationPlan) -> RegistrationPlan:
+        new = {k: list(v) for k, v in self.new_partitions.items()}
+        for k, v in other.new_partitions.items():
+            new.setdefault(k, []).extend(v)
+        return RegistrationPlan(new, self.runs + other.runs, sorted(set(self.unknown_cars + other.unknown_cars)))
 
     def apply_partitions(self, instance: DagsterInstance) -> None:
         for name, keys in self.new_partitions.items():
@@ -65,6 +73,10 @@ def _needs(instance: DagsterInstance, video: VideoSource) -> tuple[tuple[str, ..
     if recorded != video.fingerprint("video"):
         names += RECONSTRUCTION_CHAIN
         reasons.append("new video" if recorded is None else "video changed")
+    elif latest_fingerprint(instance, AssetKey([video.car_key, "global_descriptors"]),
+                            video.video_key) != video.fingerprint("video"):
+        names += ("global_descriptors",)  # e.g. a store made before cross-video alignment existed
+        reasons.append("global descriptors missing")
     recorded = latest_fingerprint(instance, AssetKey([video.car_key, "narration"]), video.video_key)
     if recorded != video.fingerprint("narration"):
         names = ("narration", *names)
@@ -98,3 +110,38 @@ def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
             plan.runs.append(PlannedRun(video.car_key, video.video_key, video.label, assets, reason,
                                         run_key=f"{video.car_key}/{video.video_key}/{stamp}"))
     return plan
+
+
+def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource],
+               known_cars: set[str] | None = None) -> RegistrationPlan:
+    """Pair partitions and runs: a pair ``a~b`` of one car is (re)aligned once both videos have
+    an up-to-date model and its edge was not computed from these two models yet."""
+    plan = RegistrationPlan()
+    by_car: dict[str, list[VideoSource]] = {}
+    for video in videos:
+        if known_cars is None or video.car_key in known_cars:
+            by_car.setdefault(video.car_key, []).append(video)
+    for car, car_videos in by_car.items():
+        ready = [v for v in car_videos if latest_fingerprint(
+            instance, AssetKey([car, "sfm_model"]), v.video_key) == v.fingerprint("video")]
+        name = pair_partitions_name(car)
+        existing = set(instance.get_dynamic_partitions(name))
+        ready.sort(key=lambda v: v.video_key)
+        for i, a in enumerate(ready):
+            for b in ready[i + 1:]:
+                key = pair_key(a.video_key, b.video_key)
+                if key not in existing:
+                    plan.new_partitions.setdefault(name, []).append(key)
+                stamp = pair_fingerprint(a, b)
+                recorded = latest_fingerprint(instance, AssetKey([car, "similarity_edge"]), key)
+                if recorded != stamp:
+                    plan.runs.append(PlannedRun(car, key, f"{a.car_model}/{key}", PAIR_CHAIN,
+                                                "new pair" if recorded is None else "model changed",
+                                                run_key=f"{car}/{key}/{stamp}", kind="pair"))
+    return plan
+
+
+def pair_fingerprint(a: VideoSource, b: VideoSource) -> str:
+    """What a pair's edge was computed from (recorded on ``similarity_edge``)."""
+    first, second = sorted((a, b), key=lambda v: v.video_key)
+    return f"{first.fingerprint('video')}-{second.fingerprint('video')}"

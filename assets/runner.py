@@ -21,8 +21,8 @@ from pipeline.artifacts import MANIFEST, artifact_folder
 from pipeline.data_root import car_models, scan_data_root
 
 from .definitions import Howto3dConfig, build_definitions
-from .partitions import car_job_name, video_job_name
-from .registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_registration
+from .partitions import car_job_name, pair_job_name, video_job_name
+from .registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
 
 Printer = Callable[[str], None]
 
@@ -38,6 +38,11 @@ def store_instance(store_root: str | Path) -> DagsterInstance:
     return DagsterInstance.from_config(str(home))
 
 
+def step_name(step_key: str) -> str:
+    """``honda_civic_8g__frames`` -> ``frames`` (asset step keys carry the car prefix)."""
+    return step_key.split(".")[-1].split("__")[-1]
+
+
 class _ProgressHandler(logging.Handler):
     """Turns Dagster's event stream into one short line per step (and user progress messages)."""
 
@@ -48,7 +53,7 @@ class _ProgressHandler(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
         meta = record.__dict__.get("dagster_meta") or {}
         event: DagsterEvent | None = meta.get("dagster_event")
-        step = (meta.get("step_key") or "").split(".")[-1]
+        step = step_name(meta.get("step_key") or "")
         if event is None:
             if record.levelno >= logging.INFO and not meta.get("orig_message", "").startswith("Writing"):
                 self.out(f"    {meta.get('orig_message', record.getMessage())}")
@@ -97,7 +102,7 @@ def _execute(defs: Definitions, instance: DagsterInstance, job_name: str, label:
     for ev in result.all_events:
         if ev.is_step_failure and ev.step_key:
             data = ev.step_failure_data
-            failures[ev.step_key.split(".")[-1]] = (data.user_failure_data.description if data.user_failure_data
+            failures[step_name(ev.step_key)] = (data.user_failure_data.description if data.user_failure_data
                                                     else data.error.message.strip().splitlines()[-1])
     return RunOutcome(label, job_name, result.success, time.perf_counter() - t0, failures)
 
@@ -121,16 +126,27 @@ def run_pipeline(config: Howto3dConfig, car: str | None = None, force: bool = Fa
     runs = _force_runs(videos) if force else plan.runs
     out(f"{len(videos)} video(s) of {len(cars)} car model(s); {len(runs)} need work "
         f"({len(videos) - len(runs)} up to date)")
-    outcomes = []
-    for i, run in enumerate(runs, 1):
-        out(f"[{i}/{len(runs)}] {run.label}: {run.reason}")
-        outcomes.append(_execute(defs, instance, video_job_name(run.car_key), run.label, out,
-                                 partition_key=run.video_key, asset_selection=run.asset_keys()))
+    outcomes = _run_all(defs, instance, runs, out)
+    # Pairs become ready once both of their videos have an up-to-date model.
+    pairs = plan_pairs(instance, videos, known_cars=set(cars))
+    pairs.apply_partitions(instance)
+    if pairs.runs:
+        out(f"{len(pairs.runs)} video pair(s) to align")
+    outcomes += _run_all(defs, instance, pairs.runs, out)
     for car_key in cars:
         out(f"[car] {car_key}: per-car assets")
         outcomes.append(_execute(defs, instance, car_job_name(car_key), car_key, out))
     return outcomes
 
+
+def _run_all(defs: Definitions, instance: DagsterInstance, runs: list[PlannedRun], out: Printer) -> list[RunOutcome]:
+    outcomes = []
+    for i, run in enumerate(runs, 1):
+        out(f"[{i}/{len(runs)}] {run.label}: {run.reason}")
+        job = video_job_name(run.car_key) if run.kind == "video" else pair_job_name(run.car_key)
+        outcomes.append(_execute(defs, instance, job, run.label, out, partition_key=run.video_key,
+                                 asset_selection=run.asset_keys()))
+    return outcomes
 
 def reconstruction_summary(config: Howto3dConfig, outcomes: list[RunOutcome], car: str | None = None) -> pd.DataFrame:
     """One row per video: status (ok / FAILED step) and its model statistics from the store."""

@@ -22,15 +22,15 @@ from dagster import (
 
 from pipeline.data_root import scan_data_root
 
-from .partitions import video_job_name
-from .registration import RegistrationPlan, plan_registration
+from .partitions import pair_job_name, video_job_name
+from .registration import RegistrationPlan, plan_pairs, plan_registration
 
 
 def _run_requests(plan: RegistrationPlan) -> list[RunRequest]:
     return [
         RunRequest(
             run_key=run.run_key,
-            job_name=video_job_name(run.car_key),
+            job_name=video_job_name(run.car_key) if run.kind == "video" else pair_job_name(run.car_key),
             partition_key=run.video_key,
             asset_selection=run.asset_keys(),
             tags={"howto3d/video": run.label, "howto3d/reason": run.reason},
@@ -40,7 +40,9 @@ def _run_requests(plan: RegistrationPlan) -> list[RunRequest]:
 
 
 def _plan(instance: DagsterInstance, data_root: str, cars: set[str]) -> RegistrationPlan:
-    return plan_registration(instance, scan_data_root(data_root), known_cars=cars)
+    """New/changed videos, plus the video pairs whose two models are both up to date."""
+    videos = scan_data_root(data_root)
+    return plan_registration(instance, videos, known_cars=cars).merged(plan_pairs(instance, videos, known_cars=cars))
 
 
 def build_new_video_sensor(data_root: str, cars: Sequence[str], jobs: Sequence[JobDefinition],
@@ -78,6 +80,7 @@ def build_rescan_schedule(data_root: str, car_key: str, job: JobDefinition,
               description=f"Re-scans {car_key} in the data root and re-ingests new or changed videos.")
     def rescan(context: ScheduleEvaluationContext):  # noqa: ANN202 - generator of RunRequests
         plan = plan_registration(context.instance, scan_data_root(data_root, car=car_key), known_cars={car_key})
+        plan.runs = [r for r in plan.runs if r.kind == "video"]  # pairs follow through the sensor
         plan.apply_partitions(context.instance)  # schedules cannot return partition requests
         yield from _run_requests(plan)
 

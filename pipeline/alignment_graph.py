@@ -10,12 +10,16 @@ best alternative path between its end nodes and flags (or drops) edges that disa
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import networkx as nx
 import numpy as np
+import pandas as pd
+from scipy.spatial.transform import Rotation
 
+from pipeline.artifacts import write_parquet
 from pipeline.similarity import Sim3, rotation_angle_deg
 
 
@@ -169,3 +173,63 @@ def build_alignment_graph(nodes: Sequence[str], edges: Sequence[AlignmentEdge], 
         result.paths[node] = back
         result.to_reference[node] = compose_path(g, back)
     return result
+
+
+def _sim_row(sim: Sim3) -> dict[str, float]:
+    qw, qx, qy, qz = sim.quaternion_wxyz()
+    tx, ty, tz = sim.translation
+    return {"scale": sim.scale, "qw": qw, "qx": qx, "qy": qy, "qz": qz, "tx": tx, "ty": ty, "tz": tz}
+
+
+def sim_from_row(row: Mapping[str, float]) -> Sim3:
+    rot = Rotation.from_quat([row["qx"], row["qy"], row["qz"], row["qw"]]).as_matrix()
+    return Sim3(float(row["scale"]), rot, np.array([row["tx"], row["ty"], row["tz"]], float))
+
+
+def graph_tables(graph: AlignmentGraph) -> dict[str, pd.DataFrame]:
+    """The graph as tables: nodes (with Sim(3) to the reference), edges, cycle checks."""
+    nodes = pd.DataFrame([{"video": n, "reference": graph.reference or "", "connected": n in graph.to_reference,
+                           "extent": graph.extents.get(n, np.nan), "path": "/".join(graph.paths.get(n, [])),
+                           "path_length": max(len(graph.paths.get(n, [])) - 1, 0),
+                           **(_sim_row(graph.to_reference[n]) if n in graph.to_reference else {})}
+                          for n in graph.nodes])
+    edges = pd.DataFrame([{"source": e.source, "target": e.target, "num_inliers": e.num_inliers,
+                           "inlier_ratio": e.inlier_ratio, "median_residual": e.median_residual, **_sim_row(e.sim)}
+                          for e in graph.edges])
+    checks = pd.DataFrame([{**c.__dict__, "dropped": c in graph.dropped} for c in graph.checks + graph.dropped])
+    return {"nodes": nodes, "edges": edges, "checks": checks}
+
+
+def graph_from_tables(nodes: pd.DataFrame, edges: pd.DataFrame) -> AlignmentGraph:
+    """Rebuild the derived graph (reference, Sim(3)s, paths) from stored tables."""
+    graph = AlignmentGraph(nodes=[str(v) for v in nodes["video"]] if len(nodes) else [],
+                           edges=[AlignmentEdge(str(r["source"]), str(r["target"]), sim_from_row(r),
+                                                int(r["num_inliers"]), float(r["inlier_ratio"]),
+                                                float(r["median_residual"])) for r in edges.to_dict("records")])
+    for r in nodes.to_dict("records"):
+        graph.extents[str(r["video"])] = float(r["extent"])
+        graph.reference = str(r["reference"]) or None
+        if r["connected"]:
+            graph.to_reference[str(r["video"])] = sim_from_row(r)
+            graph.paths[str(r["video"])] = str(r["path"]).split("/")
+    return graph
+
+
+@dataclass
+class AlignmentGraphArtifact:
+    """Stored form of a car model's alignment graph (Parquet tables)."""
+
+    car: str
+    graph: AlignmentGraph
+    rejected: pd.DataFrame  # pair, reason, matches, inliers of every rejected edge
+
+    def save(self, folder: Path) -> None:
+        for name, table in graph_tables(self.graph).items():
+            write_parquet(folder / f"{name}.parquet", table)
+        write_parquet(folder / "rejected_edges.parquet", self.rejected)
+        (folder / "car.txt").write_text(self.car)
+
+    @classmethod
+    def load(cls, folder: Path) -> AlignmentGraphArtifact:
+        graph = graph_from_tables(pd.read_parquet(folder / "nodes.parquet"), pd.read_parquet(folder / "edges.parquet"))
+        return cls((folder / "car.txt").read_text(), graph, pd.read_parquet(folder / "rejected_edges.parquet"))

@@ -39,12 +39,35 @@ def mean_rotation(rotations: Sequence[np.ndarray]) -> np.ndarray:
     return u @ fix @ vt
 
 
-def fit_model_to_truth(est_centres: np.ndarray, true_centres: np.ndarray) -> Sim3:
-    """Sim(3) taking the model's camera centres (N, 3) onto the true ones (N, 3), robustly."""
-    spread = float(np.median(np.linalg.norm(true_centres - true_centres.mean(0), axis=1)))
-    result = ransac_umeyama(est_centres, true_centres, threshold=max(0.05 * spread, 1e-6),
-                            iterations=300, min_inliers=3)
-    return result.sim if result.sim is not None else umeyama(est_centres, true_centres)
+def fit_model_to_truth(est_centres: np.ndarray, true_centres: np.ndarray,
+                       relative_rotations: Sequence[np.ndarray] | None = None) -> Sim3:
+    """Sim(3) taking the model's camera centres (N, 3) onto the true ones (N, 3).
+
+    Without ``relative_rotations``: robust Umeyama on the centres. With them ((N,) of
+    R_true^T R_est, each equal to the model->world rotation for exact poses) the rotation is
+    their chordal mean and only scale and translation come from the centres; this is much
+    better conditioned for a camera path that is nearly a line.
+    """
+    if relative_rotations is None:
+        spread = float(np.median(np.linalg.norm(true_centres - true_centres.mean(0), axis=1)))
+        result = ransac_umeyama(est_centres, true_centres, threshold=max(0.05 * spread, 1e-6),
+                                iterations=300, min_inliers=3)
+        return result.sim if result.sim is not None else umeyama(est_centres, true_centres)
+    rot = mean_rotation(relative_rotations)
+    rotated = est_centres @ rot.T
+    a, b = rotated - rotated.mean(0), true_centres - true_centres.mean(0)
+    scale = float(np.sum(a * b) / max(np.sum(a * a), 1e-18))
+    return Sim3(scale, rot, true_centres.mean(0) - scale * rotated.mean(0))
+
+
+def pose_aware_fit(rec: pycolmap.Reconstruction, gt: GroundTruth) -> Sim3 | None:
+    """Model -> ground-truth world similarity from registered cameras (centres and orientations)."""
+    poses = {n: p for n, p in registered_poses(rec).items() if n in gt.frames}
+    if len(poses) < 3:
+        return None
+    names = sorted(poses)
+    return fit_model_to_truth(np.array([poses[n][1] for n in names]), np.array([gt.frames[n].centre for n in names]),
+                              [gt.frames[n].cam_from_world[:, :3].T @ poses[n][0] for n in names])
 
 
 def score_model(video: str, rec: pycolmap.Reconstruction, sampled: Sequence[str], gt: GroundTruth) -> dict[str, object]:

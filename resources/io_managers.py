@@ -4,7 +4,8 @@ Both key artifacts by asset key and partition (never by run id), so a later run 
 process, on any machine that mounts the store — loads what an earlier one wrote. Fan-in
 inputs (an unpartitioned per-car asset reading all video partitions) arrive as a dict
 ``{partition_key: value}`` that simply omits partitions that failed or were never
-materialised; the downstream asset reports them instead of crashing.
+materialised; the downstream asset reports them instead of crashing. Inputs flagged ``PAIR_INPUT`` of a
+step partitioned by video pair ``a~b`` receive ``{a: value, b: value}``.
 """
 
 from __future__ import annotations
@@ -19,6 +20,17 @@ from pipeline.artifacts import MANIFEST, UNPARTITIONED, Artifact, load_artifact,
 
 def _asset_parts(context: OutputContext | InputContext) -> tuple[str, ...]:
     return tuple(context.asset_key.path)
+
+
+PAIR_INPUT = "howto3d/pair_input"  # AssetIn metadata flag: load only the two videos of a pair partition
+PAIR_SEPARATOR = "~"
+
+
+def _pair_keys(context: InputContext) -> list[str] | None:
+    """For a pair-partitioned step (``a~b``) reading a video-partitioned asset: [a, b]."""
+    if not (context.metadata or {}).get(PAIR_INPUT) or not context.has_partition_key:
+        return None
+    return context.partition_key.split(PAIR_SEPARATOR)
 
 
 def _wants_single(context: InputContext) -> bool:
@@ -51,6 +63,9 @@ class _KeyedIOManager:
         parts = _asset_parts(context)
         if not context.has_asset_partitions:
             return self._read((*parts, UNPARTITIONED))
+        pair = _pair_keys(context)
+        if pair is not None:  # the declared mapping is all partitions (lineage); read just the two
+            return {key: self._read((*parts, key)) for key in pair}
         if _wants_single(context):
             return self._read((*parts, context.asset_partition_keys[0]))
         loaded = {}

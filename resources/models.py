@@ -9,10 +9,13 @@ from dagster import ConfigurableResource
 from pydantic import PrivateAttr
 
 from pipeline.data_root import VideoSource, find_video
+from pipeline.dense_flow import DenseFlow, create_dense_flow
 from pipeline.frames import FrameSamplingConfig
+from pipeline.global_descriptors import GlobalDescriptor, create_global_descriptor
 from pipeline.local_features import LocalFeatureExtractor, create_extractor
 from pipeline.matching import Matcher, create_matcher
 from pipeline.sfm import SfmConfig
+from pipeline.video_alignment import AlignmentConfig
 
 
 class DataRootResource(ConfigurableResource):
@@ -70,3 +73,45 @@ class ReconstructionSettings(ConfigurableResource):
     def sfm_config(self) -> SfmConfig:
         return SfmConfig(min_model_size=self.min_model_size, num_threads=self.num_threads,
                          random_seed=self.seed)
+
+
+class GlobalDescriptorResource(ConfigurableResource):
+    """The paper's D: an image-level descriptor backend for cross-video frame retrieval."""
+
+    backend: str = "gem_xfeat"
+    device: str = "cpu"
+    _descriptor: Any = PrivateAttr(default=None)
+
+    def descriptor(self) -> GlobalDescriptor:
+        if self._descriptor is None:
+            self._descriptor = create_global_descriptor(self.backend, device=self.device)
+        return self._descriptor
+
+
+class DenseFlowResource(ConfigurableResource):
+    """The paper's G: a dense correspondence backend (pixelmap, xfeat_star, homography, none)."""
+
+    backend: str = "pixelmap"
+    device: str = "cpu"
+    _flow: Any = PrivateAttr(default=None)
+
+    def flow(self) -> DenseFlow:
+        if self._flow is None:
+            self._flow = create_dense_flow(self.backend, device=self.device)
+        return self._flow
+
+
+class AlignmentSettings(ConfigurableResource):
+    """Cross-video alignment options (see pipeline.video_alignment.AlignmentConfig)."""
+
+    num_frame_pairs: int = 20
+    match_mode: str = "combined"
+    tolerance_px: float = 8.0
+    interpolate_depth: bool = False
+    inlier_threshold: float = 0.02
+    min_inliers: int = 15
+
+    def config(self) -> AlignmentConfig:
+        return AlignmentConfig(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode,
+                               tolerance_px=self.tolerance_px, interpolate_depth=self.interpolate_depth,
+                               inlier_threshold=self.inlier_threshold, min_inliers=self.min_inliers)

@@ -55,3 +55,20 @@ def test_single_video_is_its_own_reference_and_empty_graph_has_none() -> None:
     graph = build_alignment_graph(["only"], [])
     assert graph.reference == "only" and graph.connected_fraction() == 1.0
     assert build_alignment_graph([], []).reference is None
+
+
+def test_graph_artifact_round_trip(tmp_path) -> None:  # noqa: ANN001
+    import pandas as pd
+
+    from pipeline.alignment_graph import AlignmentGraphArtifact
+
+    rng = np.random.default_rng(3)
+    worlds = {n: _world_from(rng) for n in "abc"}
+    graph = build_alignment_graph(list(worlds) + ["z"], [_edge(worlds, "a", "b"), _edge(worlds, "b", "c", 40)],
+                                  extents={n: 1.0 for n in "abcz"})
+    AlignmentGraphArtifact("car", graph, pd.DataFrame({"pair": ["a~z"], "reason": ["no overlap"]})).save(tmp_path)
+    back = AlignmentGraphArtifact.load(tmp_path).graph
+    assert back.reference == graph.reference and back.disconnected == ["z"]
+    for n in "abc":
+        assert _close(back.to_reference[n], graph.to_reference[n])
+    assert _close(back.sim_between("a", "c"), graph.sim_between("a", "c"))

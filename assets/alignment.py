@@ -1,0 +1,158 @@
+"""Cross-video alignment assets of one car model (paper sections 3.2-3.5).
+
+global_descriptors [video] -> frame_pairs [video pair] -> matches_3d [pair] ->
+similarity_edge [pair] -> alignment_graph [car] -> merged_model [car].
+
+Pair partitions (``a~b``, a < b) read the two videos' artifacts through pair inputs (see
+resources.io_managers.PAIR_INPUT): the declared mapping is all video partitions, so the
+lineage is visible in the UI, while each step loads only its two videos. Adding a video
+adds only its pairs; the per-car graph is then re-derived from all edges.
+"""
+
+import time
+
+import numpy as np
+import pandas as pd
+from dagster import (
+    AllPartitionMapping,
+    AssetExecutionContext,
+    AssetIn,
+    AssetKey,
+    AssetsDefinition,
+    MetadataValue,
+    Output,
+    asset,
+)
+
+from pipeline.alignment_graph import AlignmentEdge, AlignmentGraphArtifact, build_alignment_graph
+from pipeline.frames import FrameSet
+from pipeline.global_descriptors import describe_images
+from pipeline.merged_model import MergedModel, merge_models, sim3_table, top_view_by_video
+from pipeline.pictures import png_markdown
+from pipeline.sfm import SfmModel
+from pipeline.video_alignment import (
+    GlobalDescriptors,
+    Matches3D,
+    SimilarityEdge,
+    VideoView,
+    estimate_similarity,
+    match_pair_3d,
+    model_extent,
+    select_frame_pairs,
+)
+from pipeline.video_features import VideoFeatures
+from resources.io_managers import PAIR_INPUT
+from resources.models import AlignmentSettings, DataRootResource, DenseFlowResource, GlobalDescriptorResource
+
+from .partitions import pair_partitions, video_partitions
+from .registration import FINGERPRINT, pair_fingerprint
+
+
+def _pair_in(car_key: str, name: str) -> AssetIn:
+    return AssetIn(key=AssetKey([car_key, name]), partition_mapping=AllPartitionMapping(),
+                   metadata={PAIR_INPUT: True})
+
+
+def _views(frames: dict[str, FrameSet], features: dict[str, VideoFeatures], descriptors: dict[str, GlobalDescriptors],
+           models: dict[str, SfmModel]) -> list[VideoView]:
+    return [VideoView(k, frames[k].names, frames[k].images, features[k].features, descriptors[k].descriptors,
+                      models[k].reconstruction) for k in sorted(frames)]
+
+
+def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
+    videos, pairs = video_partitions(car_key), pair_partitions(car_key)
+    per_video = {"key_prefix": [car_key], "group_name": car_key, "partitions_def": videos}
+    per_pair = {"key_prefix": [car_key], "group_name": car_key, "partitions_def": pairs}
+
+    @asset(name="global_descriptors", code_version="1", **per_video,
+           ins={"frames": AssetIn(key=AssetKey([car_key, "frames"]))},
+           description="Image-level descriptor D of every sampled frame (for cross-video retrieval).")
+    def global_descriptors(context: AssetExecutionContext, frames: FrameSet, descriptor: GlobalDescriptorResource,
+                           data_root: DataRootResource) -> Output[GlobalDescriptors]:
+        t0 = time.perf_counter()
+        stamp = data_root.video(car_key, context.partition_key).fingerprint("video")
+        desc = describe_images(frames.images, descriptor.descriptor())
+        return Output(GlobalDescriptors(frames.video, descriptor.backend, frames.names, desc), metadata={
+            "backend": descriptor.backend, "dim": int(desc.shape[1]) if desc.ndim == 2 else 0,
+            "seconds_per_frame": (time.perf_counter() - t0) / max(len(frames), 1), FINGERPRINT: stamp})
+
+    @asset(name="matches_3d", code_version="1", **per_pair,
+           ins={"frames": _pair_in(car_key, "frames"), "local_features": _pair_in(car_key, "local_features"),
+                "global_descriptors": _pair_in(car_key, "global_descriptors"),
+                "sfm_model": _pair_in(car_key, "sfm_model")},
+           description="Top-N_M frame pairs, flow-filtered 2D matches and their 3D-3D lifts for a video pair.")
+    def matches_3d(context: AssetExecutionContext, frames: dict, local_features: dict, global_descriptors: dict,
+                   sfm_model: dict, flow: DenseFlowResource, alignment: AlignmentSettings) -> Output[Matches3D]:
+        t0 = time.perf_counter()
+        a, b = _views(frames, local_features, global_descriptors, sfm_model)
+        config = alignment.config()
+        pairs_table = select_frame_pairs(a, b, config)
+        result = match_pair_3d(a, b, pairs_table, flow.flow(), config)
+        context.log.info(f"{context.partition_key}: {len(pairs_table)} frame pairs, {len(result.table)} 3D matches")
+        return Output(result, metadata={
+            "frame_pairs": len(pairs_table), "matches_3d": len(result.table), "flow": flow.backend,
+            "mode": config.match_mode, "seconds": time.perf_counter() - t0,
+            "pairs": MetadataValue.md(result.per_frame_pair.head(20).to_markdown(index=False))})
+
+    @asset(name="similarity_edge", code_version="1", **per_pair,
+           ins={"matches_3d": AssetIn(key=AssetKey([car_key, "matches_3d"])),
+                "sfm_model": _pair_in(car_key, "sfm_model")},
+           description="Sim(3) between the two models by RANSAC + Umeyama, or the reason it was rejected.")
+    def similarity_edge(context: AssetExecutionContext, matches_3d: Matches3D, sfm_model: dict,
+                        alignment: AlignmentSettings, data_root: DataRootResource) -> Output[SimilarityEdge]:
+        source, target = context.partition_key.split("~")
+        stamp = pair_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target))
+        edge = estimate_similarity(matches_3d, source, target, model_extent(sfm_model[target].reconstruction),
+                                   alignment.config())
+        context.log.info(f"{context.partition_key}: {edge.reason} ({edge.num_inliers}/{edge.num_matches} inliers)")
+        return Output(edge, metadata={"accepted": edge.accepted, "reason": edge.reason,
+                                      "inliers": edge.num_inliers, "matches": edge.num_matches,
+                                      "inlier_ratio": edge.inlier_ratio, FINGERPRINT: stamp})
+
+    return [global_descriptors, matches_3d, similarity_edge]
+
+
+def build_car_alignment_assets(car_key: str) -> list[AssetsDefinition]:
+    common = {"key_prefix": [car_key], "group_name": car_key}
+
+    @asset(name="alignment_graph", code_version="1", **common,
+           ins={"similarity_edge": AssetIn(key=AssetKey([car_key, "similarity_edge"])),
+                "sfm_model": AssetIn(key=AssetKey([car_key, "sfm_model"]))},
+           description="3D alignment graph: reference video, Sim(3) of every connected video, rejected edges.")
+    def alignment_graph(context: AssetExecutionContext, similarity_edge: dict[str, SimilarityEdge],
+                        sfm_model: dict[str, SfmModel]) -> Output[AlignmentGraphArtifact]:
+        edges = [AlignmentEdge(e.source, e.target, e.sim, e.num_inliers, e.inlier_ratio, e.median_residual_rel)
+                 for e in similarity_edge.values() if e.accepted and e.sim is not None]
+        extents = {k: model_extent(m.reconstruction) for k, m in sfm_model.items()}
+        graph = build_alignment_graph(sorted(sfm_model), edges, extents)
+        rejected = edges_table({k: e for k, e in similarity_edge.items() if not e.accepted})
+        dropped = [f"{d.source}~{d.target} ({d.rotation_deg:.1f} deg, {d.translation_rel:.1%})" for d in graph.dropped]
+        context.log.info(f"{car_key}: reference {graph.reference}, {len(graph.to_reference)}/{len(graph.nodes)} "
+                         f"connected, {len(edges)} edges, disconnected {graph.disconnected}")
+        return Output(AlignmentGraphArtifact(car_key, graph, rejected), metadata={
+            "reference": graph.reference or "(none)", "connected_fraction": graph.connected_fraction(),
+            "edges": len(edges), "disconnected": ", ".join(graph.disconnected) or "(none)",
+            "rejected_edges": MetadataValue.md("\n".join(f"- {p}: {r}" for p, r in zip(
+                rejected.get("pair", []), rejected.get("reason", []), strict=True)) or "(none)"),
+            "dropped_by_cycle_check": ", ".join(dropped) or "(none)"})
+
+    @asset(name="merged_model", code_version="1", **common,
+           ins={"alignment_graph": AssetIn(key=AssetKey([car_key, "alignment_graph"])),
+                "sfm_model": AssetIn(key=AssetKey([car_key, "sfm_model"]))},
+           description="All connected videos' cameras and points in the reference frame (COLMAP + PLY).")
+    def merged_model(alignment_graph: AlignmentGraphArtifact, sfm_model: dict[str, SfmModel]) -> Output[MergedModel]:
+        graph = alignment_graph.graph
+        rec = merge_models({k: m.reconstruction for k, m in sfm_model.items()}, graph.to_reference)
+        table = sim3_table(graph.reference or "", graph.to_reference, graph.paths)
+        return Output(MergedModel(car_key, rec, table), metadata={
+            "reference": graph.reference or "(none)", "videos": len(graph.to_reference),
+            "images": rec.num_images(), "points3D": rec.num_points3D(),
+            "top_view": MetadataValue.md(png_markdown(top_view_by_video(rec), "merged top view"))})
+
+    return [alignment_graph, merged_model]
+
+
+def edges_table(edges: dict[str, SimilarityEdge]) -> pd.DataFrame:
+    return pd.DataFrame([{"pair": k, "accepted": e.accepted, "reason": e.reason, "matches": e.num_matches,
+                          "inliers": e.num_inliers, "inlier_ratio": e.inlier_ratio,
+                          "scale": e.sim.scale if e.sim else np.nan} for k, e in sorted(edges.items())])

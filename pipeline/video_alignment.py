@@ -1,0 +1,220 @@
+"""Pairwise alignment of two videos' models (paper sections 3.2-3.4, Fig. 2 b-d).
+
+frame pairs (global descriptors D, top N_M by nearest neighbours) -> 2D-2D matches (local
+features L filtered by dense flow G) -> 3D-3D matches (lifted through each video's model)
+-> Sim(3) by the solver U (RANSAC + Umeyama), accepted only with enough inliers and a sane
+scale. Every rejection carries its reason.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pycolmap
+
+from pipeline.artifacts import write_json, write_parquet
+from pipeline.cross_matching import CrossMatches, match_frames
+from pipeline.dense_flow import DenseFlow
+from pipeline.frame_pairs import top_frame_pairs
+from pipeline.lift_3d import lift_points
+from pipeline.local_features import Features
+from pipeline.similarity import Sim3, ransac_umeyama
+
+
+@dataclass(frozen=True)
+class AlignmentConfig:
+    num_frame_pairs: int = 20  # N_M
+    max_pairs_per_frame: int = 3
+    match_mode: str = "combined"  # combined | local | flow (the paper's Fig. 3 ablation)
+    tolerance_px: float = 8.0  # t: local match kept when the dense field agrees within t pixels
+    interpolate_depth: bool = False
+    inlier_threshold: float = 0.02  # RANSAC inlier distance, as a fraction of the target model's extent
+    min_inliers: int = 15
+    min_inlier_ratio: float = 0.1
+    min_scale: float = 1e-3
+    max_scale: float = 1e3
+    ransac_iterations: int = 2000
+    seed: int = 0
+
+
+@dataclass
+class VideoView:
+    """What pairwise alignment needs of one video: frames, features, descriptors, model."""
+
+    key: str
+    names: list[str]
+    images: list[np.ndarray]
+    features: list[Features]
+    descriptors: np.ndarray  # (N, d) global descriptors, one per frame
+    rec: pycolmap.Reconstruction
+
+    def registered(self) -> np.ndarray:
+        """Indices of the frames registered in the model."""
+        names = {im.name for im in self.rec.images.values() if im.has_pose}
+        return np.array([i for i, n in enumerate(self.names) if n in names], dtype=int)
+
+
+def model_extent(rec: pycolmap.Reconstruction) -> float:
+    """Median distance of the model's points to their median: its size in model units."""
+    pts = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)
+    if len(pts) == 0:
+        return 1.0
+    return float(np.median(np.linalg.norm(pts - np.median(pts, axis=0), axis=1))) or 1.0
+
+
+def select_frame_pairs(a: VideoView, b: VideoView, config: AlignmentConfig) -> pd.DataFrame:
+    """The top N_M cross-video frame pairs among registered frames: frame_a, frame_b, score."""
+    ia, ib = a.registered(), b.registered()
+    if len(ia) == 0 or len(ib) == 0:
+        return pd.DataFrame(columns=["frame_a", "frame_b", "score"])
+    pairs, scores = top_frame_pairs(a.descriptors[ia], b.descriptors[ib], config.num_frame_pairs,
+                                    config.max_pairs_per_frame)
+    return pd.DataFrame({"frame_a": [a.names[ia[i]] for i, _ in pairs],
+                         "frame_b": [b.names[ib[j]] for _, j in pairs], "score": scores.astype(float)})
+
+
+@dataclass
+class Matches3D:
+    """Aggregated 3D-3D matches of a video pair (src in A's model, dst in B's)."""
+
+    pair: str
+    table: pd.DataFrame  # frame_a, frame_b, xa, ya (2D in A), xb, yb, Xa, Ya, Za, Xb, Yb, Zb
+    per_frame_pair: pd.DataFrame  # frame_a, frame_b, matches_2d, matches_3d
+
+    def src(self) -> np.ndarray:
+        return self.table[["Xa", "Ya", "Za"]].to_numpy(float).reshape(-1, 3)
+
+    def dst(self) -> np.ndarray:
+        return self.table[["Xb", "Yb", "Zb"]].to_numpy(float).reshape(-1, 3)
+
+    def save(self, folder: Path) -> None:
+        write_parquet(folder / "matches_3d.parquet", self.table)
+        write_parquet(folder / "frame_pairs.parquet", self.per_frame_pair)
+        (folder / "pair.txt").write_text(self.pair)
+
+    @classmethod
+    def load(cls, folder: Path) -> Matches3D:
+        return cls((folder / "pair.txt").read_text(), pd.read_parquet(folder / "matches_3d.parquet"),
+                   pd.read_parquet(folder / "frame_pairs.parquet"))
+
+
+_COLUMNS = ["frame_a", "frame_b", "xa", "ya", "xb", "yb", "Xa", "Ya", "Za", "Xb", "Yb", "Zb"]
+
+
+def match_pair_3d(a: VideoView, b: VideoView, frame_pairs: pd.DataFrame, flow: DenseFlow,
+                  config: AlignmentConfig) -> Matches3D:
+    """2D-2D matches of every frame pair, lifted to 3D through both models and aggregated."""
+    index_a = {n: i for i, n in enumerate(a.names)}
+    index_b = {n: i for i, n in enumerate(b.names)}
+    chunks, counts = [], []
+    for fa, fb in zip(frame_pairs["frame_a"], frame_pairs["frame_b"], strict=True):
+        i, j = index_a[fa], index_b[fb]
+        dense = flow.field(a.images[i], b.images[j]) if config.match_mode != "local" else None
+        m2d = match_frames(a.features[i], b.features[j], dense, mode=config.match_mode,
+                           tolerance_px=config.tolerance_px)
+        src, dst, xy_a, xy_b = _lift(a.rec, fa, b.rec, fb, m2d, config.interpolate_depth)
+        counts.append({"frame_a": fa, "frame_b": fb, "matches_2d": len(m2d.index_a), "matches_3d": len(src)})
+        chunks.append(pd.DataFrame(np.hstack([xy_a, xy_b, src, dst]), columns=_COLUMNS[2:]).assign(
+            frame_a=fa, frame_b=fb))
+    table = pd.concat(chunks, ignore_index=True)[_COLUMNS] if chunks else pd.DataFrame(columns=_COLUMNS)
+    return Matches3D(f"{a.key}~{b.key}", table, pd.DataFrame(counts, columns=["frame_a", "frame_b", "matches_2d",
+                                                                               "matches_3d"]))
+
+
+def _lift(rec_a: pycolmap.Reconstruction, fa: str, rec_b: pycolmap.Reconstruction, fb: str, m2d: CrossMatches,
+          interpolate: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """3D points of both sides and the 2D coordinates of the matches valid on both sides."""
+    pa, ok_a = lift_points(rec_a, fa, m2d.xy_a, m2d.index_a, interpolate_depth=interpolate)
+    pb, ok_b = lift_points(rec_b, fb, m2d.xy_b, m2d.index_b, interpolate_depth=interpolate)
+    keep = ok_a & ok_b
+    return pa[keep], pb[keep], m2d.xy_a[keep], m2d.xy_b[keep]
+
+
+@dataclass
+class SimilarityEdge:
+    """The outcome of aligning model A into model B: accepted with a Sim(3), or rejected with a reason."""
+
+    source: str
+    target: str
+    accepted: bool
+    reason: str
+    num_matches: int
+    num_inliers: int = 0
+    inlier_ratio: float = 0.0
+    median_residual_rel: float = float("nan")  # median inlier residual / target extent
+    sim: Sim3 | None = None
+    stats: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, object]:
+        d = asdict(self)
+        d["sim"] = None if self.sim is None else {"scale": self.sim.scale, "rotation": self.sim.rotation.tolist(),
+                                                   "translation": self.sim.translation.tolist()}
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> SimilarityEdge:  # type: ignore[type-arg]
+        s = d.pop("sim")
+        sim = None if s is None else Sim3(float(s["scale"]), np.array(s["rotation"]), np.array(s["translation"]))
+        return cls(sim=sim, **d)
+
+    def save(self, folder: Path) -> None:
+        write_json(folder / "edge.json", self.to_json())
+
+    @classmethod
+    def load(cls, folder: Path) -> SimilarityEdge:
+        return cls.from_json(json.loads((folder / "edge.json").read_text()))
+
+
+def estimate_similarity(matches: Matches3D, source: str, target: str, target_extent: float,
+                        config: AlignmentConfig) -> SimilarityEdge:
+    """Solver U on the aggregated 3D-3D matches, with the acceptance rules of the config."""
+    src, dst = matches.src(), matches.dst()
+    n = len(src)
+    edge = SimilarityEdge(source, target, False, "", n)
+    if n == 0:
+        edge.reason = "no 3D-3D matches (no overlap found between the videos)"
+        return edge
+    result = ransac_umeyama(src, dst, threshold=config.inlier_threshold * target_extent,
+                            iterations=config.ransac_iterations, min_inliers=config.min_inliers, seed=config.seed)
+    edge.num_inliers = result.num_inliers
+    edge.inlier_ratio = result.num_inliers / n
+    if result.sim is None:
+        edge.reason = result.reason
+        return edge
+    edge.sim = result.sim
+    edge.median_residual_rel = float(np.median(result.residuals[result.inliers]) / target_extent)
+    edge.stats = {"target_extent": target_extent, "scale": result.sim.scale}
+    if edge.inlier_ratio < config.min_inlier_ratio:
+        edge.reason = f"inlier ratio {edge.inlier_ratio:.1%} below {config.min_inlier_ratio:.0%}"
+    elif not config.min_scale <= result.sim.scale <= config.max_scale:
+        edge.reason = f"implausible scale {result.sim.scale:.3g}"
+    else:
+        edge.accepted, edge.reason = True, "accepted"
+    return edge
+
+
+@dataclass
+class GlobalDescriptors:
+    """Global descriptors of the sampled frames of one video (one row per frame)."""
+
+    video: str
+    backend: str
+    names: list[str]
+    descriptors: np.ndarray  # (N, d) float32
+
+    def save(self, folder: Path) -> None:
+        table = pd.DataFrame({"name": self.names})
+        table["descriptor"] = list(self.descriptors.astype(np.float32))
+        write_parquet(folder / "descriptors.parquet", table)
+        write_json(folder / "meta.json", {"video": self.video, "backend": self.backend})
+
+    @classmethod
+    def load(cls, folder: Path) -> GlobalDescriptors:
+        meta = json.loads((folder / "meta.json").read_text())
+        table = pd.read_parquet(folder / "descriptors.parquet")
+        desc = np.stack(table["descriptor"].to_list()).astype(np.float32) if len(table) else np.zeros((0, 0))
+        return cls(meta["video"], meta["backend"], [str(n) for n in table["name"]], desc)
