@@ -7,7 +7,7 @@ reload: the sensor adds its partition; a new *car model* needs a code-location r
 Environment (for ``dagster dev -w workspace.yaml``): ``HOWTO3D_DATA`` (data root, default
 ``./data``), ``HOWTO3D_STORE`` (artifact root, default ``./store``; any shared filesystem
 path), ``HOWTO3D_FEATURES`` (local-feature backend, default ``xfeat``), ``HOWTO3D_MATCHER``
-(``mnn`` or ``lightglue``), ``HOWTO3D_NUM_FRAMES`` (frames sampled per video, default 40).
+(``mnn`` or ``lightglue``), ``HOWTO3D_NUM_FRAMES`` (frames sampled per video, default 30).
 """
 
 from __future__ import annotations
@@ -43,13 +43,13 @@ class Howto3dConfig:
     data_root: str
     store_root: str
     features: str = "xfeat"
-    max_keypoints: int = 4096
+    max_keypoints: int = 2048
     matcher: str = "mnn"
     global_descriptor: str = "gem_xfeat"
     dense_flow: str = "pixelmap"
     match_mode: str = "combined"
     num_frame_pairs: int = 20
-    num_frames: int = 40
+    num_frames: int = 30
     sampling: str = "sharpness"
     max_long_side: int = 1024
     seed: int = 0
@@ -63,7 +63,7 @@ class Howto3dConfig:
             matcher=os.environ.get("HOWTO3D_MATCHER", "mnn"),
             global_descriptor=os.environ.get("HOWTO3D_GLOBAL_DESCRIPTOR", "gem_xfeat"),
             dense_flow=os.environ.get("HOWTO3D_DENSE_FLOW", "pixelmap"),
-            num_frames=int(os.environ.get("HOWTO3D_NUM_FRAMES", "40")),
+            num_frames=int(os.environ.get("HOWTO3D_NUM_FRAMES", "30")),
         )
 
     def resources(self, io_manager: IOManager | None = None) -> dict[str, Any]:

@@ -112,9 +112,16 @@ def _force_runs(videos: list) -> list[PlannedRun]:  # noqa: ANN001 - VideoSource
             for v in videos]
 
 
+STAGES = ("videos", "pairs", "cars")
+
+
 def run_pipeline(config: Howto3dConfig, car: str | None = None, force: bool = False,
-                 out: Printer = print) -> list[RunOutcome]:
-    """Register and materialise everything under ``config.data_root`` (optionally one car)."""
+                 out: Printer = print, stages: tuple[str, ...] = STAGES) -> list[RunOutcome]:
+    """Register and materialise everything under ``config.data_root`` (optionally one car).
+
+    ``stages`` limits the work to per-video reconstruction (``videos``), pairwise alignment
+    (``pairs``) and/or the per-car assets (``cars``).
+    """
     videos = scan_data_root(config.data_root, car=car)
     if not videos:
         raise FileNotFoundError(f"no videos found under {config.data_root}" + (f" for car {car}" if car else ""))
@@ -126,14 +133,14 @@ def run_pipeline(config: Howto3dConfig, car: str | None = None, force: bool = Fa
     runs = _force_runs(videos) if force else plan.runs
     out(f"{len(videos)} video(s) of {len(cars)} car model(s); {len(runs)} need work "
         f"({len(videos) - len(runs)} up to date)")
-    outcomes = _run_all(defs, instance, runs, out)
-    # Pairs become ready once both of their videos have an up-to-date model.
-    pairs = plan_pairs(instance, videos, known_cars=set(cars))
-    pairs.apply_partitions(instance)
-    if pairs.runs:
-        out(f"{len(pairs.runs)} video pair(s) to align")
-    outcomes += _run_all(defs, instance, pairs.runs, out)
-    for car_key in cars:
+    outcomes = _run_all(defs, instance, runs, out) if "videos" in stages else []
+    if "pairs" in stages:  # pairs become ready once both of their videos have an up-to-date model
+        pairs = plan_pairs(instance, videos, known_cars=set(cars))
+        pairs.apply_partitions(instance)
+        if pairs.runs:
+            out(f"{len(pairs.runs)} video pair(s) to align")
+        outcomes += _run_all(defs, instance, pairs.runs, out)
+    for car_key in cars if "cars" in stages else []:
         out(f"[car] {car_key}: per-car assets")
         outcomes.append(_execute(defs, instance, car_job_name(car_key), car_key, out))
     return outcomes

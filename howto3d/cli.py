@@ -57,7 +57,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from assets.runner import reconstruction_summary, run_pipeline
 
     config = _config(args)
-    outcomes = run_pipeline(config, car=args.car, force=args.force)
+    outcomes = run_pipeline(config, car=args.car, force=args.force, stages=tuple(args.stages))
     table = reconstruction_summary(config, car=args.car, outcomes=outcomes)
     print("\nReconstruction summary")
     print(format_table(table))
@@ -159,8 +159,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_pipeline_options(p)
     p.add_argument("--features", default="xfeat", help="local features: sift, xfeat, aliked, disk")
     p.add_argument("--matcher", default="mnn", help="in-video matcher: mnn or lightglue")
-    p.add_argument("--max-keypoints", type=int, default=4096)
-    p.add_argument("--num-frames", type=int, default=40, help="frames sampled per video")
+    p.add_argument("--max-keypoints", type=int, default=2048)
+    p.add_argument("--num-frames", type=int, default=30, help="frames sampled per video")
     p.add_argument("--sampling", default="sharpness", choices=["random", "uniform", "sharpness"])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--global-descriptor", default="gem_xfeat", help="frame retrieval descriptor D")
@@ -169,6 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-frame-pairs", type=int, default=20, help="N_M cross-video frame pairs per video pair")
     p.add_argument("--force", action="store_true", help="re-materialise up-to-date videos too")
     p.add_argument("--keep-going", action="store_true", help="exit 0 even when some partitions failed")
+    p.add_argument("--stages", nargs="+", default=["videos", "pairs", "cars"], choices=["videos", "pairs", "cars"],
+                   help="limit the work to these stages")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("eval", help="score results against ground truth")

@@ -29,9 +29,11 @@ __all__ = ["DEFAULT_TOLERANCE_PX", "MATCH_MODES", "CrossMatches", "match_frames"
 #: The paper's Fig. 3 ablation: local features + dense flow, local features only, dense flow only.
 MATCH_MODES = ("combined", "local", "flow")
 
-#: Default tolerance ``t`` in pixels of B, chosen on fountain-P11 wide pairs at 768x512 with XFeat and the
-#: ``pixelmap`` / ``xfeat_star`` fields (bench/bench_flow.py): below ~4 px correct matches are lost to the
-#: field's own error, above ~12 px wrong ones come back.
+#: Default tolerance ``t`` in pixels of B, for frames ~640-960 px wide. Measured on fountain-P11 wide pairs at
+#: 768x512 with XFeat and the ``xfeat_star`` / ``pixelmap`` fields (bench/bench_flow.py): t = 2 / 4 / 8 / 16 / 32
+#: keeps 460-590 / 815-855 / ~1085 / ~1180 / ~1220 of 1678 MNN matches; t = 8 keeps ~82 % of the correct ones
+#: (within 2 px of the true epipolar geometry) and removes nearly all gross outliers (> 10 px: 11.5 % -> 0-0.1 %);
+#: from t = 32 gross outliers come back (0.7-1 %). Scale it with the frame size.
 DEFAULT_TOLERANCE_PX = 8.0
 
 

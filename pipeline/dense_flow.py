@@ -21,13 +21,18 @@ the top-left pixel is ``(0.5, 0.5)``, so ``DenseField.target[r, c]`` is the posi
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import cv2
 import numpy as np
 
+from pipeline.matching import mutual_nearest_neighbours
+
 __all__ = [
+    "DEFAULT_DENSE_FLOW",
     "DENSE_FLOW_PRESETS",
     "DenseField",
     "DenseFlow",
@@ -35,6 +40,11 @@ __all__ = [
     "create_dense_flow",
     "densify_matches",
 ]
+
+#: Recommended ``G``: as good as ``pixelmap`` on fountain-P11 wide pairs and more robust to appearance changes
+#: between videos (lighting, colour: it keeps its coverage where pixelmap's photometric matching loses 15-20 %),
+#: and it runs on a GPU. ``pixelmap`` is the faster CPU choice (~3x) with the more precise field.
+DEFAULT_DENSE_FLOW = "xfeat_star"
 
 #: Default settings per backend (tuned on fountain-P11 wide-baseline pairs at 768x512, see bench/bench_flow.py).
 #:
@@ -335,6 +345,23 @@ class _XFeatStarMatcher:
         self._model.net.to(self._device).eval()
         self.top_k = int(top_k)
         self.fine_conf = float(fine_conf)
+        # A frame is matched against several frames of the other video: keep the dense features of the last few
+        # frames, keyed by a digest of the pixels.
+        self._cache: OrderedDict[bytes, dict[str, Any]] = OrderedDict()
+        self.cache_size = 8
+
+    def _dense(self, image: np.ndarray) -> dict[str, Any]:
+        """XFeat's coarse dense features of an ``(H, W, 3)`` uint8 RGB image (memoised)."""
+        key = hashlib.blake2b(image.tobytes(), digest_size=16, person=str(image.shape).encode()[:16]).digest()
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        tensor = self._torch.from_numpy(image).to(self._device).permute(2, 0, 1)[None].float().div_(255.0)
+        out = self._model.detectAndComputeDense(tensor, top_k=self.top_k)
+        self._cache[key] = out
+        while len(self._cache) > self.cache_size:
+            self._cache.popitem(last=False)
+        return out
 
     def match(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(M, 2)`` float64 points of RGB image ``a`` and their ``(M, 2)`` matches in ``b`` (COLMAP convention)."""
@@ -344,13 +371,18 @@ class _XFeatStarMatcher:
         if _is_blank(a, 32) or _is_blank(b, 32):
             return empty
         with torch.inference_mode():
-            ta = torch.from_numpy(a).to(self._device).permute(2, 0, 1)[None].float().div_(255.0)
-            tb = torch.from_numpy(b).to(self._device).permute(2, 0, 1)[None].float().div_(255.0)
-            out_a = model.detectAndComputeDense(ta, top_k=self.top_k)
-            out_b = model.detectAndComputeDense(tb, top_k=self.top_k)
-            idx_a, idx_b = model.batch_match(out_a["descriptors"], out_b["descriptors"])[0]
-            if idx_a.numel() == 0:
+            out_a, out_b = self._dense(a), self._dense(b)
+            # mutual nearest neighbours as XFeat's batch_match, in chunks (its argmax over a transposed 8k x 8k
+            # similarity matrix dominated the run time on the CPU)
+            pairs = mutual_nearest_neighbours(
+                out_a["descriptors"][0].float().cpu().numpy(),
+                out_b["descriptors"][0].float().cpu().numpy(),
+                device=str(self._device),
+            )
+            if len(pairs) == 0:
                 return empty
+            idx_a = torch.from_numpy(pairs[:, 0]).to(self._device)
+            idx_b = torch.from_numpy(pairs[:, 1]).to(self._device)
             desc_a = out_a["descriptors"][0][idx_a]
             desc_b = out_b["descriptors"][0][idx_b]
             kp_a = out_a["keypoints"][0][idx_a]
@@ -478,6 +510,10 @@ class XFeatStarFlow:
     def __repr__(self) -> str:
         return f"XFeatStarFlow(top_k={self._matcher.top_k}, ransac_px={self.ransac_px}, local_px={self.local_px})"
 
+    def clear_cache(self) -> None:
+        """Forget the memoised dense XFeat features of recent frames."""
+        self._matcher._cache.clear()
+
     def robust_matches(self, image_a: np.ndarray, image_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The filtered XFeat* matches the field interpolates: ``(M, 2)`` points of A and ``(M, 2)`` of B."""
         a, b = _rgb(image_a), _rgb(image_b)
@@ -513,6 +549,10 @@ class HomographyFlow:
 
     def __repr__(self) -> str:
         return f"HomographyFlow(top_k={self._matcher.top_k}, ransac_px={self.ransac_px})"
+
+    def clear_cache(self) -> None:
+        """Forget the memoised dense XFeat features of recent frames."""
+        self._matcher._cache.clear()
 
     def field(self, image_a: np.ndarray, image_b: np.ndarray) -> DenseField:
         """Field of the homography; all-invalid when it has fewer than ``min_matches`` inliers."""

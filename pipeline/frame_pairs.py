@@ -76,6 +76,7 @@ def top_frame_pairs(
     num_pairs: int,
     max_per_frame: int | None = 3,
     mutual_only: bool = False,
+    centre: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The ``N_M`` most similar frame pairs between two videos.
 
@@ -91,17 +92,27 @@ def top_frame_pairs(
         max_per_frame: cap on the pairs any one frame takes part in (``None``: no cap).
         mutual_only: keep only pairs that are mutual nearest neighbours (``j`` is ``i``'s best match in B and
             ``i`` is ``j``'s best in A); then ``K <= min(N_A, N_B)``.
+        centre: first subtract the mean descriptor of both videos' frames (:func:`centre_descriptors`). Measured
+            on synthetic car videos (bench/bench_retrieval.py) this raises the precision of the returned pairs
+            markedly: pooled descriptors of one scene share a large common component that otherwise makes a few
+            "hub" frames look similar to everything.
 
     Returns:
         ``pairs``: ``(K, 2)`` int64, ``(i, j)`` with ``i`` indexing ``desc_a`` and ``j`` indexing ``desc_b``;
-        ``scores``: ``(K,)`` float32 cosine similarities, best first. ``K <= num_pairs``.
+        ``scores``: ``(K,)`` float32 cosine similarities (of the centred descriptors if ``centre``), best first.
+        ``K <= num_pairs``.
     """
     if max_per_frame is not None and max_per_frame < 1:
         raise ValueError(f"max_per_frame must be >= 1 or None, got {max_per_frame}")
-    sim = similarity_matrix(desc_a, desc_b)
+    desc_a, desc_b = _as_descriptors(desc_a, "desc_a"), _as_descriptors(desc_b, "desc_b")
     empty = np.zeros((0, 2), np.int64), np.zeros((0,), np.float32)
-    if sim.size == 0 or num_pairs <= 0:
+    if len(desc_a) == 0 or len(desc_b) == 0 or num_pairs <= 0:
         return empty
+    if centre:
+        if desc_a.shape[1] != desc_b.shape[1]:
+            raise ValueError(f"descriptor dimensions differ: {desc_a.shape[1]} vs {desc_b.shape[1]}")
+        desc_a, desc_b = centre_descriptors(desc_a, desc_b)
+    sim = similarity_matrix(desc_a, desc_b)
     n_a, n_b = sim.shape
     flat = sim.ravel()
     order = np.lexsort((np.arange(flat.size), -flat))  # descending score, then row-major index

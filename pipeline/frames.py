@@ -30,7 +30,7 @@ class VideoDecodeError(RuntimeError):
 
 @dataclass(frozen=True)
 class FrameSamplingConfig:
-    num_frames: int = 40
+    num_frames: int = 30
     strategy: str = "sharpness"
     max_long_side: int = 1024
     seed: int = 0

@@ -5,9 +5,9 @@ nearest-neighbour search between those vectors (:mod:`pipeline.frame_pairs`). Th
 learned global descriptor ships in any installed package, so the backends here pool the *dense* descriptor maps of
 the learned local-feature networks whose weights do ship (see :mod:`pipeline.local_features`):
 
-- ``gem_xfeat``: XFeat's 64-d dense map (1/8 resolution), generalised-mean (GeM) pooled over a spatial pyramid
-  at two scales. XFeat sees a grey, instance-normalised image, so global brightness, contrast and colour casts
-  do not reach the descriptor.
+- ``gem_xfeat``: XFeat's 64-d dense map (1/8 resolution), generalised-mean (GeM) pooled over the whole frame (or
+  a spatial pyramid) at two scales. XFeat sees a grey, instance-normalised image, so global brightness, contrast
+  and colour casts do not reach the descriptor.
 - ``gem_aliked``: ALIKED-n16's 128-d dense feature map (full resolution), GeM pooled; fed a grey,
   contrast-normalised image for the same robustness.
 - ``gem_disk``: DISK's 128-d dense descriptor map, GeM pooled (slowest of the three).
@@ -48,7 +48,8 @@ __all__ = [
 #: Common keys of the pooled backends: ``resize_max`` (the frame is resized so its longer side has this many
 #: pixels), ``scales`` (extra relative image scales, each pooled and the results averaged), ``gem_p`` (GeM
 #: exponent; 1 is average pooling, large values approach max pooling), ``pyramid`` (grid sizes of the spatial
-#: pyramid, e.g. ``(1, 2)``: the whole frame plus 2x2 cells), ``power`` (exponent of the power normalisation) and
+#: pyramid, e.g. ``(1, 2)``: the whole frame plus 2x2 cells; the default whole-frame pooling retrieved as well
+#: or better across viewpoints in bench/bench_retrieval.py), ``power`` (exponent of the power normalisation) and
 #: ``min_contrast`` (a frame whose grey range, in 0-255 levels, is below it is featureless and gets the zero
 #: vector).
 GLOBAL_DESCRIPTOR_PRESETS: dict[str, dict[str, Any]] = {
@@ -56,7 +57,7 @@ GLOBAL_DESCRIPTOR_PRESETS: dict[str, dict[str, Any]] = {
         "resize_max": 640,
         "scales": (1.0, 0.7071),
         "gem_p": 3.0,
-        "pyramid": (1, 2),
+        "pyramid": (1,),
         "power": 0.5,
         "min_contrast": 2.0,
     },
@@ -64,7 +65,7 @@ GLOBAL_DESCRIPTOR_PRESETS: dict[str, dict[str, Any]] = {
         "resize_max": 480,
         "scales": (1.0,),
         "gem_p": 3.0,
-        "pyramid": (1, 2),
+        "pyramid": (1,),
         "power": 0.5,
         "min_contrast": 2.0,
         "model_name": "aliked-n16",
@@ -74,7 +75,7 @@ GLOBAL_DESCRIPTOR_PRESETS: dict[str, dict[str, Any]] = {
         "resize_max": 384,
         "scales": (1.0,),
         "gem_p": 3.0,
-        "pyramid": (1, 2),
+        "pyramid": (1,),
         "power": 0.5,
         "min_contrast": 2.0,
         "grayscale": True,
@@ -143,7 +144,8 @@ def describe_images(images: Sequence[np.ndarray], descriptor: GlobalDescriptor) 
 
 
 def _as_rgb(image: np.ndarray) -> np.ndarray:
-    """Validate an image and return it as ``(H, W, 3)`` uint8 RGB (grey ``(H, W)`` is replicated)."""
+    """Validate an image and return it as ``(H, W, 3)`` uint8 RGB (grey ``(H, W)`` is replicated, floats in [0, 1]
+    are scaled to 0-255)."""
     image = np.asarray(image)
     if image.ndim == 2:
         image = np.repeat(image[:, :, None], 3, axis=2)
@@ -151,7 +153,9 @@ def _as_rgb(image: np.ndarray) -> np.ndarray:
         raise ValueError(f"expected an (H, W, 3) RGB image, got shape {image.shape}")
     image = image[:, :, :3]
     if image.dtype != np.uint8:
-        image = np.clip(image, 0, 255).astype(np.uint8)
+        if np.issubdtype(image.dtype, np.floating) and image.size and float(np.nanmax(image)) <= 1.0:
+            image = image * 255.0  # float images in [0, 1]
+        image = np.clip(np.nan_to_num(image), 0, 255).astype(np.uint8)
     return np.ascontiguousarray(image)
 
 
@@ -293,7 +297,7 @@ class GemXFeat(_PooledDenseDescriptor):
 
     XFeat averages the colour channels and instance-normalises the image itself, so the descriptor is invariant
     to global brightness, contrast and colour changes. ``dim = 128 * sum(g^2 for g in pyramid)`` (640 for the
-    default ``(1, 2)`` pyramid).
+    default ``(1,)`` pyramid; 640 with ``(1, 2)``).
     """
 
     name = "gem_xfeat"

@@ -28,7 +28,7 @@ PAIR_SEPARATOR = "~"
 
 def _pair_keys(context: InputContext) -> list[str] | None:
     """For a pair-partitioned step (``a~b``) reading a video-partitioned asset: [a, b]."""
-    if not (context.metadata or {}).get(PAIR_INPUT) or not context.has_partition_key:
+    if not (context.definition_metadata or {}).get(PAIR_INPUT) or not context.has_partition_key:
         return None
     return context.partition_key.split(PAIR_SEPARATOR)
 

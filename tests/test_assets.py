@@ -11,9 +11,10 @@ import pytest
 from dagster import AssetKey, DagsterInstance, SensorResult, build_sensor_context, materialize
 
 from assets.definitions import Howto3dConfig, build_definitions
-from assets.partitions import video_partitions_name
+from assets.partitions import pair_partitions_name, video_partitions_name
 from assets.runner import run_pipeline, store_instance
 from pipeline.data_root import scan_data_root
+from pipeline.evaluate_align import sim_error_to_reference, video_truth
 from pipeline.evaluate_sfm import score_model
 from pipeline.groundtruth import load_ground_truth
 from resources.io_managers import InMemoryIOManager
@@ -24,7 +25,7 @@ NUM_FRAMES = 16
 
 def _config(data: Path, store: Path) -> Howto3dConfig:
     return Howto3dConfig(data_root=str(data), store_root=str(store), features="xfeat", max_keypoints=2048,
-                         num_frames=NUM_FRAMES)
+                         num_frames=NUM_FRAMES, num_frame_pairs=6)
 
 
 def _copy_video(src_root: Path, dst_root: Path, stem: str, new_stem: str | None = None) -> None:
@@ -51,16 +52,18 @@ def tiny_videos(tiny_data: Path) -> list:
     return videos
 
 
+VIDEO_ASSETS = ("frames", "narration", "local_features", "feature_matches", "sfm_model", "global_descriptors")
+
+
 def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos: list, tmp_path: Path) -> None:
-    first = tiny_videos[0]
+    first, second = tiny_videos[0], tiny_videos[1]
     car = first.car_key
     memory = InMemoryIOManager()
     defs = build_definitions(_config(tiny_data, tmp_path), [car], io_manager=memory)
     instance = DagsterInstance.ephemeral()
-    instance.add_dynamic_partitions(video_partitions_name(car), [v.video_key for v in tiny_videos])
+    instance.add_dynamic_partitions(video_partitions_name(car), [first.video_key])
     all_assets = list(defs.assets)
-    video_keys = [AssetKey([car, n]) for n in ("frames", "narration", "local_features", "feature_matches",
-                                               "sfm_model")]
+    video_keys = [AssetKey([car, n]) for n in VIDEO_ASSETS]
     result = materialize(all_assets, selection=video_keys, partition_key=first.video_key, instance=instance,
                          resources=defs.resources)
     assert result.success
@@ -69,10 +72,13 @@ def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos:
     matches = memory.values[(car, "feature_matches", first.video_key)]
     model = memory.values[(car, "sfm_model", first.video_key)]
     narration = memory.values[(car, "narration", first.video_key)]
+    descriptors = memory.values[(car, "global_descriptors", first.video_key)]
     assert len(frames) == NUM_FRAMES and feats.names == frames.names
     assert min(feats.keypoint_counts()) > 300
     assert len(matches.pairs) == NUM_FRAMES * (NUM_FRAMES - 1) // 2
     assert len(narration.segments) > 0
+    assert descriptors.descriptors.shape[0] == NUM_FRAMES
+    np.testing.assert_allclose(np.linalg.norm(descriptors.descriptors, axis=1), 1.0, atol=1e-4)
     row = score_model(first.label, model.reconstruction, model.frame_names, load_ground_truth(first.ground_truth))
     assert row["registered_fraction"] >= 0.95
     assert row["median_centre_error_cm"] < 1.0
@@ -81,13 +87,39 @@ def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos:
     assert mat.metadata["frames_registered"].value == row["registered"]
     assert "data:image/png;base64" in mat.metadata["top_view"].value
 
-    # The per-car fan-in sees exactly this car's partitions and reports the missing one.
+    # The per-car fan-in sees exactly this car's partitions and reports the one not yet built.
+    instance.add_dynamic_partitions(video_partitions_name(car), [second.video_key])
     result = materialize(all_assets, selection=[AssetKey([car, "sfm_report"])], instance=instance,
                          resources=defs.resources)
     assert result.success
     table = memory.values[(car, "sfm_report", "_")].table
     assert dict(zip(table["video"], table["status"], strict=True)) == {
-        first.video_key: "ok", tiny_videos[1].video_key: "missing"}
+        first.video_key: "ok", second.video_key: "missing"}
+
+    # Second video, then its pair with the first, then the per-car graph and merged model.
+    assert materialize(all_assets, selection=video_keys, partition_key=second.video_key, instance=instance,
+                       resources=defs.resources).success
+    pair = "~".join(sorted([first.video_key, second.video_key]))
+    instance.add_dynamic_partitions(pair_partitions_name(car), [pair])
+    assert materialize(all_assets, selection=[AssetKey([car, "matches_3d"]), AssetKey([car, "similarity_edge"])],
+                       partition_key=pair, instance=instance, resources=defs.resources).success
+    edge = memory.values[(car, "similarity_edge", pair)]
+    assert edge.reason and (edge.accepted == (edge.sim is not None))
+    assert materialize(all_assets, selection=[AssetKey([car, "alignment_graph"]), AssetKey([car, "merged_model"])],
+                       instance=instance, resources=defs.resources).success
+    graph = memory.values[(car, "alignment_graph", "_")].graph
+    merged = memory.values[(car, "merged_model", "_")]
+    assert graph.reference in (first.video_key, second.video_key)
+    connected = sorted(graph.to_reference)
+    assert sorted(graph.disconnected + connected) == sorted([first.video_key, second.video_key])
+    assert (len(connected) == 2) == edge.accepted  # a rejected edge is reported, not hidden
+    registered = sum(memory.values[(car, "sfm_model", k)].reconstruction.num_reg_images() for k in connected)
+    assert merged.reconstruction.num_reg_images() == registered
+    if edge.accepted:  # then it must be right: compare with the similarity implied by ground truth
+        truths = {v.video_key: video_truth(v.video_key, memory.values[(car, "sfm_model", v.video_key)].reconstruction,
+                                           load_ground_truth(v.ground_truth)) for v in (first, second)}
+        err = sim_error_to_reference(truths[edge.source], truths[edge.target], edge.sim)
+        assert err["rotation_deg"] < 2.0 and err["scale_error_pct"] < 5.0, err
 
 
 def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_videos: list, tmp_path: Path) -> None:
@@ -110,9 +142,10 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
     assert [req.partition_keys for req in tick.dynamic_partitions_requests] == [[second.video_key]]
 
     outcomes = run_pipeline(config, out=lambda _s: None)
-    assert [o.label for o in outcomes] == [second.label, car]
+    pair = "~".join(sorted([first.video_key, second.video_key]))
+    assert [o.label for o in outcomes] == [second.label, f"{first.car_model}/{pair}", car]
     assert all(o.success for o in outcomes)
-    for asset in ("frames", "local_features", "feature_matches", "sfm_model", "narration"):
+    for asset in VIDEO_ASSETS:
         assert _materialisations(instance, car, asset, first.video_key) == 1
         assert _materialisations(instance, car, asset, second.video_key) == 1
     # Nothing changed: a third run does no per-video work.
