@@ -98,9 +98,16 @@ def sim_error_to_reference(video: VideoTruth, reference: VideoTruth, estimated: 
     true = reference.model_to_world.inverse().compose(video.model_to_world)
     centroid = np.mean([p.xyz for p in video.rec.points3D.values()], axis=0)
     gap = np.linalg.norm(estimated.apply(centroid) - true.apply(centroid)) * reference.model_to_world.scale
+    # The video's cameras carried into the reference frame by the estimate, then to metres by the
+    # reference's own fit, against their true centres.
+    poses = registered_poses(video.rec)
+    names = sorted(n for n in poses if n in video.gt.frames)
+    mapped = reference.model_to_world.apply(estimated.apply(np.array([poses[n][1] for n in names])))
+    true_c = np.array([video.gt.frames[n].centre for n in names])
     return {"rotation_deg": rotation_angle_deg(estimated.rotation.T @ true.rotation),
             "translation_cm": float(gap * 100.0),
-            "scale_error_pct": float(abs(estimated.scale / true.scale - 1.0) * 100.0)}
+            "scale_error_pct": float(abs(estimated.scale / true.scale - 1.0) * 100.0),
+            "camera_centre_error_cm": float(np.median(np.linalg.norm(mapped - true_c, axis=1)) * 100.0)}
 
 
 def _load_or_none(folder: Path) -> object | None:
