@@ -29,7 +29,9 @@ from typing import Any, Protocol, runtime_checkable
 import cv2
 import numpy as np
 
+from pipeline.local_features import to_rgb_uint8
 from pipeline.matching import mutual_nearest_neighbours
+from pipeline.presets import resolve_preset
 
 __all__ = [
     "DEFAULT_DENSE_FLOW",
@@ -221,13 +223,7 @@ def create_dense_flow(name: str, device: str = "cpu", **overrides: Any) -> Dense
     Raises:
         ValueError: unknown backend or option.
     """
-    if name not in DENSE_FLOW_PRESETS:
-        raise ValueError(f"unknown dense flow backend {name!r}; available: {available_dense_flows()}")
-    config = dict(DENSE_FLOW_PRESETS[name])
-    unknown = set(overrides) - set(config)
-    if unknown:
-        raise ValueError(f"unknown options for dense flow {name!r}: {sorted(unknown)}; known: {sorted(config)}")
-    config.update(overrides)
+    config = resolve_preset(DENSE_FLOW_PRESETS, name, overrides, "dense flow backend")
     if name == "none":
         return NoFlow()
     if name == "pixelmap":
@@ -242,16 +238,8 @@ def create_dense_flow(name: str, device: str = "cpu", **overrides: Any) -> Dense
 
 
 def _rgb(image: np.ndarray) -> np.ndarray:
-    """``(H, W, 3)`` uint8 RGB view of an RGB, RGBA or grey image."""
-    image = np.asarray(image)
-    if image.ndim == 2:
-        image = np.repeat(image[:, :, None], 3, axis=2)
-    if image.ndim != 3 or image.shape[2] not in (3, 4):
-        raise ValueError(f"expected an (H, W, 3) RGB image, got shape {image.shape}")
-    image = image[:, :, :3]
-    if image.dtype != np.uint8:
-        image = np.clip(image, 0, 255).astype(np.uint8)
-    return np.ascontiguousarray(image)
+    """``(H, W, 3)`` uint8 RGB of an RGB, RGBA or grey image."""
+    return to_rgb_uint8(image)
 
 
 def _size(image: np.ndarray) -> tuple[int, int]:

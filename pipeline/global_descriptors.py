@@ -33,7 +33,8 @@ from typing import Any, Protocol, runtime_checkable
 import cv2
 import numpy as np
 
-from pipeline.local_features import create_extractor
+from pipeline.local_features import create_extractor, to_rgb_uint8
+from pipeline.presets import resolve_preset
 
 __all__ = [
     "GLOBAL_DESCRIPTOR_PRESETS",
@@ -116,13 +117,7 @@ def create_global_descriptor(name: str, device: str = "cpu", **overrides: Any) -
     Raises:
         ValueError: unknown backend, unknown option or an invalid value.
     """
-    if name not in GLOBAL_DESCRIPTOR_PRESETS:
-        raise ValueError(f"unknown global descriptor {name!r}; available: {available_global_descriptors()}")
-    config = dict(GLOBAL_DESCRIPTOR_PRESETS[name])
-    unknown = set(overrides) - set(config)
-    if unknown:
-        raise ValueError(f"unknown options for global descriptor {name!r}: {sorted(unknown)}; known: {sorted(config)}")
-    config.update(overrides)
+    config = resolve_preset(GLOBAL_DESCRIPTOR_PRESETS, name, overrides, "global descriptor")
     classes: dict[str, type] = {
         "gem_xfeat": GemXFeat,
         "gem_aliked": GemAliked,
@@ -144,19 +139,8 @@ def describe_images(images: Sequence[np.ndarray], descriptor: GlobalDescriptor) 
 
 
 def _as_rgb(image: np.ndarray) -> np.ndarray:
-    """Validate an image and return it as ``(H, W, 3)`` uint8 RGB (grey ``(H, W)`` is replicated, floats in [0, 1]
-    are scaled to 0-255)."""
-    image = np.asarray(image)
-    if image.ndim == 2:
-        image = np.repeat(image[:, :, None], 3, axis=2)
-    if image.ndim != 3 or image.shape[2] not in (3, 4):
-        raise ValueError(f"expected an (H, W, 3) RGB image, got shape {image.shape}")
-    image = image[:, :, :3]
-    if image.dtype != np.uint8:
-        if np.issubdtype(image.dtype, np.floating) and image.size and float(np.nanmax(image)) <= 1.0:
-            image = image * 255.0  # float images in [0, 1]
-        image = np.clip(np.nan_to_num(image), 0, 255).astype(np.uint8)
-    return np.ascontiguousarray(image)
+    """``(H, W, 3)`` uint8 RGB (grey is replicated, floats in [0, 1] are scaled to 0-255)."""
+    return to_rgb_uint8(image)
 
 
 def _resize_long_side(image: np.ndarray, long_side: int, multiple: int = 1) -> np.ndarray:

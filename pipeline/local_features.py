@@ -27,6 +27,8 @@ from typing import Any, Protocol, runtime_checkable
 import cv2
 import numpy as np
 
+from pipeline.presets import resolve_preset
+
 __all__ = [
     "LOCAL_FEATURE_PRESETS",
     "Features",
@@ -180,13 +182,7 @@ def create_extractor(
     Raises:
         ValueError: unknown backend or unknown option.
     """
-    if name not in LOCAL_FEATURE_PRESETS:
-        raise ValueError(f"unknown local feature backend {name!r}; available: {available_backends()}")
-    config = dict(LOCAL_FEATURE_PRESETS[name])
-    unknown = set(overrides) - set(config)
-    if unknown:
-        raise ValueError(f"unknown options for backend {name!r}: {sorted(unknown)}; known: {sorted(config)}")
-    config.update(overrides)
+    config = resolve_preset(LOCAL_FEATURE_PRESETS, name, overrides, "local feature backend")
     if max_keypoints is not None:
         config["max_keypoints"] = max_keypoints
     if int(config["max_keypoints"]) <= 0:
@@ -199,7 +195,7 @@ def create_extractor(
 # shared helpers
 
 
-def _to_rgb_uint8(image: np.ndarray) -> np.ndarray:
+def to_rgb_uint8(image: np.ndarray) -> np.ndarray:
     """Validate an image; return it as ``(H, W, 3)`` uint8 RGB."""
     image = np.asarray(image)
     if image.ndim == 2:
@@ -209,8 +205,8 @@ def _to_rgb_uint8(image: np.ndarray) -> np.ndarray:
     image = image[:, :, :3]
     if image.dtype != np.uint8:
         if np.issubdtype(image.dtype, np.floating) and image.size and float(np.nanmax(image)) <= 1.0:
-            image = image * 255.0
-        image = np.clip(image, 0, 255).astype(np.uint8)
+            image = image * 255.0  # float images in [0, 1]
+        image = np.clip(np.nan_to_num(image), 0, 255).astype(np.uint8)
     return np.ascontiguousarray(image)
 
 
@@ -239,7 +235,7 @@ class _BaseExtractor:
 
     def extract(self, image: np.ndarray) -> Features:
         """Extract features from an ``(H, W, 3)`` uint8 RGB image; see :class:`Features` for the outputs."""
-        rgb = _to_rgb_uint8(image)
+        rgb = to_rgb_uint8(image)
         height, width = rgb.shape[:2]
         size = (width, height)
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
