@@ -80,10 +80,9 @@ def transfer_errors_cm(source: VideoTruth, target: VideoTruth, sim: Sim3 | None)
 
 def pck_curve(errors: Sequence[Mapping[str, float]], thresholds: np.ndarray = THRESHOLDS_CM) -> np.ndarray:
     """Mean over pairs of the fraction of keypoints within each threshold: (T,)."""
-    if not errors:
-        return np.zeros(len(thresholds))
     per_pair = [np.mean([[e <= t for e in pair.values()] for t in thresholds], axis=1) for pair in errors if pair]
-    return np.mean(per_pair, axis=0) if per_pair else np.zeros(len(thresholds))
+    # No annotated keypoint at all (e.g. real data without keypoints): undefined, not zero.
+    return np.mean(per_pair, axis=0) if per_pair else np.full(len(thresholds), np.nan)
 
 
 def evaluate_pairs(truths: Mapping[str, VideoTruth],
@@ -154,9 +153,11 @@ def evaluate_store_alignment(data_root: Path | str, store_root: Path | str,
     weights = np.array([max(int(r["pairs"]), 0) for r in per_car], float)
 
     def pooled(key: str) -> np.ndarray:
-        if not per_car or weights.sum() == 0:
-            return np.zeros(len(THRESHOLDS_CM))
-        return np.average(np.array([r[key] for r in per_car]), axis=0, weights=weights)
+        curves = np.array([r[key] for r in per_car], float).reshape(len(per_car), len(THRESHOLDS_CM))
+        ok = ~np.isnan(curves[:, 0]) & (weights > 0)
+        if not ok.any():
+            return np.full(len(THRESHOLDS_CM), np.nan)
+        return np.average(curves[ok], axis=0, weights=weights[ok])
 
     graph_curve, direct_curve = pooled("pck_graph"), pooled("pck_direct")
     videos = sum(int(r["videos"]) for r in per_car)
