@@ -25,8 +25,13 @@ def top_view_axes(points: np.ndarray) -> np.ndarray:
     return vt
 
 
-def _fit_canvas(xy: np.ndarray, size: int, margin: int = 12) -> tuple[np.ndarray, float]:
+def _fit_canvas(xy: np.ndarray, size: int, keep: np.ndarray | None = None,
+                margin: int = 12) -> tuple[np.ndarray, float]:
+    """Origin and scale mapping ``xy`` (N, 2) onto the canvas: robust to stray points (1-99 %
+    percentiles) but always including every row of ``keep`` (K, 2), e.g. the cameras."""
     lo, hi = np.percentile(xy, 1, axis=0), np.percentile(xy, 99, axis=0)
+    if keep is not None and len(keep):
+        lo, hi = np.minimum(lo, keep.min(axis=0)), np.maximum(hi, keep.max(axis=0))
     scale = (size - 2 * margin) / max(float(np.max(hi - lo)), 1e-9)
     return lo - margin / scale, scale
 
@@ -44,7 +49,7 @@ def draw_cloud_top_view(points: np.ndarray, colours: np.ndarray, cameras: Sequen
     ref = np.concatenate([points, all_centres]) if len(points) else all_centres
     if len(ref) == 0:
         return canvas
-    origin, scale = _fit_canvas(ref @ basis[:2].T, size)
+    origin, scale = _fit_canvas(ref @ basis[:2].T, size, keep=all_centres @ basis[:2].T)
 
     def to_px(xyz: np.ndarray) -> np.ndarray:
         return ((xyz @ basis[:2].T - origin) * scale).astype(int)
