@@ -17,6 +17,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from pipeline.local_features import LOCAL_FEATURE_PRESETS, Features, package_file
+from pipeline.presets import resolve_preset
 
 __all__ = [
     "MATCHER_PRESETS",
@@ -316,16 +317,10 @@ def create_matcher(name: str, features: str, device: str = "cpu", **overrides: A
         ValueError: unknown matcher, unknown features, unknown option, or a combination that cannot run offline
             (LightGlue for SIFT).
     """
-    if name not in MATCHER_PRESETS:
-        raise ValueError(f"unknown matcher {name!r}; available: {available_matchers()}")
+    config = resolve_preset(MATCHER_PRESETS, name, overrides, "matcher")
     if features not in LOCAL_FEATURE_PRESETS:
         raise ValueError(f"unknown local features {features!r}; available: {sorted(LOCAL_FEATURE_PRESETS)}")
-    config = dict(MATCHER_PRESETS[name])
-    unknown = set(overrides) - set(config)
-    if unknown:
-        raise ValueError(f"unknown options for matcher {name!r}: {sorted(unknown)}; known: {sorted(config)}")
     if name == "mnn":
-        config.update(overrides)
         return MNNMatcher(features=features, device=device, **config)
     if features not in _LIGHTGLUE_MODELS:
         raise ValueError(_no_lightglue_message(features))
