@@ -3,6 +3,7 @@ reconstruction settings. Each is plain configuration, so a step can run on any m
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from dagster import ConfigurableResource
@@ -40,37 +41,39 @@ class DataRootResource(ConfigurableResource):
         return find_video(self.path, car_key, video_key)
 
 
-class LocalFeaturesResource(ConfigurableResource):
+class _ModelResource(ConfigurableResource):
+    """A learned model built lazily once per resource instance, i.e. once per worker process/run."""
+
+    device: str = "cpu"
+    torch_threads: int = 1  # see limit_torch_threads; 0 keeps torch's default
+    _model: Any = PrivateAttr(default=None)
+
+    def _cached(self, build: Callable[[], Any]) -> Any:
+        if self._model is None:
+            limit_torch_threads(self.torch_threads)
+            self._model = build()
+        return self._model
+
+
+class LocalFeaturesResource(_ModelResource):
     """The paper's L: a named local-feature backend (sift, xfeat, aliked, disk)."""
 
     backend: str = "xfeat"
     max_keypoints: int = 2048
-    device: str = "cpu"
-    torch_threads: int = 1  # see limit_torch_threads; 0 keeps torch's default
-    _extractor: Any = PrivateAttr(default=None)
 
     def extractor(self) -> LocalFeatureExtractor:
-        # Built lazily once per resource instance, i.e. once per worker process/run.
-        if self._extractor is None:
-            limit_torch_threads(self.torch_threads)
-            self._extractor = create_extractor(self.backend, max_keypoints=self.max_keypoints, device=self.device)
-        return self._extractor
+        return self._cached(lambda: create_extractor(self.backend, max_keypoints=self.max_keypoints,
+                                                     device=self.device))
 
 
-class MatcherResource(ConfigurableResource):
+class MatcherResource(_ModelResource):
     """In-video matcher: ``mnn`` (mutual nearest neighbours, the paper's) or ``lightglue``."""
 
     name: str = "mnn"
     features: str = "xfeat"
-    device: str = "cpu"
-    torch_threads: int = 1  # see limit_torch_threads; 0 keeps torch's default
-    _matcher: Any = PrivateAttr(default=None)
 
     def matcher(self) -> Matcher:
-        if self._matcher is None:
-            limit_torch_threads(self.torch_threads)
-            self._matcher = create_matcher(self.name, features=self.features, device=self.device)
-        return self._matcher
+        return self._cached(lambda: create_matcher(self.name, features=self.features, device=self.device))
 
 
 class ReconstructionSettings(ConfigurableResource):
@@ -92,34 +95,22 @@ class ReconstructionSettings(ConfigurableResource):
                          random_seed=self.seed)
 
 
-class GlobalDescriptorResource(ConfigurableResource):
+class GlobalDescriptorResource(_ModelResource):
     """The paper's D: an image-level descriptor backend for cross-video frame retrieval."""
 
     backend: str = "gem_xfeat"
-    device: str = "cpu"
-    torch_threads: int = 1  # see limit_torch_threads; 0 keeps torch's default
-    _descriptor: Any = PrivateAttr(default=None)
 
     def descriptor(self) -> GlobalDescriptor:
-        if self._descriptor is None:
-            limit_torch_threads(self.torch_threads)
-            self._descriptor = create_global_descriptor(self.backend, device=self.device)
-        return self._descriptor
+        return self._cached(lambda: create_global_descriptor(self.backend, device=self.device))
 
 
-class DenseFlowResource(ConfigurableResource):
+class DenseFlowResource(_ModelResource):
     """The paper's G: a dense correspondence backend (pixelmap, xfeat_star, homography, none)."""
 
     backend: str = "pixelmap"
-    device: str = "cpu"
-    torch_threads: int = 1  # see limit_torch_threads; 0 keeps torch's default
-    _flow: Any = PrivateAttr(default=None)
 
     def flow(self) -> DenseFlow:
-        if self._flow is None:
-            limit_torch_threads(self.torch_threads)
-            self._flow = create_dense_flow(self.backend, device=self.device)
-        return self._flow
+        return self._cached(lambda: create_dense_flow(self.backend, device=self.device))
 
 
 class AlignmentSettings(ConfigurableResource):

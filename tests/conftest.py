@@ -49,3 +49,15 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float = 10.0) -> Path
         writer.write(f)
     writer.release()
     return path
+
+
+FOUNTAIN_TEST_SIZE = (768, 512)  # fountain-P11 frames (1536x1024) halved
+
+
+def fountain_image(index: int, size: tuple[int, int] = FOUNTAIN_TEST_SIZE) -> np.ndarray:
+    """fountain-P11 image ``index`` as (H, W, 3) uint8 RGB at ``size``; skips when the data set is absent."""
+    path = REAL_DATA / "fountain-P11" / "images" / f"{index:04d}.jpg"
+    if not path.is_file():
+        pytest.skip(f"real data not available: {path}")
+    image = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
+    return cv2.resize(image, size, interpolation=cv2.INTER_AREA)

@@ -15,6 +15,7 @@ from pipeline.local_features import (
     create_extractor,
     package_file,
 )
+from tests.conftest import fountain_image
 
 FOUNTAIN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "fountain-P11"
 TEST_SIZE = (768, 512)  # fountain-P11 frames (1536x1024) halved
@@ -41,13 +42,7 @@ def _require(backend: str) -> None:
 
 
 def _fountain_image(index: int) -> np.ndarray:
-    """fountain-P11 image ``index`` as (512, 768, 3) uint8 RGB; skips when the data set is absent."""
-    cv2 = pytest.importorskip("cv2")
-    path = FOUNTAIN / "images" / f"{index:04d}.jpg"
-    if not path.is_file():
-        pytest.skip(f"real data not available: {path}")
-    image = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
-    return cv2.resize(image, TEST_SIZE, interpolation=cv2.INTER_AREA)
+    return fountain_image(index, TEST_SIZE)
 
 
 def _blob(width: int, height: int, cx: float, cy: float, sigma: float) -> np.ndarray:

@@ -19,6 +19,7 @@ from pipeline.matching import (
     mutual_nearest_neighbours,
     sampson_distance,
 )
+from tests.conftest import fountain_image
 
 FOUNTAIN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "fountain-P11"
 SCALE = 0.5  # 1536x1024 -> 768x512
@@ -75,12 +76,7 @@ def _require_backend(backend: str) -> None:
 
 
 def _fountain_image(index: int) -> np.ndarray:
-    cv2 = pytest.importorskip("cv2")
-    path = FOUNTAIN / "images" / f"{index:04d}.jpg"
-    if not path.is_file():
-        pytest.skip(f"real data not available: {path}")
-    image = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
-    return cv2.resize(image, TEST_SIZE, interpolation=cv2.INTER_AREA)
+    return fountain_image(index, TEST_SIZE)
 
 
 def _fountain_camera(index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
