@@ -21,19 +21,39 @@ from dagster import AssetSelection, Definitions, IOManager, define_asset_job, mu
 
 from pipeline.artifacts import store_artifact_root
 from pipeline.data_root import car_models, scan_data_root
+from pipeline.grounding_supervision import PER_VIDEO_BACKENDS
 from resources.io_managers import StoreIOManager
 from resources.models import (
     AlignmentSettings,
     DataRootResource,
     DenseFlowResource,
     GlobalDescriptorResource,
+    GroundingSettings,
     LocalFeaturesResource,
     MatcherResource,
     ReconstructionSettings,
+    SupervisionResource,
+    TextEncoderResource,
 )
 
 from .alignment import build_alignment_assets, build_car_alignment_assets
-from .partitions import car_job_name, pair_job_name, pair_partitions, video_job_name, video_partitions
+from .grounding import (
+    GROUNDING_KEY,
+    PHRASE_KEY,
+    build_car_grounding_assets,
+    build_grounding_model_asset,
+    build_phrase_locations_asset,
+    build_video_grounding_assets,
+)
+from .partitions import (
+    GROUNDING_JOB,
+    PHRASE_JOB,
+    car_job_name,
+    pair_job_name,
+    pair_partitions,
+    video_job_name,
+    video_partitions,
+)
 from .reconstruction import build_car_assets, build_video_assets
 from .sensors import build_new_video_sensor, build_rescan_schedule
 
@@ -51,6 +71,9 @@ class Howto3dConfig:
     num_frame_pairs: int = 20
     num_frames: int = 30
     sampling: str = "sharpness"
+    grounding_backends: tuple[str, ...] = ("centre", "hands", "phrase_mil")
+    grounding_epochs: int = 30
+    freeze_encoder: bool = False
     max_long_side: int = 1024
     seed: int = 0
 
@@ -64,6 +87,7 @@ class Howto3dConfig:
             global_descriptor=os.environ.get("HOWTO3D_GLOBAL_DESCRIPTOR", "gem_xfeat"),
             dense_flow=os.environ.get("HOWTO3D_DENSE_FLOW", "pixelmap"),
             num_frames=int(os.environ.get("HOWTO3D_NUM_FRAMES", "30")),
+            grounding_epochs=int(os.environ.get("HOWTO3D_GROUNDING_EPOCHS", "30")),
         )
 
     def resources(self, io_manager: IOManager | None = None) -> dict[str, Any]:
@@ -77,6 +101,11 @@ class Howto3dConfig:
             "descriptor": GlobalDescriptorResource(backend=self.global_descriptor),
             "flow": DenseFlowResource(backend=self.dense_flow),
             "alignment": AlignmentSettings(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode),
+            "supervision": SupervisionResource(backends=[b for b in self.grounding_backends
+                                                         if b in PER_VIDEO_BACKENDS]),
+            "text_encoder": TextEncoderResource(),
+            "grounding_settings": GroundingSettings(backends=list(self.grounding_backends),
+                                                    epochs=self.grounding_epochs, freeze_encoder=self.freeze_encoder),
         }
 
 
@@ -95,8 +124,8 @@ def build_definitions(config: Howto3dConfig, cars: list[str] | None = None,
     assets, jobs, schedules = [], [], []
     for car in cars:
         descriptors, *pair_assets = build_alignment_assets(car)
-        video_assets = [*build_video_assets(car), descriptors]
-        car_assets = build_car_assets(car) + build_car_alignment_assets(car)
+        video_assets = [*build_video_assets(car), descriptors, *build_video_grounding_assets(car)]
+        car_assets = build_car_assets(car) + build_car_alignment_assets(car) + build_car_grounding_assets(car)
         assets += video_assets + pair_assets + car_assets
         video_job = define_asset_job(video_job_name(car), selection=AssetSelection.assets(*video_assets),
                                      partitions_def=video_partitions(car))
@@ -105,6 +134,10 @@ def build_definitions(config: Howto3dConfig, cars: list[str] | None = None,
         car_job = define_asset_job(car_job_name(car), selection=AssetSelection.assets(*car_assets))
         jobs += [video_job, pair_job, car_job]
         schedules.append(build_rescan_schedule(config.data_root, car, video_job))
+    if cars:
+        assets += [build_phrase_locations_asset(cars), build_grounding_model_asset(cars)]
+        jobs.append(define_asset_job(PHRASE_JOB, selection=AssetSelection.assets(PHRASE_KEY)))
+        jobs.append(define_asset_job(GROUNDING_JOB, selection=AssetSelection.assets(GROUNDING_KEY)))
     sensors = [build_new_video_sensor(config.data_root, cars, [j for j in jobs if not j.name.endswith("reports")])]
     return Definitions(
         assets=assets,

@@ -11,9 +11,12 @@ from __future__ import annotations
 
 from dagster import DynamicPartitionsDefinition
 
-VIDEO_ASSETS = ("frames", "narration", "local_features", "feature_matches", "sfm_model", "global_descriptors")
+VIDEO_ASSETS = ("frames", "narration", "local_features", "feature_matches", "sfm_model", "global_descriptors",
+                "training_points")
 PAIR_ASSETS = ("matches_3d", "similarity_edge")
-CAR_ASSETS = ("sfm_report", "alignment_graph", "merged_model")
+CAR_ASSETS = ("sfm_report", "alignment_graph", "merged_model", "grounding_data")
+GROUNDING_JOB = "grounding__train"  # the shared grounding model over every car model
+PHRASE_JOB = "grounding__phrase_mil"  # cross-video phrase localisation, before the per-car assets
 
 
 def video_partitions_name(car_key: str) -> str:

@@ -34,7 +34,7 @@ from pipeline.video_features import VideoFeatures, VideoMatches
 from resources.models import DataRootResource, LocalFeaturesResource, MatcherResource, ReconstructionSettings
 
 from .partitions import video_partitions, video_partitions_name
-from .registration import FINGERPRINT
+from .registration import FINGERPRINT, NARRATION_VERSION, narration_fingerprint
 
 
 def _fail_cleanly(label: str, fn: Callable[[], object]) -> object:
@@ -66,7 +66,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
             "preview": MetadataValue.md(png_markdown(result.images[len(result) // 2], "middle frame")),
         })
 
-    @asset(name="narration", code_version="1", **common,
+    @asset(name="narration", code_version=NARRATION_VERSION, **common,
            description="Narration segments parsed from the .srt/.vtt beside the video (empty without one).")
     def narration(context: AssetExecutionContext, data_root: DataRootResource) -> Output[Narration]:
         source = data_root.video(car_key, context.partition_key)
@@ -74,7 +74,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
         assert isinstance(result, Narration)
         return Output(result, metadata={
             "video": source.label, "segments": len(result.segments), "file": source.narration.name
-            if source.narration else "(none)", FINGERPRINT: source.fingerprint("narration"),
+            if source.narration else "(none)", FINGERPRINT: narration_fingerprint(source),
             "first_segments": MetadataValue.md(result.table().head(8).to_markdown(index=False)
                                                if result.segments else "(no narration)"),
         })

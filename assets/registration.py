@@ -21,6 +21,7 @@ from .partitions import pair_key, pair_partitions_name, video_partitions_name
 
 RECONSTRUCTION_CHAIN = ("frames", "local_features", "feature_matches", "sfm_model", "global_descriptors")
 PAIR_CHAIN = ("matches_3d", "similarity_edge")
+GROUNDING_CHAIN = ("training_points",)
 FINGERPRINT = "source_fingerprint"
 
 
@@ -78,10 +79,31 @@ def _needs(instance: DagsterInstance, video: VideoSource) -> tuple[tuple[str, ..
         names += ("global_descriptors",)  # e.g. a store made before cross-video alignment existed
         reasons.append("global descriptors missing")
     recorded = latest_fingerprint(instance, AssetKey([video.car_key, "narration"]), video.video_key)
-    if recorded != video.fingerprint("narration"):
+    if recorded != narration_fingerprint(video):
         names = ("narration", *names)
         reasons.append("narration new or changed")
+    if names:
+        names += GROUNDING_CHAIN
+    elif latest_fingerprint(instance, AssetKey([video.car_key, "training_points"]),
+                            video.video_key) != training_fingerprint(video):
+        names = GROUNDING_CHAIN  # e.g. a store made before text grounding existed
+        reasons.append("training points missing")
     return names, ", ".join(reasons)
+
+
+# Bumped when the parsing/segmentation or the training-point logic changes, so that stores made by
+# an older version re-derive exactly these assets (and nothing upstream of them).
+NARRATION_VERSION = "2"
+TRAINING_POINTS_VERSION = "2"
+
+
+def narration_fingerprint(video: VideoSource) -> str:
+    return f"n{NARRATION_VERSION}-{video.fingerprint('narration')}"
+
+
+def training_fingerprint(video: VideoSource) -> str:
+    """Grounding training points depend on the video (its model) and on its narration."""
+    return f"t{TRAINING_POINTS_VERSION}-{video.fingerprint('video')}-{narration_fingerprint(video)}"
 
 
 def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
@@ -106,7 +128,7 @@ def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
             existing[name].add(video.video_key)
         assets, reason = _needs(instance, video)
         if assets:
-            stamp = f"{video.fingerprint('video')}-{video.fingerprint('narration')}"
+            stamp = training_fingerprint(video)
             plan.runs.append(PlannedRun(video.car_key, video.video_key, video.label, assets, reason,
                                         run_key=f"{video.car_key}/{video.video_key}/{stamp}"))
     return plan

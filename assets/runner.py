@@ -21,7 +21,7 @@ from pipeline.artifacts import MANIFEST, artifact_folder
 from pipeline.data_root import car_models, scan_data_root
 
 from .definitions import Howto3dConfig, build_definitions
-from .partitions import car_job_name, pair_job_name, video_job_name
+from .partitions import GROUNDING_JOB, PHRASE_JOB, car_job_name, pair_job_name, video_job_name
 from .registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
 
 Printer = Callable[[str], None]
@@ -112,7 +112,7 @@ def _force_runs(videos: list) -> list[PlannedRun]:  # noqa: ANN001 - VideoSource
             for v in videos]
 
 
-STAGES = ("videos", "pairs", "cars")
+STAGES = ("videos", "pairs", "cars", "grounding")
 
 
 def run_pipeline(config: Howto3dConfig, car: str | None = None, force: bool = False,
@@ -120,7 +120,7 @@ def run_pipeline(config: Howto3dConfig, car: str | None = None, force: bool = Fa
     """Register and materialise everything under ``config.data_root`` (optionally one car).
 
     ``stages`` limits the work to per-video reconstruction (``videos``), pairwise alignment
-    (``pairs``) and/or the per-car assets (``cars``).
+    (``pairs``), the per-car assets (``cars``) and/or the shared grounding model (``grounding``).
     """
     videos = scan_data_root(config.data_root, car=car)
     if not videos:
@@ -140,9 +140,15 @@ def run_pipeline(config: Howto3dConfig, car: str | None = None, force: bool = Fa
         if pairs.runs:
             out(f"{len(pairs.runs)} video pair(s) to align")
         outcomes += _run_all(defs, instance, pairs.runs, out)
+    if "cars" in stages:
+        out("[grounding] phrase_mil: localising narrated phrases across all videos")
+        outcomes.append(_execute(defs, instance, PHRASE_JOB, "phrase_mil", out))
     for car_key in cars if "cars" in stages else []:
         out(f"[car] {car_key}: per-car assets")
         outcomes.append(_execute(defs, instance, car_job_name(car_key), car_key, out))
+    if "grounding" in stages:
+        out(f"[grounding] training the shared grounding model over {len(cars)} car model(s)")
+        outcomes.append(_execute(defs, instance, GROUNDING_JOB, "grounding", out))
     return outcomes
 
 

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pandas as pd
 
+STAGES = ("videos", "pairs", "cars", "grounding")
+
 
 def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="data root: DATA/<car_model>/<video>")
@@ -25,7 +27,8 @@ def _config(args: argparse.Namespace):  # noqa: ANN202 - Howto3dConfig, imported
                          matcher=args.matcher, num_frames=args.num_frames, sampling=args.sampling,
                          max_keypoints=args.max_keypoints, seed=args.seed, global_descriptor=args.global_descriptor,
                          dense_flow=args.dense_flow, match_mode=args.match_mode,
-                         num_frame_pairs=args.num_frame_pairs)
+                         num_frame_pairs=args.num_frame_pairs, grounding_backends=tuple(args.supervision),
+                         grounding_epochs=args.grounding_epochs, freeze_encoder=args.freeze_encoder)
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
@@ -107,6 +110,75 @@ def cmd_eval_align(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_eval_ground(args: argparse.Namespace) -> int:
+    from pipeline.artifacts import write_png
+    from pipeline.evaluate_ground import evaluate_store_grounding
+    from pipeline.pictures import draw_curves
+
+    result = evaluate_store_grounding(args.data, args.store, args.queries, car=args.car)
+    curves = {**{f"{b}": c for b, c in result["pck"].items()}, "chance": result["chance"]}
+    if args.plot:
+        write_png(Path(args.plot), draw_curves(result["thresholds_cm"], curves, "text grounding: PCK",
+                                               "threshold (cm)"))
+    if args.json:
+        print(json.dumps(result, indent=1, default=float))
+        return 0
+    t = result["thresholds_cm"]
+    majority = result["majority"].get(result["summary"]["best_backend"], [math.nan] * len(t))
+    rows = [{"method": m, **{f"{int(t[i])}cm": c[i] for i in (4, 9, 19, 29, 49, 99)}}
+            for m, c in [*curves.items(), (f"majority voxel ({result['summary']['best_backend']})", majority)]]
+    print(format_table(pd.DataFrame(rows), ".2f"))
+    objects = sorted(result["summary"]["chance_per_object_pck_30cm"])
+    table = [{"object": o, "chance": result["summary"]["chance_per_object_pck_30cm"][o],
+              **{b: result["per_object_pck_30cm"][b].get(o, math.nan) for b in result["per_object_pck_30cm"]}}
+             for o in objects]
+    print("\nPCK@30cm per object")
+    print(format_table(pd.DataFrame(table), ".2f"))
+    print("\nsummary: " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
+                                   for k, v in result["summary"].items() if not isinstance(v, dict)))
+    return 0
+
+
+def _add_query_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--store", required=True)
+    p.add_argument("--car", required=True)
+    p.add_argument("--backend", help="supervision backend of the model to use (default: centre)")
+    p.add_argument("--data", help="data root: with ground truth, answers are also given in metres")
+
+
+def cmd_ground(args: argparse.Namespace) -> int:
+    from pipeline.ground_cli import grounding_json, load_grounder, write_overlays
+
+    grounder = load_grounder(args.store, args.car, args.backend, args.data)
+    result = grounder.ground(args.text)
+    answer = grounding_json(grounder, result, args.top)
+    if args.overlay:
+        answer["overlays"] = [str(p) for p in write_overlays(grounder, result, Path(args.overlay), "ground")]
+    if args.json:
+        print(json.dumps(answer, indent=1))
+        return 0
+    print(f"{answer['car']} ({answer['backend']}): {answer['text']!r}")
+    print(f"  point {answer['point']} in the {answer['frame']} frame, confidence {answer['confidence']:.2f}")
+    if answer["point_m"] is not None:
+        print(f"  point {answer['point_m']} m in the car's ground-truth frame")
+    print(format_table(pd.DataFrame(answer["top_voxels"]), ".3g"))
+    for p in answer.get("overlays", []):
+        print(f"  wrote {p}")
+    return 0
+
+
+def cmd_guide(args: argparse.Namespace) -> int:
+    from pipeline.ground_cli import load_grounder, run_guide
+
+    grounder = load_grounder(args.store, args.car, args.backend, args.data)
+    guide = run_guide(grounder, Path(args.steps), Path(args.out))
+    for step in guide["steps"]:
+        where = step.get("error") or f"{step['point']} (confidence {step['confidence']:.2f})"
+        print(f"{step['step']:2d}. {step['text']}: {where}")
+    print(f"wrote {Path(args.out) / 'guide.json'}")
+    return 0
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     from pipeline.artifacts import artifact_folder, load_artifact
     from pipeline.data_root import sanitise_key
@@ -169,8 +241,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--num-frame-pairs", type=int, default=20, help="N_M cross-video frame pairs per video pair")
     p.add_argument("--force", action="store_true", help="re-materialise up-to-date videos too")
     p.add_argument("--keep-going", action="store_true", help="exit 0 even when some partitions failed")
-    p.add_argument("--stages", nargs="+", default=["videos", "pairs", "cars"], choices=["videos", "pairs", "cars"],
+    p.add_argument("--stages", nargs="+", default=list(STAGES), choices=list(STAGES),
                    help="limit the work to these stages")
+    p.add_argument("--supervision", nargs="+", default=["centre", "hands", "phrase_mil"],
+                   choices=["centre", "hands", "phrase_mil"], help="2D supervision backends to train grounding on")
+    p.add_argument("--grounding-epochs", type=int, default=30)
+    p.add_argument("--freeze-encoder", action="store_true", help="train only the per-car heads, not the encoder")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("eval", help="score results against ground truth")
@@ -185,6 +261,27 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true")
     e.add_argument("--plot", help="write the PCK curves to this PNG")
     e.set_defaults(func=cmd_eval_align)
+
+    e = ev.add_parser("ground", help="text-grounding PCK per supervision backend against chance and majority")
+    _add_pipeline_options(e)
+    e.add_argument("--queries", help="CSV with columns object,query (default: the built-in instruction set)")
+    e.add_argument("--json", action="store_true")
+    e.add_argument("--plot", help="write the PCK curves to this PNG")
+    e.set_defaults(func=cmd_eval_ground)
+
+    p = sub.add_parser("ground", help="ground one instruction in a car model's 3D reference frame")
+    _add_query_options(p)
+    p.add_argument("text", help="the instruction, e.g. 'remove the dipstick'")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--overlay", help="write overlay PNGs of a few frames into this folder")
+    p.add_argument("--top", type=int, default=5, help="voxels listed")
+    p.set_defaults(func=cmd_ground)
+
+    p = sub.add_parser("guide", help="ground a list of instruction steps into one JSON for an AR viewer")
+    _add_query_options(p)
+    p.add_argument("--steps", required=True, help="text file, one step per line (or a JSON list of strings)")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_guide)
 
     p = sub.add_parser("export", help="write a car model's merged model, PLY and Sim(3) table")
     p.add_argument("--store", required=True)
@@ -211,6 +308,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if hasattr(sys.stdout, "reconfigure"):  # progress lines appear at once even through a pipe or tee
+        sys.stdout.reconfigure(line_buffering=True)
     try:
         return int(args.func(args) or 0)
     except (FileNotFoundError, ValueError, KeyError) as exc:

@@ -98,14 +98,32 @@ def deduplicate(cues: list[Cue]) -> list[Cue]:
     return out
 
 
-def merge_segments(cues: list[Cue], max_gap: float = 1.5, max_words: int = 30) -> list[Cue]:
-    """Join cues into sentence-like segments (split at . ! ?, pauses > max_gap, or max_words)."""
+# Words that open a new instruction when a cue starts with them (auto-captions have no punctuation).
+_OPENERS = frozenset(str.split("now okay ok so next then alright first hey finally also let's don't make"))
+
+
+def _opens_segment(current: Cue, cue: Cue, min_words: int) -> bool:
+    first = cue.text.split()[0].lower().strip(",.!?") if cue.text.split() else ""
+    return first in _OPENERS and len(current.text.split()) >= min_words
+
+
+def merge_segments(cues: list[Cue], max_gap: float = 1.5, max_words: int = 15, max_duration: float = 6.0,
+                   min_words: int = 4) -> list[Cue]:
+    """Join cues into sentence-like segments.
+
+    A segment ends at . ! ?, before a pause > ``max_gap`` s, before a cue that starts with an opener
+    ("now", "okay", "next", ...; once the segment has ``min_words``), or when joining would exceed
+    ``max_words`` words or ``max_duration`` seconds (unpunctuated auto-captions would otherwise merge
+    a whole video into one segment).
+    """
     segments: list[Cue] = []
     current: Cue | None = None
     for cue in cues:
         if current is None:
             current = cue
-        elif cue.start - current.end > max_gap or len(current.text.split()) >= max_words:
+        elif (cue.start - current.end > max_gap or _opens_segment(current, cue, min_words)
+              or len(current.text.split()) + len(cue.text.split()) > max_words
+              or max(current.end, cue.end) - current.start > max_duration):
             segments.append(current)
             current = cue
         else:

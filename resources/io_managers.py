@@ -24,6 +24,7 @@ def _asset_parts(context: OutputContext | InputContext) -> tuple[str, ...]:
 
 PAIR_INPUT = "howto3d/pair_input"  # AssetIn metadata flag: load only the two videos of a pair partition
 PAIR_SEPARATOR = "~"
+OPTIONAL_INPUT = "howto3d/optional_input"  # AssetIn metadata flag: a missing unpartitioned artifact loads as None
 
 
 def _pair_keys(context: InputContext) -> list[str] | None:
@@ -62,7 +63,11 @@ class _KeyedIOManager:
     def load_input(self, context: InputContext) -> Any:
         parts = _asset_parts(context)
         if not context.has_asset_partitions:
-            return self._read((*parts, UNPARTITIONED))
+            key = (*parts, UNPARTITIONED)
+            if (context.definition_metadata or {}).get(OPTIONAL_INPUT) and not self._exists(key):
+                context.log.warning(f"{'/'.join(parts)} has no materialisation; left out")
+                return None
+            return self._read(key)
         pair = _pair_keys(context)
         if pair is not None:  # the declared mapping is all partitions (lineage); read just the two
             return {key: self._read((*parts, key)) for key in pair}

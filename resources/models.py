@@ -13,6 +13,8 @@ from pipeline.data_root import VideoSource, find_video
 from pipeline.dense_flow import DenseFlow, create_dense_flow
 from pipeline.frames import FrameSamplingConfig
 from pipeline.global_descriptors import GlobalDescriptor, create_global_descriptor
+from pipeline.grounding_model import TextEncoder, TrainConfig
+from pipeline.grounding_supervision import FrameLocator, create_locator
 from pipeline.local_features import LocalFeatureExtractor, create_extractor
 from pipeline.matching import Matcher, create_matcher
 from pipeline.sfm import SfmConfig
@@ -127,3 +129,49 @@ class AlignmentSettings(ConfigurableResource):
         return AlignmentConfig(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode,
                                tolerance_px=self.tolerance_px, interpolate_depth=self.interpolate_depth,
                                inlier_threshold=self.inlier_threshold, min_inliers=self.min_inliers)
+
+
+class SupervisionResource(ConfigurableResource):
+    """The 2D supervision backends of text grounding run per video (``centre``, ``hands``).
+
+    :meth:`locators` builds fresh locators, which the caller closes (see HandLocator). A backend whose
+    optional dependency is missing (mediapipe for ``hands``) is left out with the reason, instead of
+    failing every video.
+    """
+
+    backends: list[str] = ["centre", "hands"]
+    frames_per_segment: int = 3
+
+    def locators(self) -> tuple[list[FrameLocator], dict[str, str]]:
+        found, missing = [], {}
+        for name in self.backends:
+            try:
+                found.append(create_locator(name))
+            except ImportError as exc:
+                missing[name] = str(exc)
+        return found, missing
+
+
+class TextEncoderResource(_ModelResource):
+    """The frozen text encoder B used to compare narrations (``phrase_mil``)."""
+
+    def encoder(self) -> TextEncoder:
+        return self._cached(TextEncoder)
+
+
+class GroundingSettings(ConfigurableResource):
+    """Voxels and training of the grounding model (paper section 5: 20^3 voxels, top 500)."""
+
+    backends: list[str] = ["centre", "hands", "phrase_mil"]
+    divisions: int = 20
+    num_voxels: int = 500
+    epochs: int = 30
+    batch_size: int = 32
+    freeze_encoder: bool = False
+    label_sigma_voxels: float = 1.0
+    seed: int = 0
+    torch_threads: int = 1
+
+    def train_config(self) -> TrainConfig:
+        return TrainConfig(epochs=self.epochs, batch_size=self.batch_size, freeze_encoder=self.freeze_encoder,
+                           label_sigma_voxels=self.label_sigma_voxels, seed=self.seed)

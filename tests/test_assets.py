@@ -25,7 +25,7 @@ NUM_FRAMES = 16
 
 def _config(data: Path, store: Path) -> Howto3dConfig:
     return Howto3dConfig(data_root=str(data), store_root=str(store), features="xfeat", max_keypoints=2048,
-                         num_frames=NUM_FRAMES, num_frame_pairs=6)
+                         num_frames=NUM_FRAMES, num_frame_pairs=6, grounding_epochs=3, freeze_encoder=True)
 
 
 def _copy_video(src_root: Path, dst_root: Path, stem: str, new_stem: str | None = None) -> None:
@@ -120,6 +120,38 @@ def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos:
                                            load_ground_truth(v.ground_truth)) for v in (first, second)}
         err = sim_error_to_reference(truths[edge.source], truths[edge.target], edge.sim)
         assert err["rotation_deg"] < 2.0 and err["scale_error_pct"] < 5.0, err
+    _check_grounding_assets(all_assets, defs, instance, memory, car, [first, second])
+
+
+def _check_grounding_assets(all_assets: list, defs, instance: DagsterInstance, memory: InMemoryIOManager,  # noqa: ANN001
+                            car: str, videos: list) -> None:
+    """training_points per video -> grounding_data per car -> the shared grounding model."""
+    errors = []
+    for video in videos:
+        assert materialize(all_assets, selection=[AssetKey([car, "training_points"])], partition_key=video.video_key,
+                           instance=instance, resources=defs.resources).success
+        table = memory.values[(car, "training_points", video.video_key)].table
+        assert len(table) and set(table["backend"]) >= {"centre"}
+        gt = load_ground_truth(video.ground_truth)
+        truth = video_truth(video.video_key, memory.values[(car, "sfm_model", video.video_key)].reconstruction, gt)
+        for row in table[(table["backend"] == "centre") & (table["status"] == "ok")].itertuples():
+            mentioned = [c["object"] for c in gt.extra["narration"]
+                         if c["object"] and c["start"] < row.end and c["end"] > row.start]
+            if mentioned:  # the frame centre back-projects near the narrated object (photographer bias)
+                p = truth.model_to_world.apply(np.array([[row.X, row.Y, row.Z]]))[0]
+                errors.append(min(np.linalg.norm(p - gt.objects[o]) for o in mentioned) * 100)
+    assert errors and np.median(errors) < 30.0, errors
+    result = materialize(all_assets, selection=[AssetKey([car, "grounding_data"]), AssetKey(["grounding",
+                         "grounding_model"])], instance=instance, resources=defs.resources)
+    assert result.success
+    data = memory.values[(car, "grounding_data", "_")]
+    assert 0 < data.grid.num_classes <= 500
+    usable = data.usable("centre")
+    assert len(usable) and usable["voxel"].between(0, data.grid.num_classes - 1).all()
+    models = memory.values[("grounding", "grounding_model", "_")].models
+    assert "centre" in models and models["centre"].manifest["videos"][car]
+    scores = models["centre"].model.scores(car, ["remove the air filter"])
+    assert scores.shape == (1, data.grid.num_classes) and abs(scores.sum() - 1) < 1e-4
 
 
 def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_videos: list, tmp_path: Path) -> None:

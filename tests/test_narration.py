@@ -62,3 +62,17 @@ def test_unparsable_subtitles_raise_a_named_error(tmp_path: Path, content: bytes
     p.write_bytes(content)
     with pytest.raises(NarrationError, match="car/v"):
         load_narration("car/v", p)
+
+
+def test_unpunctuated_auto_captions_split_into_instructions(tmp_path: Path) -> None:
+    p = tmp_path / "v.srt"
+    p.write_text("1\n00:00:00,100 --> 00:00:01,903\nwhat's up everybody\n\n"
+                 "2\n00:00:01,600 --> 00:00:04,097\nhey everyone, quick video today\n\n"
+                 "3\n00:00:02,531 --> 00:00:04,956\nnow find the ground cable\n\n"
+                 "4\n00:00:04,364 --> 00:00:06,580\nnow undo the positive terminal\n\n"
+                 "5\n00:00:20,000 --> 00:00:22,000\nthe air filter box clips come off by hand\n\n"
+                 "6\n00:00:22,100 --> 00:00:29,000\nlook how dirty this filter is\n")
+    texts = [s.text for s in load_narration("car/v", p).segments]
+    assert texts == ["what's up everybody hey everyone, quick video today", "now find the ground cable",
+                     "now undo the positive terminal", "the air filter box clips come off by hand",
+                     "look how dirty this filter is"]

@@ -1,0 +1,211 @@
+"""Text grounding assets (paper section 4).
+
+training_points [video] -> grounding_data [car] -> grounding_model [all cars].
+
+``training_points`` needs only its own video (narration, frames, model), so a new video adds its
+rows without touching the others. ``grounding_data`` maps every video's points into the car's
+reference frame through the alignment graph, runs the cross-video ``phrase_mil`` backend, builds the
+voxel grid and labels the pairs. ``grounding_model`` trains one shared text encoder with a head per
+car model, for each supervision backend (see docs/orchestration.md for why it is not partitioned).
+"""
+
+import time
+
+import numpy as np
+import pandas as pd
+from dagster import (
+    AssetExecutionContext,
+    AssetIn,
+    AssetKey,
+    AssetsDefinition,
+    Failure,
+    MetadataValue,
+    Output,
+    asset,
+)
+
+from pipeline.alignment_graph import AlignmentGraphArtifact
+from pipeline.back_projection import model_points
+from pipeline.frames import FrameSet
+from pipeline.grounding_model import (
+    GroundingModel,
+    GroundingModels,
+    TextEncoder,
+    TrainedGrounding,
+    manifest_for,
+    train_grounding,
+    training_set,
+)
+from pipeline.merged_model import MergedModel
+from pipeline.narration import Narration
+from pipeline.sfm import SfmModel
+from pipeline.training_pairs import (
+    GroundingData,
+    PhraseLocations,
+    TrainingPoints,
+    back_project_located,
+    car_training_pairs,
+    locate_phrases,
+    to_reference,
+    video_training_points,
+)
+from pipeline.video_features import VideoFeatures
+from pipeline.voxels import build_voxel_grid
+from resources.io_managers import OPTIONAL_INPUT
+from resources.models import (
+    DataRootResource,
+    GroundingSettings,
+    SupervisionResource,
+    TextEncoderResource,
+    limit_torch_threads,
+)
+
+from .partitions import video_partitions
+from .registration import FINGERPRINT, TRAINING_POINTS_VERSION, training_fingerprint
+
+GROUNDING_KEY = AssetKey(["grounding", "grounding_model"])
+PHRASE_KEY = AssetKey(["grounding", "phrase_locations"])
+
+
+def _status_md(table: pd.DataFrame) -> str:
+    if not len(table):
+        return "(no rows)"
+    counts = table.groupby(["backend", "status"]).size().rename("rows").reset_index()
+    return counts.to_markdown(index=False)
+
+
+def build_video_grounding_assets(car_key: str) -> list[AssetsDefinition]:
+    @asset(name="training_points", key_prefix=[car_key], group_name=car_key, code_version=TRAINING_POINTS_VERSION,
+           partitions_def=video_partitions(car_key),
+           ins={"narration": AssetIn(key=AssetKey([car_key, "narration"])),
+                "frames": AssetIn(key=AssetKey([car_key, "frames"])),
+                "local_features": AssetIn(key=AssetKey([car_key, "local_features"])),
+                "sfm_model": AssetIn(key=AssetKey([car_key, "sfm_model"]))},
+           description="Per narration segment: registered frames, 2D supervision points, back-projected 3D points.")
+    def training_points(context: AssetExecutionContext, narration: Narration, frames: FrameSet,
+                        local_features: VideoFeatures, sfm_model: SfmModel, supervision: SupervisionResource,
+                        data_root: DataRootResource) -> Output[TrainingPoints]:
+        t0 = time.perf_counter()
+        locators, missing = supervision.locators()
+        for name, why in missing.items():
+            context.log.warning(f"supervision backend {name} unavailable: {why}")
+        try:
+            result = video_training_points(narration, frames, sfm_model.reconstruction, locators,
+                                           supervision.frames_per_segment,
+                                           features=dict(zip(local_features.names, local_features.features,
+                                                             strict=True)))
+        finally:
+            for locator in locators:
+                locator.close()
+        counts = result.counts()
+        context.log.info(f"{narration.video}: {len(narration.segments)} segments, rows by status {counts}")
+        return Output(result, metadata={
+            "segments": len(narration.segments), "rows": len(result.table),
+            **{f"rows_{k}": v for k, v in counts.items()}, "seconds": time.perf_counter() - t0,
+            "backends": ", ".join(loc.name for loc in locators), "unavailable_backends": ", ".join(missing) or "(none)",
+            "status": MetadataValue.md(_status_md(result.table)),
+            FINGERPRINT: training_fingerprint(data_root.video(car_key, context.partition_key))})
+
+    return [training_points]
+
+
+def build_car_grounding_assets(car_key: str) -> list[AssetsDefinition]:
+    def key(name: str) -> AssetKey:
+        return AssetKey([car_key, name])
+
+    @asset(name="grounding_data", key_prefix=[car_key], group_name=car_key, code_version="1",
+           ins={"training_points": AssetIn(key=key("training_points")), "sfm_model": AssetIn(key=key("sfm_model")),
+                "phrase_locations": AssetIn(key=PHRASE_KEY, metadata={OPTIONAL_INPUT: True}),
+                "alignment_graph": AssetIn(key=key("alignment_graph")),
+                "merged_model": AssetIn(key=key("merged_model"))},
+           description="Voxel grid (20^3, top 500) around the aligned model and (text, voxel) training pairs.")
+    def grounding_data(context: AssetExecutionContext, training_points: dict[str, TrainingPoints],
+                       sfm_model: dict[str, SfmModel], phrase_locations: PhraseLocations | None,
+                       alignment_graph: AlignmentGraphArtifact, merged_model: MergedModel,
+                       grounding_settings: GroundingSettings) -> Output[GroundingData]:
+        graph = alignment_graph.graph
+        points = {v: t.table for v, t in training_points.items() if v in sfm_model}
+        if phrase_locations is not None and "phrase_mil" in grounding_settings.backends:
+            located = phrase_locations.table[phrase_locations.table["car"] == car_key]
+            mil = back_project_located(located, {v: m.reconstruction for v, m in sfm_model.items()})
+            points = {v: pd.concat([t, mil[v]], ignore_index=True) if v in mil else t for v, t in points.items()}
+        cloud = model_points(merged_model.reconstruction)
+        if len(cloud) < 4:
+            raise Failure(description=f"{car_key}: the aligned model has {len(cloud)} points; no voxel grid",
+                          metadata={"car": car_key, "reason": "empty merged model"})
+        grid = build_voxel_grid(cloud, grounding_settings.divisions, grounding_settings.num_voxels)
+        pairs = car_training_pairs(to_reference(points, graph.to_reference), grid)
+        usable = pairs[pairs["status"] == "ok"]
+        context.log.info(f"{car_key}: {grid.num_classes} voxels, usable pairs by backend "
+                         f"{usable['backend'].value_counts().to_dict()}")
+        return Output(GroundingData(car_key, graph.reference or "", grid, pairs), metadata={
+            "reference": graph.reference or "(none)", "voxels": grid.num_classes,
+            "voxel_size": float(np.linalg.norm(grid.size)), "videos": len(points),
+            "missing_videos": ", ".join(sorted(set(sfm_model) - set(points))) or "(none)",
+            **{f"pairs_{b}": int((usable["backend"] == b).sum()) for b in grounding_settings.backends},
+            "status": MetadataValue.md(_status_md(pairs))})
+
+    return [grounding_data]
+
+
+def build_phrase_locations_asset(cars: list[str]) -> AssetsDefinition:
+    """The ``phrase_mil`` backend compares narrated frames across every video of every car model."""
+
+    @asset(key=PHRASE_KEY, group_name="grounding", code_version="1",
+           ins={f"points_{car}": AssetIn(key=AssetKey([car, "training_points"])) for car in cars},
+           description="phrase_mil supervision: per narrated frame, the content that recurs with the same "
+                       "phrase in other videos (multiple-instance learning over local features).")
+    def phrase_locations(context: AssetExecutionContext, text_encoder: TextEncoderResource,
+                         **points: dict[str, TrainingPoints]) -> Output[PhraseLocations]:
+        t0 = time.perf_counter()
+        videos = {(car, video): tp for car in cars for video, tp in (points.get(f"points_{car}") or {}).items()}
+        located = locate_phrases(videos, text_encoder.encoder().embed)
+        counts = located["status"].value_counts().to_dict()
+        context.log.info(f"phrase_mil over {len(videos)} videos: {counts}")
+        return Output(PhraseLocations(located), metadata={
+            "videos": len(videos), "frames": len(located), **{f"frames_{k}": int(v) for k, v in counts.items()},
+            "seconds": time.perf_counter() - t0})
+
+    return phrase_locations
+
+
+def build_grounding_model_asset(cars: list[str]) -> AssetsDefinition:
+    """One asset over every car model: the shared encoder must see all of their narrations."""
+
+    @asset(key=GROUNDING_KEY, group_name="grounding", code_version="1",
+           ins={f"data_{car}": AssetIn(key=AssetKey([car, "grounding_data"]), metadata={OPTIONAL_INPUT: True})
+                for car in cars},
+           description="Shared text encoder B + one linear head C per car model, one model per supervision backend.")
+    def grounding_model(context: AssetExecutionContext, grounding_settings: GroundingSettings,
+                        **data: GroundingData | None) -> Output[GroundingModels]:
+        limit_torch_threads(grounding_settings.torch_threads)
+        available = {d.car: d for d in data.values() if d is not None}
+        missing = sorted(c for c in cars if c not in available)
+        if not available:
+            raise Failure(description="no car model has grounding data yet", metadata={"missing": ", ".join(missing)})
+        config = grounding_settings.train_config()
+        trained, meta = {}, {}
+        for backend in grounding_settings.backends:
+            sets = [training_set(d.car, list(d.usable(backend)["text"]), list(d.usable(backend)["voxel"]),
+                                 d.grid.centres, float(np.mean(d.grid.size)), config.label_sigma_voxels)
+                    for d in available.values()]
+            sets = [s for s in sets if len(s.texts)]
+            if not sets:
+                context.log.warning(f"{backend}: no usable training pairs; no model")
+                continue
+            context.log.info(f"training {backend}: {sum(len(s.texts) for s in sets)} texts over {len(sets)} car(s)")
+            t0 = time.perf_counter()
+            model = GroundingModel(TextEncoder(max_length=config.max_length),
+                                   {s.car: s.targets.shape[1] for s in sets})
+            history = train_grounding(model, sets, config, progress=lambda m, b=backend: context.log.info(f"{b} {m}"))
+            seconds = time.perf_counter() - t0
+            sources = {d.car: sorted(set(d.usable(backend)["video"])) for d in available.values()}
+            trained[backend] = TrainedGrounding(backend, model, manifest_for(backend, sets, config, history, seconds,
+                                                                             sources))
+            meta[f"{backend}_train_seconds"] = seconds
+            meta[f"{backend}_final_loss"] = history[-1]
+        return Output(GroundingModels(trained), metadata={
+            "cars": ", ".join(sorted(available)), "missing_cars": ", ".join(missing) or "(none)",
+            "backends": ", ".join(trained), "epochs": config.epochs, "freeze_encoder": config.freeze_encoder, **meta})
+
+    return grounding_model
