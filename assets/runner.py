@@ -15,12 +15,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
-from dagster import DagsterEvent, DagsterInstance, Definitions, logger
+from dagster import AssetKey, DagsterEvent, DagsterInstance, Definitions, logger
 
 from pipeline.artifacts import MANIFEST, artifact_folder
 from pipeline.data_root import car_models, scan_data_root
 
 from .definitions import Howto3dConfig, build_definitions
+from .grounding import GROUNDING_KEY
 from .partitions import GROUNDING_JOB, PHRASE_JOB, car_job_name, pair_job_name, video_job_name
 from .registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
 
@@ -140,16 +141,25 @@ def run_pipeline(config: Howto3dConfig, car: str | None = None, force: bool = Fa
         if pairs.runs:
             out(f"{len(pairs.runs)} video pair(s) to align")
         outcomes += _run_all(defs, instance, pairs.runs, out)
-    if "cars" in stages:
+    # The per-car and shared assets are re-derived only when a video or pair changed (or they are missing).
+    changed = force or bool(outcomes)
+    todo_cars = [c for c in cars if changed or not _materialised(instance, AssetKey([c, "grounding_data"]))]
+    if "cars" in stages and todo_cars:
         out("[grounding] phrase_mil: localising narrated phrases across all videos")
         outcomes.append(_execute(defs, instance, PHRASE_JOB, "phrase_mil", out))
-    for car_key in cars if "cars" in stages else []:
+    for car_key in todo_cars if "cars" in stages else []:
         out(f"[car] {car_key}: per-car assets")
         outcomes.append(_execute(defs, instance, car_job_name(car_key), car_key, out))
-    if "grounding" in stages:
+    if "grounding" in stages and (changed or todo_cars or not _materialised(instance, GROUNDING_KEY)):
         out(f"[grounding] training the shared grounding model over {len(cars)} car model(s)")
         outcomes.append(_execute(defs, instance, GROUNDING_JOB, "grounding", out))
+    if not outcomes:
+        out("everything is up to date")
     return outcomes
+
+
+def _materialised(instance: DagsterInstance, key: AssetKey) -> bool:
+    return instance.get_latest_materialization_event(key) is not None
 
 
 def _run_all(defs: Definitions, instance: DagsterInstance, runs: list[PlannedRun], out: Printer) -> list[RunOutcome]:

@@ -52,7 +52,8 @@ def tiny_videos(tiny_data: Path) -> list:
     return videos
 
 
-VIDEO_ASSETS = ("frames", "narration", "local_features", "feature_matches", "sfm_model", "global_descriptors")
+VIDEO_ASSETS = ("frames", "narration", "local_features", "feature_matches", "sfm_model", "global_descriptors",
+                "training_points")
 
 
 def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos: list, tmp_path: Path) -> None:
@@ -141,9 +142,11 @@ def _check_grounding_assets(all_assets: list, defs, instance: DagsterInstance, m
                 p = truth.model_to_world.apply(np.array([[row.X, row.Y, row.Z]]))[0]
                 errors.append(min(np.linalg.norm(p - gt.objects[o]) for o in mentioned) * 100)
     assert errors and np.median(errors) < 30.0, errors
-    result = materialize(all_assets, selection=[AssetKey([car, "grounding_data"]), AssetKey(["grounding",
-                         "grounding_model"])], instance=instance, resources=defs.resources)
-    assert result.success
+    selection = [AssetKey(["grounding", "phrase_locations"]), AssetKey([car, "grounding_data"]),
+                 AssetKey(["grounding", "grounding_model"])]
+    assert materialize(all_assets, selection=selection, instance=instance, resources=defs.resources).success
+    located = memory.values[("grounding", "phrase_locations", "_")].table
+    assert len(located) and set(located["status"]) <= {"ok", "not_located"}
     data = memory.values[(car, "grounding_data", "_")]
     assert 0 < data.grid.num_classes <= 500
     usable = data.usable("centre")
@@ -175,14 +178,14 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
 
     outcomes = run_pipeline(config, out=lambda _s: None)
     pair = "~".join(sorted([first.video_key, second.video_key]))
-    assert [o.label for o in outcomes] == [second.label, f"{first.car_model}/{pair}", car]
+    assert [o.label for o in outcomes] == [second.label, f"{first.car_model}/{pair}", "phrase_mil", car, "grounding"]
     assert all(o.success for o in outcomes)
     for asset in VIDEO_ASSETS:
         assert _materialisations(instance, car, asset, first.video_key) == 1
         assert _materialisations(instance, car, asset, second.video_key) == 1
-    # Nothing changed: a third run does no per-video work.
+    # Nothing changed: a third run does no work at all (no re-training either).
     outcomes = run_pipeline(config, out=lambda _s: None)
-    assert [o.label for o in outcomes] == [car]
+    assert outcomes == []
 
 
 def _write_bad_inputs(car_dir: Path) -> None:
