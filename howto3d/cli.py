@@ -136,6 +136,10 @@ def cmd_eval_ground(args: argparse.Namespace) -> int:
     print(format_table(pd.DataFrame(table), ".2f"))
     print("\nsummary: " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                                    for k, v in result["summary"].items() if not isinstance(v, dict)))
+    for backend, info in result["training"].items():
+        texts = sum((info.get("texts") or {}).values())
+        epochs = (info.get("config") or {}).get("epochs")
+        print(f"training {backend}: {texts} texts, {epochs} epochs, {info.get('train_seconds') or 0:.0f} s")
     return 0
 
 
@@ -153,7 +157,8 @@ def cmd_ground(args: argparse.Namespace) -> int:
     result = grounder.ground(args.text)
     answer = grounding_json(grounder, result, args.top)
     if args.overlay:
-        answer["overlays"] = [str(p) for p in write_overlays(grounder, result, Path(args.overlay), "ground")]
+        answer["overlays"] = [str(p) for p in write_overlays(grounder, result, Path(args.overlay), "ground",
+                                                             truth_object=args.object)]
     if args.json:
         print(json.dumps(answer, indent=1))
         return 0
@@ -274,6 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("text", help="the instruction, e.g. 'remove the dipstick'")
     p.add_argument("--json", action="store_true")
     p.add_argument("--overlay", help="write overlay PNGs of a few frames into this folder")
+    p.add_argument("--object", help="with --data: draw this target object's true point in green")
     p.add_argument("--top", type=int, default=5, help="voxels listed")
     p.set_defaults(func=cmd_ground)
 

@@ -200,4 +200,7 @@ def evaluate_store_grounding(data_root: Path | str, store_root: Path | str, quer
     queries = load_queries(queries_csv)
     cars = sorted({v.car_key for v in scan_data_root(data_root, car=car)})
     per_car = [r for c in cars if (r := evaluate_car(data_root, store_root, c, models, queries)) is not None]
-    return summarise(per_car, queries)
+    result = summarise(per_car, queries)
+    result["training"] = {b: {k: t.manifest.get(k) for k in ("train_seconds", "texts", "pairs", "config")}
+                          for b, t in models.models.items()}
+    return result

@@ -65,9 +65,10 @@ class TextEncoder(nn.Module):
         return (tokens * mask).sum(1) / mask.sum(1).clamp(min=1.0)
 
     def known_words(self, text: str) -> int:
-        """Number of word pieces of ``text`` that are not the unknown token."""
+        """Number of word pieces of ``text`` that are in the vocabulary and not just punctuation."""
         ids = self.tokenizer(text, add_special_tokens=False)["input_ids"]
-        return sum(1 for i in ids if i != self.tokenizer.unk_token_id)
+        pieces = self.tokenizer.convert_ids_to_tokens([i for i in ids if i != self.tokenizer.unk_token_id])
+        return sum(1 for p in pieces if any(c.isalnum() for c in p))
 
     @torch.no_grad()
     def embed(self, texts: Sequence[str], batch_size: int = 64) -> np.ndarray:

@@ -157,7 +157,8 @@ def _check_grounding_assets(all_assets: list, defs, instance: DagsterInstance, m
     assert scores.shape == (1, data.grid.num_classes) and abs(scores.sum() - 1) < 1e-4
 
 
-def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_videos: list, tmp_path: Path) -> None:
+def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_videos: list, tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture) -> None:
     data, store = tmp_path / "data", tmp_path / "store"
     first, second = tiny_videos[0], tiny_videos[1]
     _copy_video(tiny_data, data, first.video_id)
@@ -186,6 +187,31 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
     # Nothing changed: a third run does no work at all (no re-training either).
     outcomes = run_pipeline(config, out=lambda _s: None)
     assert outcomes == []
+    _check_grounding_cli(data, store, first.car_model, capsys)
+
+
+def _check_grounding_cli(data: Path, store: Path, car: str, capsys: pytest.CaptureFixture) -> None:
+    """`howto3d ground`, `guide` and `eval ground --json` on the store the runs above made."""
+    import json
+
+    from howto3d.cli import main
+
+    capsys.readouterr()
+    assert main(["ground", "--store", str(store), "--car", car, "--data", str(data), "--json",
+                 "remove the air filter", "--overlay", str(store / "ov")]) == 0
+    answer = json.loads(capsys.readouterr().out)
+    assert len(answer["point"]) == 3 and len(answer["point_m"]) == 3 and 0 < answer["confidence"] <= 1
+    assert answer["overlays"] and all(Path(p).is_file() for p in answer["overlays"])
+    steps = store / "steps.txt"
+    steps.write_text("remove the dipstick\n???\n")
+    assert main(["guide", "--store", str(store), "--car", car, "--steps", str(steps), "--out", str(store / "g")]) == 0
+    guide = json.loads((store / "g" / "guide.json").read_text())
+    assert guide["steps"][0]["point"] and "no words" in guide["steps"][1]["error"]
+    capsys.readouterr()
+    assert main(["eval", "ground", "--data", str(data), "--store", str(store), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)["summary"]
+    assert {"best_backend", "pck_30cm", "chance_pck_30cm", "majority_pck_30cm", "per_object_pck_30cm"} <= set(summary)
+    assert 0 <= summary["chance_pck_30cm"] <= 1 and summary["queries"] > 0
 
 
 def _write_bad_inputs(car_dir: Path) -> None:

@@ -138,3 +138,31 @@ def test_queries_are_not_the_generators_wording(tmp_path: Path) -> None:
     csv.write_text("a,b\n1,2\n")
     with pytest.raises(ValueError, match="object,query"):
         load_queries(csv)
+
+
+def test_training_points_count_every_skipped_segment() -> None:
+    """Non-English, unregistered and located segments; an unconnected video is kept but not labelled."""
+    from pipeline.frames import FrameSet
+    from pipeline.narration import Cue, Narration
+    from pipeline.similarity import Sim3
+    from pipeline.training_pairs import car_training_pairs, to_reference, video_training_points
+
+    rec = _plane_model()
+    image = np.zeros((480, 640, 3), np.uint8)
+    frames = FrameSet("car/v", ["000000", "000010"], [0.0, 5.0], [image, image], [1.0, 1.0])
+    narration = Narration("car/v", [Cue(0.0, 1.0, "now pull out the dipstick"),
+                                    Cue(4.0, 6.0, "ahora sacamos la varilla del aceite"),
+                                    Cue(4.5, 5.5, "this is the air filter")], "v.srt")
+    points = video_training_points(narration, frames, rec, [CentreLocator()])
+    status = list(points.table["status"])
+    assert status == ["ok", "not_english", "ok"]  # the third segment falls back to the nearest registered frame
+    ok = points.table[points.table["status"] == "ok"]
+    np.testing.assert_allclose(ok[["X", "Y"]].to_numpy(), 0.0, atol=0.01)  # the centre ray hits (0, 0, 2)
+    empty = video_training_points(Narration("car/w", [], None), frames, rec, [CentreLocator()])
+    assert len(empty.table) == 0  # a video without narration simply has no rows
+    aligned = to_reference({"v": points.table, "w": points.table}, {"v": Sim3.identity()})
+    assert set(aligned.loc[aligned["video"] == "w", "status"]) == {"video_not_connected", "not_english"}
+    grid = build_voxel_grid(np.array([p.xyz for p in rec.points3D.values()]), divisions=20, keep=100)
+    pairs = car_training_pairs(aligned, grid)
+    labelled = pairs[pairs["status"] == "ok"]
+    assert len(labelled) == 2 and (labelled["voxel"] >= 0).all() and (labelled["video"] == "v").all()

@@ -1,0 +1,151 @@
+"""Divide and conquer against the baseline a user would pick instead: one joint COLMAP model.
+
+    python bench/bench_joint.py --data data/demo --car honda_civic_8g --work /tmp/joint
+
+Both run in this one invocation, one after the other, on the same car model:
+
+1. **divide and conquer** (this project): ``howto3d run`` stages videos + pairs + cars into a fresh
+   store under ``--work`` (per-video SfM, retrieval pairs, flow-filtered 3D matches, Sim(3) graph);
+2. **joint**: the same sampled frames and the same local features (re-extracted with the same
+   backend), exhaustive mutual-nearest-neighbour matching over *all* frames of the car model, one
+   pycolmap incremental reconstruction; the largest model is kept.
+
+Reported for each: registered fraction of all sampled frames, keypoint-transfer PCK (every ordered
+pair of videos; for the joint model, source keypoints are triangulated in the joint model and
+compared with the target's true keypoints through a Sim(3) of the joint model to the ground truth
+fitted on all registered cameras; a video that is not in the joint model scores a miss) and wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from assets.definitions import Howto3dConfig
+from assets.runner import run_pipeline
+from howto3d.cli import format_table
+from pipeline.artifacts import artifact_folder, load_artifact
+from pipeline.data_root import scan_data_root
+from pipeline.evaluate_align import evaluate_car, pck_curve, transfer_errors_cm, video_truth
+from pipeline.evaluate_sfm import pose_aware_fit
+from pipeline.groundtruth import GroundTruth, load_ground_truth
+from pipeline.local_features import create_extractor
+from pipeline.matching import create_matcher, match_exhaustive
+from pipeline.sfm import ReconstructionError, SfmConfig, reconstruct_video
+from pipeline.similarity import Sim3
+from resources.models import limit_torch_threads
+
+
+def divide_and_conquer(data: Path, car: str, store: Path, config: Howto3dConfig) -> tuple[float, dict]:
+    t0 = time.perf_counter()
+    run_pipeline(config, car=car, stages=("videos", "pairs", "cars"), out=lambda _s: None)
+    seconds = time.perf_counter() - t0
+    result = evaluate_car(data, store, car) or {}
+    return seconds, result
+
+
+def _prefixed(gt: GroundTruth, video: str) -> GroundTruth:
+    return GroundTruth(gt.units, {f"{video}/{n}": f for n, f in gt.frames.items()}, gt.objects, gt.keypoints, gt.extra)
+
+
+def joint_baseline(data: Path, car: str, store: Path, config: Howto3dConfig) -> tuple[float, dict]:
+    """One model of every sampled frame (frames taken from the divide-and-conquer store)."""
+    videos = [v for v in scan_data_root(data, car=car) if v.ground_truth is not None]
+    names, images, truths = [], [], {}
+    for v in videos:
+        frames = load_artifact(artifact_folder(store, v.car_key, "frames", v.video_key))
+        names += [f"{v.video_key}/{n}" for n in frames.names]
+        images += frames.images
+        truths[v.video_key] = _prefixed(load_ground_truth(v.ground_truth), v.video_key)
+    t0 = time.perf_counter()
+    extractor = create_extractor(config.features, max_keypoints=config.max_keypoints)
+    features = [extractor.extract(im) for im in images]
+    t_feat = time.perf_counter() - t0
+    pairs = match_exhaustive(features, create_matcher(config.matcher, config.features))
+    t_match = time.perf_counter() - t0 - t_feat
+    try:
+        model = reconstruct_video(f"{car} (joint)", names, features, pairs, dict(zip(names, images, strict=True)),
+                                  SfmConfig(min_registered_fraction=0.0, random_seed=config.seed))
+        rec = model.reconstruction
+    except ReconstructionError as exc:
+        print(f"joint reconstruction failed: {exc}")
+        rec = None
+    seconds = time.perf_counter() - t0
+    result: dict[str, object] = {"frames": len(names), "pairs_matched": len(pairs), "seconds_features": t_feat,
+                                 "seconds_matching": t_match, "seconds_sfm": seconds - t_feat - t_match}
+    if rec is None:
+        result.update(registered_fraction=0.0, pck=np.zeros(30).tolist(), videos_in_model=0)
+        return seconds, result
+    merged_gt = GroundTruth("m", {k: f for g in truths.values() for k, f in g.frames.items()},
+                            next(iter(truths.values())).objects, next(iter(truths.values())).keypoints, {})
+    to_world = pose_aware_fit(rec, merged_gt)
+    vt = {}
+    for video, gt in truths.items():
+        t = video_truth(video, rec, gt)  # registered frames of this video inside the joint model
+        if t is not None and to_world is not None:
+            t.model_to_world = to_world  # one frame for all videos: the fit on every registered camera
+            vt[video] = t
+    errors = []
+    for s in truths:
+        for t in truths:
+            if s == t:
+                continue
+            if s in vt and t in vt:
+                errors.append(transfer_errors_cm(vt[s], vt[t], Sim3.identity()))
+            else:  # a video missing from the joint model cannot be transferred to or from
+                errors.append({k: float("inf") for k in next(iter(truths.values())).keypoints})
+    result.update(registered_fraction=rec.num_reg_images() / len(names), pck=pck_curve(errors).tolist(),
+                  videos_in_model=len(vt))
+    return seconds, result
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--car", required=True)
+    ap.add_argument("--work", required=True, help="scratch folder (the divide-and-conquer store goes here)")
+    ap.add_argument("--json", help="write the results here")
+    args = ap.parse_args()
+    limit_torch_threads(1)  # as the pipeline's resources do, so both sides run on the same footing
+    work = Path(args.work)
+    shutil.rmtree(work, ignore_errors=True)
+    data = Path(args.data)
+    store = work / "store"
+    config = Howto3dConfig(data_root=str(data), store_root=str(store))
+    dc_seconds, dc = divide_and_conquer(data, args.car, store, config)
+    dc_registered = _registered_fraction(store, data, args.car, config.num_frames)
+    print(f"divide and conquer: {dc_seconds:.0f} s")
+    joint_seconds, joint = joint_baseline(data, args.car, store, config)
+    print(f"joint: {joint_seconds:.0f} s")
+    rows = [{"method": "divide and conquer (graph)", "registered": dc_registered, "pck@8cm": dc["pck_graph"][7],
+             "pck@10cm": dc["pck_graph"][9], "pck@30cm": dc["pck_graph"][29], "wall_s": dc_seconds},
+            {"method": "joint COLMAP", "registered": joint["registered_fraction"], "pck@8cm": joint["pck"][7],
+             "pck@10cm": joint["pck"][9], "pck@30cm": joint["pck"][29], "wall_s": joint_seconds}]
+    print(format_table(pd.DataFrame(rows), ".3g"))
+    print(f"joint: {joint['frames']} frames, {joint['pairs_matched']} matched pairs, features "
+          f"{joint['seconds_features']:.0f} s, matching {joint['seconds_matching']:.0f} s, "
+          f"SfM {joint['seconds_sfm']:.0f} s; videos in the joint model {joint['videos_in_model']}")
+    print(f"joint / divide-and-conquer wall time: {joint_seconds / dc_seconds:.2f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"car": args.car, "divide_and_conquer": {"seconds": dc_seconds, **dc},
+                                               "joint": {"seconds": joint_seconds, **joint}}, default=float, indent=1))
+
+
+def _registered_fraction(store: Path, data: Path, car: str, num_frames: int) -> float:
+    total = registered = 0
+    for v in scan_data_root(data, car=car):
+        folder = artifact_folder(store, v.car_key, "sfm_model", v.video_key)
+        total += num_frames
+        if folder.is_dir():
+            registered += load_artifact(folder).reconstruction.num_reg_images()
+    return registered / max(total, 1)
+
+
+if __name__ == "__main__":
+    main()
