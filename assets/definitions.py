@@ -101,8 +101,9 @@ class Howto3dConfig:
             "descriptor": GlobalDescriptorResource(backend=self.global_descriptor),
             "flow": DenseFlowResource(backend=self.dense_flow),
             "alignment": AlignmentSettings(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode),
-            "supervision": SupervisionResource(backends=[b for b in self.grounding_backends
-                                                         if b in PER_VIDEO_BACKENDS]),
+            # every per-video backend is cheap (about 1 s per video): always computed, so choosing which
+            # models to train (grounding_backends) never invalidates the per-video training points
+            "supervision": SupervisionResource(backends=list(PER_VIDEO_BACKENDS)),
             "text_encoder": TextEncoderResource(),
             "grounding_settings": GroundingSettings(backends=list(self.grounding_backends),
                                                     epochs=self.grounding_epochs, freeze_encoder=self.freeze_encoder),

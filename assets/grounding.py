@@ -206,6 +206,7 @@ def build_grounding_model_asset(cars: list[str]) -> AssetsDefinition:
             meta[f"{backend}_final_loss"] = history[-1]
         return Output(GroundingModels(trained), metadata={
             "cars": ", ".join(sorted(available)), "missing_cars": ", ".join(missing) or "(none)",
-            "backends": ", ".join(trained), "epochs": config.epochs, "freeze_encoder": config.freeze_encoder, **meta})
+            "backends": ", ".join(trained), "requested_backends": ", ".join(grounding_settings.backends),
+            "epochs": config.epochs, "freeze_encoder": config.freeze_encoder, **meta})
 
     return grounding_model

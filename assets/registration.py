@@ -94,7 +94,7 @@ def _needs(instance: DagsterInstance, video: VideoSource) -> tuple[tuple[str, ..
 # Bumped when the parsing/segmentation or the training-point logic changes, so that stores made by
 # an older version re-derive exactly these assets (and nothing upstream of them).
 NARRATION_VERSION = "2"
-TRAINING_POINTS_VERSION = "2"
+TRAINING_POINTS_VERSION = "3"
 
 
 def narration_fingerprint(video: VideoSource) -> str:

@@ -150,7 +150,7 @@ def run_pipeline(config: Howto3dConfig, car: str | None = None, force: bool = Fa
     for car_key in todo_cars if "cars" in stages else []:
         out(f"[car] {car_key}: per-car assets")
         outcomes.append(_execute(defs, instance, car_job_name(car_key), car_key, out))
-    if "grounding" in stages and (changed or todo_cars or not _materialised(instance, GROUNDING_KEY)):
+    if "grounding" in stages and (changed or todo_cars or not _grounding_current(instance, config)):
         out(f"[grounding] training the shared grounding model over {len(cars)} car model(s)")
         outcomes.append(_execute(defs, instance, GROUNDING_JOB, "grounding", out))
     if not outcomes:
@@ -160,6 +160,16 @@ def run_pipeline(config: Howto3dConfig, car: str | None = None, force: bool = Fa
 
 def _materialised(instance: DagsterInstance, key: AssetKey) -> bool:
     return instance.get_latest_materialization_event(key) is not None
+
+
+def _grounding_current(instance: DagsterInstance, config: Howto3dConfig) -> bool:
+    """The latest grounding model was trained with the configured backends, epochs and encoder mode."""
+    event = instance.get_latest_materialization_event(GROUNDING_KEY)
+    if event is None or event.asset_materialization is None:
+        return False
+    meta = {k: v.value for k, v in event.asset_materialization.metadata.items()}
+    return (meta.get("requested_backends") == ", ".join(config.grounding_backends)
+            and meta.get("epochs") == config.grounding_epochs and meta.get("freeze_encoder") == config.freeze_encoder)
 
 
 def _run_all(defs: Definitions, instance: DagsterInstance, runs: list[PlannedRun], out: Printer) -> list[RunOutcome]:
