@@ -8,7 +8,8 @@ Both run in this one invocation, one after the other, on the same car model:
    store under ``--work`` (per-video SfM, retrieval pairs, flow-filtered 3D matches, Sim(3) graph);
 2. **joint**: the same sampled frames and the same local features (re-extracted with the same
    backend), exhaustive mutual-nearest-neighbour matching over *all* frames of the car model, one
-   pycolmap incremental reconstruction; the largest model is kept.
+   pycolmap incremental reconstruction with one camera per video (COLMAP's
+   single_camera_per_folder); the largest model is kept (written to ``--work/joint_model``).
 
 Reported for each: registered fraction of all sampled frames, keypoint-transfer PCK (every ordered
 pair of videos; for the joint model, source keypoints are triangulated in the joint model and
@@ -73,6 +74,8 @@ def joint_baseline(data: Path, car: str, store: Path, config: Howto3dConfig) -> 
         model = reconstruct_video(f"{car} (joint)", names, features, pairs, dict(zip(names, images, strict=True)),
                                   SfmConfig(min_registered_fraction=0.0, random_seed=config.seed))
         rec = model.reconstruction
+        (store.parent / "joint_model").mkdir(parents=True, exist_ok=True)
+        rec.write(str(store.parent / "joint_model"))  # for inspection (COLMAP binary)
     except ReconstructionError as exc:
         print(f"joint reconstruction failed: {exc}")
         rec = None

@@ -79,22 +79,25 @@ class SfmModel:
         )
 
 
-def _write_cameras(db: pycolmap.Database, sizes: Sequence[tuple[int, int]], config: SfmConfig) -> list[int]:
-    """One shared camera per distinct image size (a video has one camera); camera id per frame."""
-    by_size: dict[tuple[int, int], int] = {}
-    for w, h in sizes:
-        if (w, h) not in by_size:
-            f = config.focal_prior * max(w, h)
-            cam = pycolmap.Camera.create_from_model_name(0, config.camera_model, f, w, h)
-            by_size[(w, h)] = db.write_camera(cam)
-    return [by_size[s] for s in sizes]
+def _write_cameras(db: pycolmap.Database, names: Sequence[str], sizes: Sequence[tuple[int, int]],
+                   config: SfmConfig) -> list[int]:
+    """One shared camera per folder of the image names and image size (a video has one camera, like
+    COLMAP's single_camera_per_folder: ``video/000123`` names give one camera per video); id per frame."""
+    by_key: dict[tuple[str, int, int], int] = {}
+    keys = [(name.rpartition("/")[0], w, h) for name, (w, h) in zip(names, sizes, strict=True)]
+    for key in keys:
+        if key not in by_key:
+            f = config.focal_prior * max(key[1], key[2])
+            cam = pycolmap.Camera.create_from_model_name(0, config.camera_model, f, key[1], key[2])
+            by_key[key] = db.write_camera(cam)
+    return [by_key[k] for k in keys]
 
 
 def build_database(path: Path, names: Sequence[str], features: Sequence[Features],
                    matches: Mapping[tuple[int, int], np.ndarray], config: SfmConfig) -> Path:
     """Write cameras, images, keypoints and raw matches; return the pairs file for verification."""
     with pycolmap.Database.open(str(path)) as db:
-        camera_ids = _write_cameras(db, [f.image_size for f in features], config)
+        camera_ids = _write_cameras(db, names, [f.image_size for f in features], config)
         image_ids = []
         for name, feats, cam_id in zip(names, features, camera_ids, strict=True):
             image_id = db.write_image(pycolmap.Image(name=name, camera_id=cam_id))
