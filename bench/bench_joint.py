@@ -34,7 +34,6 @@ from howto3d.cli import format_table
 from pipeline.artifacts import artifact_folder, load_artifact
 from pipeline.data_root import scan_data_root
 from pipeline.evaluate_align import evaluate_car, pck_curve, transfer_errors_cm, video_truth
-from pipeline.evaluate_sfm import pose_aware_fit
 from pipeline.groundtruth import GroundTruth, load_ground_truth
 from pipeline.local_features import create_extractor
 from pipeline.matching import create_matcher, match_exhaustive
@@ -85,27 +84,24 @@ def joint_baseline(data: Path, car: str, store: Path, config: Howto3dConfig) -> 
     if rec is None:
         result.update(registered_fraction=0.0, pck=np.zeros(30).tolist(), videos_in_model=0)
         return seconds, result
-    merged_gt = GroundTruth("m", {k: f for g in truths.values() for k, f in g.frames.items()},
-                            next(iter(truths.values())).objects, next(iter(truths.values())).keypoints, {})
-    to_world = pose_aware_fit(rec, merged_gt)
-    vt = {}
-    for video, gt in truths.items():
-        t = video_truth(video, rec, gt)  # registered frames of this video inside the joint model
-        if t is not None and to_world is not None:
-            t.model_to_world = to_world  # one frame for all videos: the fit on every registered camera
-            vt[video] = t
+    result.update(registered_fraction=rec.num_reg_images() / len(names), **score_joint(rec, truths))
+    return seconds, result
+
+
+def score_joint(rec, truths: dict[str, GroundTruth]) -> dict[str, object]:  # noqa: ANN001 - pycolmap model
+    """Keypoint-transfer PCK inside one joint model, scored as the divide-and-conquer side is: the
+    target's true keypoints enter through a Sim(3) fitted on the target video's own cameras (inside
+    the joint model), the transfer itself is the identity. A video missing from the model scores misses."""
+    vt = {v: t for v, gt in truths.items() if (t := video_truth(v, rec, gt)) is not None}
+    keypoints = next(iter(truths.values())).keypoints
     errors = []
     for s in truths:
         for t in truths:
-            if s == t:
-                continue
-            if s in vt and t in vt:
-                errors.append(transfer_errors_cm(vt[s], vt[t], Sim3.identity()))
-            else:  # a video missing from the joint model cannot be transferred to or from
-                errors.append({k: float("inf") for k in next(iter(truths.values())).keypoints})
-    result.update(registered_fraction=rec.num_reg_images() / len(names), pck=pck_curve(errors).tolist(),
-                  videos_in_model=len(vt))
-    return seconds, result
+            if s != t:
+                errors.append(transfer_errors_cm(vt[s], vt[t], Sim3.identity()) if s in vt and t in vt
+                              else {k: float("inf") for k in keypoints})
+    fits = {v: round(float(t.model_to_world.scale), 5) for v, t in vt.items()}
+    return {"pck": pck_curve(errors).tolist(), "videos_in_model": len(vt), "per_video_scale": fits}
 
 
 def main() -> None:
