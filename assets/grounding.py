@@ -27,15 +27,7 @@ from dagster import (
 from pipeline.alignment_graph import AlignmentGraphArtifact
 from pipeline.back_projection import model_points
 from pipeline.frames import FrameSet
-from pipeline.grounding_model import (
-    GroundingModel,
-    GroundingModels,
-    TextEncoder,
-    TrainedGrounding,
-    manifest_for,
-    train_grounding,
-    training_set,
-)
+from pipeline.grounding_model import GroundingModels, train_backend
 from pipeline.merged_model import MergedModel
 from pipeline.narration import Narration
 from pipeline.sfm import SfmModel
@@ -186,24 +178,13 @@ def build_grounding_model_asset(cars: list[str]) -> AssetsDefinition:
         config = grounding_settings.train_config()
         trained, meta = {}, {}
         for backend in grounding_settings.backends:
-            sets = [training_set(d.car, list(d.usable(backend)["text"]), list(d.usable(backend)["voxel"]),
-                                 d.grid.centres, float(np.mean(d.grid.size)), config.label_sigma_voxels)
-                    for d in available.values()]
-            sets = [s for s in sets if len(s.texts)]
-            if not sets:
+            result = train_backend(available, backend, config, progress=context.log.info)
+            if result is None:
                 context.log.warning(f"{backend}: no usable training pairs; no model")
                 continue
-            context.log.info(f"training {backend}: {sum(len(s.texts) for s in sets)} texts over {len(sets)} car(s)")
-            t0 = time.perf_counter()
-            model = GroundingModel(TextEncoder(max_length=config.max_length),
-                                   {s.car: s.targets.shape[1] for s in sets})
-            history = train_grounding(model, sets, config, progress=lambda m, b=backend: context.log.info(f"{b} {m}"))
-            seconds = time.perf_counter() - t0
-            sources = {d.car: sorted(set(d.usable(backend)["video"])) for d in available.values()}
-            trained[backend] = TrainedGrounding(backend, model, manifest_for(backend, sets, config, history, seconds,
-                                                                             sources))
-            meta[f"{backend}_train_seconds"] = seconds
-            meta[f"{backend}_final_loss"] = history[-1]
+            trained[backend] = result
+            meta[f"{backend}_train_seconds"] = result.manifest["train_seconds"]
+            meta[f"{backend}_final_loss"] = result.manifest["loss_history"][-1]
         return Output(GroundingModels(trained), metadata={
             "cars": ", ".join(sorted(available)), "missing_cars": ", ".join(missing) or "(none)",
             "backends": ", ".join(trained), "requested_backends": ", ".join(grounding_settings.backends),

@@ -13,25 +13,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from howto3d.cli import format_table
 from pipeline.artifacts import MANIFEST, artifact_folder, load_artifact
 from pipeline.data_root import scan_data_root
 from pipeline.evaluate_ground import DEFAULT_QUERIES, evaluate_car, summarise
-from pipeline.grounding_model import (
-    GroundingModel,
-    GroundingModels,
-    TextEncoder,
-    TrainConfig,
-    TrainedGrounding,
-    train_grounding,
-    training_set,
-)
+from pipeline.grounding_model import GroundingModels, TrainConfig, train_backend
 from resources.models import limit_torch_threads
 
 
@@ -42,18 +32,6 @@ def load_data(data: str, store: str) -> dict:
         if (folder / MANIFEST).is_file():
             out[car] = load_artifact(folder)
     return out
-
-
-def train_variant(datasets: dict, backend: str, config: TrainConfig) -> tuple[TrainedGrounding | None, float]:
-    sets = [training_set(car, list(d.usable(backend)["text"]), list(d.usable(backend)["voxel"]), d.grid.centres,
-                         float(np.mean(d.grid.size)), config.label_sigma_voxels) for car, d in datasets.items()]
-    sets = [s for s in sets if len(s.texts)]
-    if not sets:
-        return None, 0.0
-    t0 = time.perf_counter()
-    model = GroundingModel(TextEncoder(max_length=config.max_length), {s.car: s.targets.shape[1] for s in sets})
-    train_grounding(model, sets, config)
-    return TrainedGrounding(backend, model, {}), time.perf_counter() - t0
 
 
 def main() -> None:
@@ -70,9 +48,10 @@ def main() -> None:
     for backend in args.backends:
         for frozen in (False, True):
             config = TrainConfig(epochs=args.epochs, freeze_encoder=frozen, head_lr=1e-2 if frozen else 3e-3)
-            trained, seconds = train_variant(datasets, backend, config)
+            trained = train_backend(datasets, backend, config)
             if trained is None:
                 continue
+            seconds = trained.manifest["train_seconds"]
             models = GroundingModels({backend: trained})
             per_car = [r for car in datasets
                        if (r := evaluate_car(args.data, args.store, car, models, DEFAULT_QUERIES)) is not None]

@@ -130,6 +130,11 @@ def load_artifact(folder: Path) -> Any:
     return cls.load(folder)
 
 
+def load_artifact_if_present(folder: Path) -> Any | None:
+    """:func:`load_artifact`, or None when ``folder`` holds no complete artifact."""
+    return load_artifact(folder) if (Path(folder) / MANIFEST).is_file() else None
+
+
 ARTIFACTS_SUBDIR = "artifacts"
 UNPARTITIONED = "_"
 

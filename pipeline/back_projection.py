@@ -34,13 +34,6 @@ class CameraView:
     height: int
     focal: float = 1.0  # pixels (for sizes of drawn things)
 
-    @property
-    def centre(self) -> np.ndarray:
-        """Camera centre in the model frame, (3,)."""
-        _, _, vt = np.linalg.svd(self.projection)
-        h = vt[-1]
-        return h[:3] / h[3]
-
 
 def camera_views(rec: pycolmap.Reconstruction) -> dict[str, CameraView]:
     """Frame name -> :class:`CameraView` for every registered image of ``rec``."""

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
-from pipeline.artifacts import MANIFEST, artifact_folder, load_artifact
+from pipeline.artifacts import artifact_folder, load_artifact_if_present
 from pipeline.data_root import scan_data_root
 from pipeline.evaluate_sfm import pose_aware_fit, registered_poses
 from pipeline.groundtruth import GroundTruth, load_ground_truth
@@ -109,20 +109,16 @@ def sim_error_to_reference(video: VideoTruth, reference: VideoTruth, estimated: 
             "camera_centre_error_cm": float(np.median(np.linalg.norm(mapped - true_c, axis=1)) * 100.0)}
 
 
-def _load_or_none(folder: Path) -> object | None:
-    return load_artifact(folder) if (folder / MANIFEST).is_file() else None
-
-
 def evaluate_car(data_root: Path | str, store_root: Path | str, car_key: str) -> dict[str, object] | None:
     """PCK curves (direct / graph), per-video Sim(3) errors and connected fraction of one car."""
     videos = [v for v in scan_data_root(data_root, car=car_key) if v.ground_truth is not None]
-    graph_art = _load_or_none(artifact_folder(store_root, car_key, "alignment_graph"))
+    graph_art = load_artifact_if_present(artifact_folder(store_root, car_key, "alignment_graph"))
     if graph_art is None or not videos:
         return None
     graph = graph_art.graph  # type: ignore[attr-defined]
     truths: dict[str, VideoTruth] = {}
     for v in videos:
-        model = _load_or_none(artifact_folder(store_root, car_key, "sfm_model", v.video_key))
+        model = load_artifact_if_present(artifact_folder(store_root, car_key, "sfm_model", v.video_key))
         if model is not None:
             t = video_truth(v.video_key, model.reconstruction, load_ground_truth(v.ground_truth))  # type: ignore[attr-defined]
             if t is not None:

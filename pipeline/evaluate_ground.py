@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.artifacts import MANIFEST, artifact_folder, load_artifact
+from pipeline.artifacts import artifact_folder, load_artifact_if_present
 from pipeline.back_projection import model_points
 from pipeline.data_root import scan_data_root
 from pipeline.evaluate_sfm import pose_aware_fit
@@ -103,10 +103,6 @@ def chance_pck(points_m: np.ndarray, target_m: np.ndarray, thresholds: np.ndarra
     return (d[None, :] <= thresholds[:, None]).mean(axis=1)
 
 
-def _load(folder: Path) -> object | None:
-    return load_artifact(folder) if (folder / MANIFEST).is_file() else None
-
-
 def reference_to_world(data_root: Path | str, store_root: Path | str, car: str, reference: str) -> tuple[Sim3, dict]:
     """Reference model -> metres similarity and the true object points, from the reference video's truth."""
     videos = {v.video_key: v for v in scan_data_root(data_root, car=car)}
@@ -114,7 +110,7 @@ def reference_to_world(data_root: Path | str, store_root: Path | str, car: str, 
     if video is None or video.ground_truth is None:
         raise ValueError(f"{car}: no ground truth for the reference video {reference}")
     gt = load_ground_truth(video.ground_truth)
-    model = _load(artifact_folder(store_root, car, "sfm_model", reference))
+    model = load_artifact_if_present(artifact_folder(store_root, car, "sfm_model", reference))
     sim = pose_aware_fit(model.reconstruction, gt) if model is not None else None  # type: ignore[attr-defined]
     if sim is None:
         raise ValueError(f"{car}: cannot fit the reference model {reference} to its ground truth")
@@ -124,8 +120,8 @@ def reference_to_world(data_root: Path | str, store_root: Path | str, car: str, 
 def evaluate_car(data_root: Path | str, store_root: Path | str, car: str, models: GroundingModels,
                  queries: Mapping[str, Sequence[str]]) -> dict[str, object] | None:
     """Per backend: errors (cm) of every (object, query); plus chance and majority baselines."""
-    data = _load(artifact_folder(store_root, car, "grounding_data"))
-    merged = _load(artifact_folder(store_root, car, "merged_model"))
+    data = load_artifact_if_present(artifact_folder(store_root, car, "grounding_data"))
+    merged = load_artifact_if_present(artifact_folder(store_root, car, "merged_model"))
     if not isinstance(data, GroundingData) or merged is None:
         return None
     to_world, objects = reference_to_world(data_root, store_root, car, data.reference)
@@ -194,7 +190,7 @@ def summarise(per_car: Sequence[dict], queries: Mapping[str, Sequence[str]]) -> 
 def evaluate_store_grounding(data_root: Path | str, store_root: Path | str, queries_csv: Path | str | None = None,
                              car: str | None = None) -> dict[str, object]:
     """Evaluate the store's grounding models on every car model with ground truth."""
-    models = _load(artifact_folder(store_root, "grounding", "grounding_model"))
+    models = load_artifact_if_present(artifact_folder(store_root, "grounding", "grounding_model"))
     if not isinstance(models, GroundingModels):
         raise FileNotFoundError(f"{store_root}: no grounding_model artifact (run 'howto3d run' first)")
     queries = load_queries(queries_csv)

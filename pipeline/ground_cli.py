@@ -10,8 +10,9 @@ when known and the predicted point in yellow, as in the paper's Fig. 5.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -53,6 +54,7 @@ class CarGrounder:
     store: Path
     to_world: Sim3 | None = None
     objects: dict | None = None
+    _images: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
 
     def ground(self, text: str) -> Grounding:
         text = text.strip()
@@ -64,6 +66,19 @@ class CarGrounder:
         near = np.linalg.norm(centres - best, axis=1) <= 2 * float(np.linalg.norm(self.data.grid.size))
         point_m = self.to_world.apply(best[None])[0] if self.to_world is not None else None
         return Grounding(text, best, scores, float(scores[near].sum()), point_m)
+
+    @functools.cached_property
+    def views(self) -> dict[str, CameraView]:
+        """Registered frames (``video/frame``) of the merged model, loaded once per grounder."""
+        return camera_views(load_artifact(artifact_folder(self.store, self.car, "merged_model")).reconstruction)
+
+    def frame_image(self, name: str) -> np.ndarray | None:
+        """Stored image of ``video/frame`` (each video's frames are read once per grounder)."""
+        video, frame = name.split("/", 1)
+        if video not in self._images:
+            frames = load_artifact(artifact_folder(self.store, self.car, "frames", video))
+            self._images[video] = dict(zip(frames.names, frames.images, strict=True))
+        return self._images[video].get(frame)
 
 
 def load_grounder(store: Path | str, car: str, backend: str | None = None, data_root: Path | str | None = None
@@ -93,10 +108,8 @@ def load_grounder(store: Path | str, car: str, backend: str | None = None, data_
 def _overlay_frames(grounder: CarGrounder, point: np.ndarray, count: int) -> list[tuple[str, CameraView]]:
     """Registered frames (``video/frame``) of the merged model where ``point`` is in view, closest first,
     at most one per video before repeating."""
-    merged = load_artifact(artifact_folder(grounder.store, grounder.car, "merged_model"))
-    views = camera_views(merged.reconstruction)
     scored = []
-    for name, view in views.items():
+    for name, view in grounder.views.items():
         xy, depth = project(view, point[None])
         if depth[0] > 0 and 0 <= xy[0, 0] < view.width and 0 <= xy[0, 1] < view.height:
             scored.append((float(depth[0]), name, view))
@@ -108,13 +121,6 @@ def _overlay_frames(grounder: CarGrounder, point: np.ndarray, count: int) -> lis
             picked.append((name, view))
             videos.add(video)
     return picked[:count]
-
-
-def _frame_image(store: Path, car: str, name: str) -> np.ndarray | None:
-    video, frame = name.split("/", 1)
-    frames = load_artifact(artifact_folder(store, car, "frames", video))
-    images = dict(zip(frames.names, frames.images, strict=True))
-    return images.get(frame)
 
 
 def draw_grounding(image: np.ndarray, view: CameraView, centres: np.ndarray, scores: np.ndarray, voxel: float,
@@ -152,7 +158,7 @@ def write_overlays(grounder: CarGrounder, result: Grounding, out_dir: Path, pref
     voxel = float(np.mean(grounder.data.grid.size))
     paths = []
     for name, view in _overlay_frames(grounder, result.point, count):
-        image = _frame_image(grounder.store, grounder.car, name)
+        image = grounder.frame_image(name)
         if image is None:
             continue
         path = out_dir / f"{prefix}_{name.replace('/', '_')}.png"

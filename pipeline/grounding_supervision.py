@@ -20,7 +20,7 @@ the nearest in time), so every chosen frame has a pose to back-project through.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from importlib import util
 from pathlib import Path
 from typing import Protocol
@@ -155,7 +155,6 @@ class MilFrame:
     video: str
     embedding: np.ndarray  # (d,) L2-normalised
     features: Features
-    extra: dict = field(default_factory=dict)
 
 
 def _bag(features: Features, limit: int) -> tuple[np.ndarray, np.ndarray]:
