@@ -37,6 +37,7 @@ from pipeline.video_alignment import (
     VideoView,
     estimate_similarity,
     match_pair_3d,
+    model_centre,
     model_extent,
     select_frame_pairs,
 )
@@ -45,7 +46,7 @@ from resources.io_managers import PAIR_INPUT
 from resources.models import AlignmentSettings, DataRootResource, DenseFlowResource, GlobalDescriptorResource
 
 from .partitions import pair_partitions, video_partitions
-from .registration import FINGERPRINT, pair_fingerprint
+from .registration import FINGERPRINT, edge_fingerprint, match_fingerprint
 
 
 def _pair_in(car_key: str, name: str) -> AssetIn:
@@ -82,8 +83,11 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
                 "sfm_model": _pair_in(car_key, "sfm_model")},
            description="Top-N_M frame pairs, flow-filtered 2D matches and their 3D-3D lifts for a video pair.")
     def matches_3d(context: AssetExecutionContext, frames: dict, local_features: dict, global_descriptors: dict,
-                   sfm_model: dict, flow: DenseFlowResource, alignment: AlignmentSettings) -> Output[Matches3D]:
+                   sfm_model: dict, flow: DenseFlowResource, alignment: AlignmentSettings,
+                   data_root: DataRootResource) -> Output[Matches3D]:
         t0 = time.perf_counter()
+        source, target = context.partition_key.split("~")
+        stamp = match_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target))
         a, b = _views(frames, local_features, global_descriptors, sfm_model)
         config = alignment.config()
         pairs_table = select_frame_pairs(a, b, config)
@@ -91,17 +95,17 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
         context.log.info(f"{context.partition_key}: {len(pairs_table)} frame pairs, {len(result.table)} 3D matches")
         return Output(result, metadata={
             "frame_pairs": len(pairs_table), "matches_3d": len(result.table), "flow": flow.backend,
-            "mode": config.match_mode, "seconds": time.perf_counter() - t0,
+            "mode": config.match_mode, "seconds": time.perf_counter() - t0, FINGERPRINT: stamp,
             "pairs": MetadataValue.md(result.per_frame_pair.head(20).to_markdown(index=False))})
 
-    @asset(name="similarity_edge", code_version="1", **per_pair,
+    @asset(name="similarity_edge", code_version="2", **per_pair,
            ins={"matches_3d": AssetIn(key=AssetKey([car_key, "matches_3d"])),
                 "sfm_model": _pair_in(car_key, "sfm_model")},
            description="Sim(3) between the two models by RANSAC + Umeyama, or the reason it was rejected.")
     def similarity_edge(context: AssetExecutionContext, matches_3d: Matches3D, sfm_model: dict,
                         alignment: AlignmentSettings, data_root: DataRootResource) -> Output[SimilarityEdge]:
         source, target = context.partition_key.split("~")
-        stamp = pair_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target))
+        stamp = edge_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target))
         edge = estimate_similarity(matches_3d, source, target, model_extent(sfm_model[target].reconstruction),
                                    alignment.config())
         context.log.info(f"{context.partition_key}: {edge.reason} ({edge.num_inliers}/{edge.num_matches} inliers)")
@@ -115,7 +119,7 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
 def build_car_alignment_assets(car_key: str) -> list[AssetsDefinition]:
     common = {"key_prefix": [car_key], "group_name": car_key}
 
-    @asset(name="alignment_graph", code_version="1", **common,
+    @asset(name="alignment_graph", code_version="2", **common,
            ins={"similarity_edge": AssetIn(key=AssetKey([car_key, "similarity_edge"])),
                 "sfm_model": AssetIn(key=AssetKey([car_key, "sfm_model"]))},
            description="3D alignment graph: reference video, Sim(3) of every connected video, rejected edges.")
@@ -124,7 +128,8 @@ def build_car_alignment_assets(car_key: str) -> list[AssetsDefinition]:
         edges = [AlignmentEdge(e.source, e.target, e.sim, e.num_inliers, e.inlier_ratio, e.median_residual_rel)
                  for e in similarity_edge.values() if e.accepted and e.sim is not None]
         extents = {k: model_extent(m.reconstruction) for k, m in sfm_model.items()}
-        graph = build_alignment_graph(sorted(sfm_model), edges, extents)
+        centres = {k: model_centre(m.reconstruction) for k, m in sfm_model.items()}
+        graph = build_alignment_graph(sorted(sfm_model), edges, extents, centres=centres)
         rejected = edges_table({k: e for k, e in similarity_edge.items() if not e.accepted})
         dropped = [f"{d.source}~{d.target} ({d.rotation_deg:.1f} deg, {d.translation_rel:.1%})" for d in graph.dropped]
         context.log.info(f"{car_key}: reference {graph.reference}, {len(graph.to_reference)}/{len(graph.nodes)} "

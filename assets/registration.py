@@ -154,16 +154,48 @@ def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource],
                 key = pair_key(a.video_key, b.video_key)
                 if key not in existing:
                     plan.new_partitions.setdefault(name, []).append(key)
-                stamp = pair_fingerprint(a, b)
-                recorded = latest_fingerprint(instance, AssetKey([car, "similarity_edge"]), key)
-                if recorded != stamp:
-                    plan.runs.append(PlannedRun(car, key, f"{a.car_model}/{key}", PAIR_CHAIN,
-                                                "new pair" if recorded is None else "model changed",
-                                                run_key=f"{car}/{key}/{stamp}", kind="pair"))
+                run = _pair_run(instance, car, key, a, b)
+                if run is not None:
+                    plan.runs.append(run)
     return plan
 
 
-def pair_fingerprint(a: VideoSource, b: VideoSource) -> str:
+def _pair_run(instance: DagsterInstance, car: str, key: str, a: VideoSource, b: VideoSource) -> PlannedRun | None:
+    """The pair's run: both assets when the models or the matching changed, only the edge when just the
+    similarity fit changed (a new acceptance rule re-fits every edge from the stored 3D-3D matches)."""
+    edge_stamp = edge_fingerprint(a, b)
+    recorded_edge = latest_fingerprint(instance, AssetKey([car, "similarity_edge"]), key)
+    if recorded_edge == edge_stamp:
+        return None
+    recorded_matches = latest_fingerprint(instance, AssetKey([car, "matches_3d"]), key)
+    # A store made before the matches carried their own stamp: its edge stamp was the bare pair fingerprint.
+    matches_current = recorded_matches == match_fingerprint(a, b) or (
+        recorded_matches is None and MATCHES_VERSION == "1" and recorded_edge == pair_fingerprint(a, b))
+    if matches_current:
+        names, reason = ("similarity_edge",), "similarity fit changed"
+    else:
+        names, reason = PAIR_CHAIN, "new pair" if recorded_edge is None else "model or matching changed"
+    return PlannedRun(car, key, f"{a.car_model}/{key}", names, reason, run_key=f"{car}/{key}/{edge_stamp}",
+                      kind="pair")
+
+
+# Bumped when frame-pair selection / 2D matching / lifting (MATCHES_VERSION) or the similarity fit and
+# its acceptance rules (EDGE_VERSION) change, so stores re-derive only what the change affects.
+MATCHES_VERSION = "1"
+EDGE_VERSION = "2"
+
+
+def match_fingerprint(a: VideoSource, b: VideoSource) -> str:
+    """What a pair's 3D-3D matches were computed from (recorded on ``matches_3d``)."""
+    return f"m{MATCHES_VERSION}-{pair_fingerprint(a, b)}"
+
+
+def edge_fingerprint(a: VideoSource, b: VideoSource) -> str:
     """What a pair's edge was computed from (recorded on ``similarity_edge``)."""
+    return f"e{EDGE_VERSION}-{match_fingerprint(a, b)}"
+
+
+def pair_fingerprint(a: VideoSource, b: VideoSource) -> str:
+    """The two videos a pair's artifacts are computed from."""
     first, second = sorted((a, b), key=lambda v: v.video_key)
     return f"{first.fingerprint('video')}-{second.fingerprint('video')}"

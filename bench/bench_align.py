@@ -2,6 +2,9 @@
 
     python bench/bench_align.py --data data/demo --store store/demo --modes local flow combined
 
+A variant may set AlignmentConfig fields after the mode (``verified:rerank_candidates=80``), so
+alternatives to the defaults are measured side by side in one run.
+
 Uses the per-video artifacts already in the store (frames, local features, global
 descriptors, SfM models; run ``howto3d run --stages videos`` first). For every match mode
 (local features only / dense flow only / combined) and every car model, all video pairs
@@ -13,6 +16,7 @@ the graph at 1-30 cm, connected fraction and time. ``--plot`` writes the curves 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import time
@@ -26,7 +30,7 @@ from pipeline.alignment_graph import AlignmentEdge, build_alignment_graph
 from pipeline.artifacts import MANIFEST, artifact_folder, load_artifact, write_png
 from pipeline.data_root import scan_data_root
 from pipeline.dense_flow import create_dense_flow
-from pipeline.evaluate_align import THRESHOLDS_CM, evaluate_pairs, pck_curve, video_truth
+from pipeline.evaluate_align import THRESHOLDS_CM, direct_lookup, evaluate_pairs, pck_curve, video_truth
 from pipeline.global_descriptors import create_global_descriptor, describe_images
 from pipeline.groundtruth import load_ground_truth
 from pipeline.pictures import draw_curves
@@ -35,6 +39,7 @@ from pipeline.video_alignment import (
     VideoView,
     estimate_similarity,
     match_pair_3d,
+    model_centre,
     model_extent,
     select_frame_pairs,
 )
@@ -65,8 +70,23 @@ def load_views(data: str, store: str, car: str, descriptor: str) -> tuple[dict, 
     return views, truths
 
 
-def run_mode(views: dict, truths: dict, mode: str, flow_name: str, num_pairs: int) -> dict:
+def variant_config(variant: str, num_pairs: int) -> AlignmentConfig:
+    """``mode`` or ``mode:key=value,key=value`` (AlignmentConfig fields) -> the config of that variant."""
+    mode, _, options = variant.partition(":")
     config = AlignmentConfig(match_mode=mode, num_frame_pairs=num_pairs, interpolate_depth=mode == "flow")
+    fields = {f.name: f.type for f in dataclasses.fields(AlignmentConfig)}
+    for item in filter(None, options.split(",")):
+        key, _, value = item.partition("=")
+        if key not in fields:
+            raise SystemExit(f"unknown AlignmentConfig field {key!r} in variant {variant!r}")
+        kind = type(getattr(config, key))
+        config = dataclasses.replace(config, **{key: value.lower() == "true" if kind is bool else kind(value)})
+    return config
+
+
+def run_mode(views: dict, truths: dict, variant: str, flow_name: str, num_pairs: int) -> dict:
+    config = variant_config(variant, num_pairs)
+    mode = config.match_mode
     flow = create_dense_flow("none" if mode == "local" else flow_name)
     t0 = time.perf_counter()
     edges, rejected = [], 0
@@ -79,13 +99,10 @@ def run_mode(views: dict, truths: dict, mode: str, flow_name: str, num_pairs: in
         else:
             rejected += 1
     seconds = time.perf_counter() - t0
-    graph = build_alignment_graph(sorted(views), edges, {k: model_extent(v.rec) for k, v in views.items()})
-    direct = {(e.source, e.target): e.sim for e in graph.edges}
-
-    def direct_sim(s: str, t: str):  # noqa: ANN202
-        return direct.get((s, t)) or (direct[(t, s)].inverse() if (t, s) in direct else None)
-
-    return {"pck_direct": pck_curve(evaluate_pairs(truths, direct_sim)),
+    graph = build_alignment_graph(sorted(views), edges, {k: model_extent(v.rec) for k, v in views.items()},
+                                  centres={k: model_centre(v.rec) for k, v in views.items()})
+    direct = direct_lookup({(e.source, e.target): e.sim for e in edges})  # all pairwise edges, before cycle checks
+    return {"pck_direct": pck_curve(evaluate_pairs(truths, direct)),
             "pck_graph": pck_curve(evaluate_pairs(truths, graph.sim_between)),
             "pairs": len(truths) * (len(truths) - 1), "edges": len(edges), "rejected": rejected,
             "connected": len(graph.to_reference), "videos": len(views), "seconds": seconds}
@@ -96,7 +113,9 @@ def main() -> None:
     ap.add_argument("--data", required=True)
     ap.add_argument("--store", required=True)
     ap.add_argument("--car", nargs="*", default=None)
-    ap.add_argument("--modes", nargs="+", default=["local", "flow", "combined"])
+    ap.add_argument("--modes", nargs="+", default=["local", "flow", "combined"],
+                    help="variants: a match mode, optionally with AlignmentConfig fields, e.g. "
+                         "verified:rerank_candidates=80,inlier_threshold=0.05")
     ap.add_argument("--flow", default="pixelmap")
     ap.add_argument("--descriptor", default="gem_xfeat")
     ap.add_argument("--num-pairs", type=int, default=20)
@@ -119,7 +138,7 @@ def main() -> None:
         direct = np.average([r["pck_direct"] for r in per_car], axis=0, weights=w)
         graph = np.average([r["pck_graph"] for r in per_car], axis=0, weights=w)
         curves[f"{mode} direct"], curves[f"{mode} graph"] = direct, graph
-        rows.append({"mode": mode, "flow": "-" if mode == "local" else args.flow,
+        rows.append({"mode": mode, "flow": "-" if mode.startswith("local") else args.flow,
                      "direct@5cm": direct[4], "direct@10cm": direct[9], "graph@5cm": graph[4], "graph@8cm": graph[7],
                      "graph@10cm": graph[9], "edges": sum(r["edges"] for r in per_car),
                      "connected": f"{sum(r['connected'] for r in per_car)}/{sum(r['videos'] for r in per_car)}",

@@ -22,6 +22,13 @@ from scipy.spatial.transform import Rotation
 from pipeline.artifacts import write_parquet
 from pipeline.similarity import Sim3, rotation_angle_deg
 
+#: Cycle-check tolerances. Measured on the bench (35 videos, 70 accepted edges, every one within 4 cm of the
+#: truth): a correct edge disagrees with its best alternative path by up to 4.6 deg and 0.20 extents at the
+#: probe points, because a path composes several edges' errors; a wrong edge (a repeated part, a mirrored fit)
+#: is off by tens of degrees or whole extents. 5 deg / 0.1 dropped 14 correct edges.
+MAX_CYCLE_ROTATION_DEG = 10.0
+MAX_CYCLE_TRANSLATION_REL = 0.25
+
 
 @dataclass(frozen=True)
 class AlignmentEdge:
@@ -56,6 +63,7 @@ class AlignmentGraph:
     nodes: list[str]
     edges: list[AlignmentEdge]
     extents: dict[str, float] = field(default_factory=dict)  # node -> model extent (median point radius)
+    centres: dict[str, np.ndarray] = field(default_factory=dict)  # node -> median of the model's points
     reference: str | None = None
     to_reference: dict[str, Sim3] = field(default_factory=dict)
     paths: dict[str, list[str]] = field(default_factory=dict)
@@ -120,9 +128,15 @@ def choose_reference(g: nx.Graph) -> str | None:
     return sorted(best, key=lambda n: (-support(n), n))[0]
 
 
-def check_edge(g: nx.Graph, edge: AlignmentEdge, extents: dict[str, float], max_rotation_deg: float,
-               max_translation_rel: float) -> CycleCheck | None:
-    """Compare ``edge`` with the best path between its nodes that avoids it (None if no cycle)."""
+def check_edge(g: nx.Graph, edge: AlignmentEdge, extents: Mapping[str, float], max_rotation_deg: float,
+               max_translation_rel: float, centres: Mapping[str, np.ndarray] | None = None) -> CycleCheck | None:
+    """Compare ``edge`` with the best path between its nodes that avoids it (None if no cycle).
+
+    The two similarities are compared where the source model's scene is (its centre and
+    six points one extent away), not at the model origin: COLMAP puts the origin at a
+    camera, and a small rotation disagreement read far from the scene would condemn a
+    correct edge.
+    """
     h = g.copy()
     h.remove_edge(edge.source, edge.target)
     alternative = path_sim(h, edge.source, edge.target)
@@ -130,7 +144,8 @@ def check_edge(g: nx.Graph, edge: AlignmentEdge, extents: dict[str, float], max_
         return None
     rot = rotation_angle_deg(edge.sim.rotation.T @ alternative.rotation)
     scale_ratio = alternative.scale / edge.sim.scale
-    probe = _probe_points(extents.get(edge.source, 1.0))
+    centre = (centres or {}).get(edge.source, np.zeros(3))
+    probe = _probe_points(extents.get(edge.source, 1.0)) + np.asarray(centre, float)
     gap = np.linalg.norm(edge.sim.apply(probe) - alternative.apply(probe), axis=1).max()
     rel = float(gap / max(extents.get(edge.target, 1.0), 1e-9))
     ok = rot <= max_rotation_deg and rel <= max_translation_rel
@@ -143,19 +158,21 @@ def _probe_points(extent: float) -> np.ndarray:
 
 
 def build_alignment_graph(nodes: Sequence[str], edges: Sequence[AlignmentEdge], extents: dict[str, float] | None = None,
-                          reference: str | None = None, max_rotation_deg: float = 5.0,
-                          max_translation_rel: float = 0.1, drop_inconsistent: bool = True) -> AlignmentGraph:
+                          reference: str | None = None, max_rotation_deg: float = MAX_CYCLE_ROTATION_DEG,
+                          max_translation_rel: float = MAX_CYCLE_TRANSLATION_REL, drop_inconsistent: bool = True,
+                          centres: Mapping[str, np.ndarray] | None = None) -> AlignmentGraph:
     """Build the graph, check cycles, pick the reference and derive every video's Sim(3) to it.
 
     Inconsistent edges (rotation or relative translation disagreement with an alternative
     path above the thresholds) are dropped one at a time, weakest first, when
     ``drop_inconsistent``; otherwise only flagged in ``checks``.
     """
-    result = AlignmentGraph(nodes=sorted(nodes), edges=list(edges), extents=dict(extents or {}))
+    result = AlignmentGraph(nodes=sorted(nodes), edges=list(edges), extents=dict(extents or {}),
+                            centres={k: np.asarray(v, float) for k, v in (centres or {}).items()})
     while True:
         g = result.graph()
         checks = [c for e in result.edges if (c := check_edge(g, e, result.extents, max_rotation_deg,
-                                                              max_translation_rel)) is not None]
+                                                              max_translation_rel, result.centres)) is not None]
         result.checks = checks
         bad = [c for c in checks if not c.consistent]
         if not bad or not drop_inconsistent:
@@ -189,7 +206,10 @@ def sim_from_row(row: Mapping[str, float]) -> Sim3:
 def graph_tables(graph: AlignmentGraph) -> dict[str, pd.DataFrame]:
     """The graph as tables: nodes (with Sim(3) to the reference), edges, cycle checks."""
     nodes = pd.DataFrame([{"video": n, "reference": graph.reference or "", "connected": n in graph.to_reference,
-                           "extent": graph.extents.get(n, np.nan), "path": "/".join(graph.paths.get(n, [])),
+                           "extent": graph.extents.get(n, np.nan),
+                           **dict(zip(("cx", "cy", "cz"), graph.centres.get(n, np.full(3, np.nan)).tolist(),
+                                      strict=True)),
+                           "path": "/".join(graph.paths.get(n, [])),
                            "path_length": max(len(graph.paths.get(n, [])) - 1, 0),
                            **(_sim_row(graph.to_reference[n]) if n in graph.to_reference else {})}
                           for n in graph.nodes])
@@ -200,18 +220,25 @@ def graph_tables(graph: AlignmentGraph) -> dict[str, pd.DataFrame]:
     return {"nodes": nodes, "edges": edges, "checks": checks}
 
 
-def graph_from_tables(nodes: pd.DataFrame, edges: pd.DataFrame) -> AlignmentGraph:
-    """Rebuild the derived graph (reference, Sim(3)s, paths) from stored tables."""
+def graph_from_tables(nodes: pd.DataFrame, edges: pd.DataFrame, checks: pd.DataFrame | None = None) -> AlignmentGraph:
+    """Rebuild the derived graph (reference, Sim(3)s, paths, cycle checks) from stored tables."""
     graph = AlignmentGraph(nodes=[str(v) for v in nodes["video"]] if len(nodes) else [],
                            edges=[AlignmentEdge(str(r["source"]), str(r["target"]), sim_from_row(r),
                                                 int(r["num_inliers"]), float(r["inlier_ratio"]),
                                                 float(r["median_residual"])) for r in edges.to_dict("records")])
     for r in nodes.to_dict("records"):
         graph.extents[str(r["video"])] = float(r["extent"])
+        centre = np.array([r.get("cx", np.nan), r.get("cy", np.nan), r.get("cz", np.nan)], float)
+        if np.isfinite(centre).all():
+            graph.centres[str(r["video"])] = centre
         graph.reference = str(r["reference"]) or None
         if r["connected"]:
             graph.to_reference[str(r["video"])] = sim_from_row(r)
             graph.paths[str(r["video"])] = str(r["path"]).split("/")
+    for r in ([] if checks is None else checks.to_dict("records")):
+        check = CycleCheck(str(r["source"]), str(r["target"]), float(r["rotation_deg"]), float(r["scale_ratio"]),
+                           float(r["translation_rel"]), bool(r["consistent"]))
+        (graph.dropped if r["dropped"] else graph.checks).append(check)
     return graph
 
 
@@ -231,5 +258,7 @@ class AlignmentGraphArtifact:
 
     @classmethod
     def load(cls, folder: Path) -> AlignmentGraphArtifact:
-        graph = graph_from_tables(pd.read_parquet(folder / "nodes.parquet"), pd.read_parquet(folder / "edges.parquet"))
+        checks = folder / "checks.parquet"
+        graph = graph_from_tables(pd.read_parquet(folder / "nodes.parquet"), pd.read_parquet(folder / "edges.parquet"),
+                                  pd.read_parquet(checks) if checks.is_file() else None)
         return cls((folder / "car.txt").read_text(), graph, pd.read_parquet(folder / "rejected_edges.parquet"))

@@ -8,7 +8,10 @@ alone are the ablation of the paper's Fig. 3:
 - ``combined``: MNN matches with ``|T(p_a) - p_b| <= t`` (the paper's method);
 - ``local``: MNN matches only (no field);
 - ``flow``: every keypoint of A mapped through the field; the B side is the field's target, not a keypoint of B
-  (``index_b == -1``), so lifting it to 3D needs depth interpolation (:func:`pipeline.lift_3d.lift_points`).
+  (``index_b == -1``), so lifting it to 3D needs depth interpolation (:func:`pipeline.lift_3d.lift_points`);
+- ``verified`` (not in the paper): ``combined``, plus the MNN matches that are inliers of a fundamental matrix
+  fitted to all MNN matches (MAGSAC, ``epipolar_px``). The offline fields lose most correct matches between
+  views 40-60 degrees apart, where the epipolar test still keeps them.
 
 All coordinates follow COLMAP's pixel convention (centre of the top-left pixel at ``(0.5, 0.5)``).
 """
@@ -24,10 +27,11 @@ from pipeline.dense_flow import DenseField
 from pipeline.local_features import Features
 from pipeline.matching import mutual_nearest_neighbours
 
-__all__ = ["DEFAULT_TOLERANCE_PX", "MATCH_MODES", "CrossMatches", "match_frames"]
+__all__ = ["DEFAULT_TOLERANCE_PX", "MATCH_MODES", "CrossMatches", "epipolar_inliers", "match_frames"]
 
-#: The paper's Fig. 3 ablation: local features + dense flow, local features only, dense flow only.
-MATCH_MODES = ("combined", "local", "flow")
+#: The paper's Fig. 3 ablation (local features + dense flow, local features only, dense flow only), and
+#: ``verified``: combined, plus the MNN matches that agree with the frame pair's epipolar geometry.
+MATCH_MODES = ("combined", "local", "flow", "verified")
 
 #: Default tolerance ``t`` in pixels of B, for frames ~640-960 px wide. Measured on fountain-P11 wide pairs at
 #: 768x512 with XFeat and the ``xfeat_star`` / ``pixelmap`` fields (bench/bench_flow.py): t = 2 / 4 / 8 / 16 / 32
@@ -93,6 +97,7 @@ def match_frames(
     field: DenseField | None,
     mode: str = "combined",
     tolerance_px: float = DEFAULT_TOLERANCE_PX,
+    epipolar_px: float = 4.0,
     **mnn_options: Any,
 ) -> CrossMatches:
     """Correspondences between two frames of different videos.
@@ -103,8 +108,9 @@ def match_frames(
         field: dense field from A to B (:meth:`pipeline.dense_flow.DenseFlow.field`), or ``None`` (the ``none``
             backend). ``combined`` with ``None`` falls back to ``local``; ``flow`` with ``None`` gives no matches.
         mode: one of :data:`MATCH_MODES`.
-        tolerance_px: ``combined`` only: the paper's ``t``, the largest distance in pixels of B between the field's
-            image of a keypoint of A and its MNN match in B.
+        tolerance_px: ``combined`` / ``verified``: the paper's ``t``, the largest distance in pixels of B between
+            the field's image of a keypoint of A and its MNN match in B.
+        epipolar_px: ``verified`` only: the largest distance of a match to its epipolar line, in pixels.
         **mnn_options: passed to :func:`pipeline.matching.mutual_nearest_neighbours` (``max_distance``,
             ``ratio``, ``chunk_size``, ``device``).
 
@@ -133,8 +139,25 @@ def match_frames(
         return CrossMatches.empty()
     pairs = mutual_nearest_neighbours(feat_a.descriptors, feat_b.descriptors, **mnn_options)
     matches = _from_indices(feat_a, feat_b, pairs)
-    if mode == "local" or field is None or len(matches) == 0:
+    if mode == "local" or len(matches) == 0 or (field is None and mode == "combined"):
         return matches
-    target, ok = field.lookup(matches.xy_a)
-    err = np.linalg.norm(np.nan_to_num(target, nan=np.inf) - matches.xy_b, axis=1)
-    return matches.subset(ok & (err <= tolerance_px))
+    keep = np.zeros(len(matches), bool)
+    if field is not None:
+        target, ok = field.lookup(matches.xy_a)
+        keep = ok & (np.linalg.norm(np.nan_to_num(target, nan=np.inf) - matches.xy_b, axis=1) <= tolerance_px)
+    if mode == "verified":
+        keep |= epipolar_inliers(matches, epipolar_px)
+    return matches.subset(keep)
+
+
+def epipolar_inliers(matches: CrossMatches, threshold_px: float = 4.0) -> np.ndarray:
+    """``(M,)`` bool: the matches consistent with one fundamental matrix (OpenCV MAGSAC); all False for fewer
+    than 8 matches or when no matrix is found."""
+    import cv2
+
+    keep = np.zeros(len(matches), bool)
+    if len(matches) < 8:
+        return keep
+    _, mask = cv2.findFundamentalMat(matches.xy_a.astype(np.float64), matches.xy_b.astype(np.float64),
+                                     cv2.USAC_MAGSAC, threshold_px, 0.999, 2000)
+    return keep if mask is None else mask.ravel().astype(bool)

@@ -109,6 +109,27 @@ def sim_error_to_reference(video: VideoTruth, reference: VideoTruth, estimated: 
             "camera_centre_error_cm": float(np.median(np.linalg.norm(mapped - true_c, axis=1)) * 100.0)}
 
 
+def direct_lookup(edges: Mapping[tuple[str, str], Sim3]) -> Callable[[str, str], Sim3 | None]:
+    """``sim_for(source, target)`` from pairwise edges keyed ``(a, b)`` (used in either direction)."""
+    def sim_for(s: str, t: str) -> Sim3 | None:
+        if (s, t) in edges:
+            return edges[(s, t)]
+        return edges[(t, s)].inverse() if (t, s) in edges else None
+    return sim_for
+
+
+def stored_direct_edges(store_root: Path | str, car_key: str, videos: Sequence[str]) -> dict[tuple[str, str], Sim3]:
+    """Every accepted pairwise edge in the store. Direct matching (the paper's baseline) uses the pairwise
+    estimate itself, including edges the graph's cycle check later dropped."""
+    edges = {}
+    for i, a in enumerate(sorted(videos)):
+        for b in sorted(videos)[i + 1:]:
+            edge = load_artifact_if_present(artifact_folder(store_root, car_key, "similarity_edge", f"{a}~{b}"))
+            if edge is not None and edge.accepted and edge.sim is not None:  # type: ignore[attr-defined]
+                edges[(a, b)] = edge.sim  # type: ignore[attr-defined]
+    return edges
+
+
 def evaluate_car(data_root: Path | str, store_root: Path | str, car_key: str) -> dict[str, object] | None:
     """PCK curves (direct / graph), per-video Sim(3) errors and connected fraction of one car."""
     videos = [v for v in scan_data_root(data_root, car=car_key) if v.ground_truth is not None]
@@ -123,14 +144,7 @@ def evaluate_car(data_root: Path | str, store_root: Path | str, car_key: str) ->
             t = video_truth(v.video_key, model.reconstruction, load_ground_truth(v.ground_truth))  # type: ignore[attr-defined]
             if t is not None:
                 truths[v.video_key] = t
-    direct = {(e.source, e.target): e.sim for e in graph.edges}
-
-    def direct_sim(s: str, t: str) -> Sim3 | None:
-        if (s, t) in direct:
-            return direct[(s, t)]
-        return direct[(t, s)].inverse() if (t, s) in direct else None
-
-    errors_direct = evaluate_pairs(truths, direct_sim)
+    errors_direct = evaluate_pairs(truths, direct_lookup(stored_direct_edges(store_root, car_key, sorted(truths))))
     errors_graph = evaluate_pairs(truths, graph.sim_between)
     ref = graph.reference
     sim_rows = [{"video": k, **sim_error_to_reference(truths[k], truths[ref], graph.to_reference[k])}

@@ -3,7 +3,9 @@
 Given the global descriptors ``{d^A_i}`` and ``{d^B_j}`` of the frames of videos A and B
 (:mod:`pipeline.global_descriptors`), :func:`top_frame_pairs` returns the ``N_M`` best pairs ``(i, j)`` by cosine
 similarity, optionally capped per frame so that the pairs spread over several frames (the next stage needs
-2D matches on several frame pairs to get a well-conditioned 3D alignment). Two optional refinements:
+2D matches on several frame pairs to get a well-conditioned 3D alignment); :func:`rerank_frame_pairs` re-ranks a
+longer shortlist by spatial verification (the caller supplies the verified match counts). Two optional
+refinements:
 :func:`centre_descriptors` (subtract the mean of the frames being compared, which removes the component that
 every frame of the scene shares) and :func:`temporal_smoothing` (sequential consistency: a frame's descriptor
 borrows from its neighbours in time).
@@ -25,11 +27,13 @@ from pipeline.groundtruth import GroundTruth, GtFrame
 from pipeline.similarity import Sim3
 
 __all__ = [
+    "capped_pairs",
     "centre_descriptors",
     "model_to_truth",
     "pair_overlap",
     "plane_overlap",
     "points_overlap",
+    "rerank_frame_pairs",
     "retrieval_precision",
     "similarity_matrix",
     "temporal_smoothing",
@@ -113,7 +117,6 @@ def top_frame_pairs(
             raise ValueError(f"descriptor dimensions differ: {desc_a.shape[1]} vs {desc_b.shape[1]}")
         desc_a, desc_b = centre_descriptors(desc_a, desc_b)
     sim = similarity_matrix(desc_a, desc_b)
-    n_a, n_b = sim.shape
     flat = sim.ravel()
     order = np.lexsort((np.arange(flat.size), -flat))  # descending score, then row-major index
     candidates = np.stack(np.unravel_index(order, sim.shape), axis=1)
@@ -121,22 +124,56 @@ def top_frame_pairs(
         best_b, best_a = sim.argmax(1), sim.argmax(0)
         keep = (best_b[candidates[:, 0]] == candidates[:, 1]) & (best_a[candidates[:, 1]] == candidates[:, 0])
         candidates = candidates[keep]
-    if max_per_frame is None:
-        chosen = candidates[:num_pairs]
-    else:
-        used_a = np.zeros(n_a, np.int64)
-        used_b = np.zeros(n_b, np.int64)
-        picked: list[int] = []
-        for k, (i, j) in enumerate(candidates):
-            if used_a[i] < max_per_frame and used_b[j] < max_per_frame:
-                used_a[i] += 1
-                used_b[j] += 1
-                picked.append(k)
-                if len(picked) == num_pairs:
-                    break
-        chosen = candidates[picked]
-    pairs = np.ascontiguousarray(chosen, np.int64).reshape(-1, 2)
+    pairs = capped_pairs(candidates, num_pairs, max_per_frame)
     return pairs, sim[pairs[:, 0], pairs[:, 1]].astype(np.float32)
+
+
+def capped_pairs(candidates: np.ndarray, num_pairs: int, max_per_frame: int | None) -> np.ndarray:
+    """The first ``num_pairs`` of ``candidates`` (``(K, 2)``, best first) such that no frame of either side
+    takes part in more than ``max_per_frame`` of them (``None``: no cap). Returns ``(<=num_pairs, 2)`` int64."""
+    candidates = np.asarray(candidates, np.int64).reshape(-1, 2)
+    if max_per_frame is None:
+        return np.ascontiguousarray(candidates[:max(num_pairs, 0)])
+    used_a: dict[int, int] = {}
+    used_b: dict[int, int] = {}
+    picked: list[int] = []
+    for k, (i, j) in enumerate(candidates.tolist()):
+        if len(picked) >= num_pairs:
+            break
+        if used_a.get(i, 0) < max_per_frame and used_b.get(j, 0) < max_per_frame:
+            used_a[i] = used_a.get(i, 0) + 1
+            used_b[j] = used_b.get(j, 0) + 1
+            picked.append(k)
+    return np.ascontiguousarray(candidates[picked]).reshape(-1, 2)
+
+
+def rerank_frame_pairs(candidates: np.ndarray, verified: np.ndarray, num_pairs: int,
+                       max_per_frame: int | None = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Re-rank a retrieval shortlist by a spatial-verification score (hloc-style re-ranking).
+
+    A global descriptor says two frames look alike, not that they can be matched: two views of the same part
+    from 60 degrees apart often score higher than a nearby view at a similar angle, and yield no local match.
+    Counting geometrically verified local matches on a shortlist several times ``N_M`` long and keeping the best
+    ``N_M`` puts the matchable pairs first.
+
+    Args:
+        candidates: ``(K, 2)`` int64 shortlist, best first by the global descriptor (:func:`top_frame_pairs`).
+        verified: ``(K,)`` verification score of each candidate (e.g. verified match count); ties keep the
+            shortlist order, so with no verified match at all the result is the plain retrieval order.
+        num_pairs: ``N_M``.
+        max_per_frame: per-frame cap, as in :func:`top_frame_pairs`.
+
+    Returns:
+        ``pairs`` ``(<=N_M, 2)`` int64 and their ``(<=N_M,)`` float32 verification scores, best first.
+    """
+    candidates = np.asarray(candidates, np.int64).reshape(-1, 2)
+    verified = np.asarray(verified, float).reshape(-1)
+    if len(verified) != len(candidates):
+        raise ValueError(f"{len(candidates)} candidates but {len(verified)} scores")
+    order = np.lexsort((np.arange(len(verified)), -verified))
+    pairs = capped_pairs(candidates[order], num_pairs, max_per_frame)
+    lookup = {(int(i), int(j)): float(v) for (i, j), v in zip(candidates, verified, strict=True)}
+    return pairs, np.array([lookup[(int(i), int(j))] for i, j in pairs], np.float32)
 
 
 def centre_descriptors(*sets: np.ndarray) -> list[np.ndarray]:

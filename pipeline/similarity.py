@@ -89,11 +89,16 @@ class RansacResult:
 
 
 def ransac_umeyama(src: np.ndarray, dst: np.ndarray, threshold: float, iterations: int = 1000,
-                   min_inliers: int = 6, seed: int = 0) -> RansacResult:
+                   min_inliers: int = 6, seed: int = 0, groups: np.ndarray | None = None) -> RansacResult:
     """Robust Sim(3) from 3D-3D matches ``src`` (N, 3) -> ``dst`` (N, 3).
 
-    ``threshold`` is the inlier distance in ``dst`` units. Returns ``sim=None`` with a
-    ``reason`` (too few matches, degenerate geometry, too few inliers) instead of raising.
+    ``threshold`` is the inlier distance in ``dst`` units. ``groups`` (N,) optionally labels
+    where each match comes from (its frame pair): then every other minimal sample is drawn
+    from one group. Matches aggregated over many frame pairs mix a few good pairs with many bad ones,
+    so the pooled inlier ratio can be 5 % (a 3-sample is clean once in 8000 draws) while the
+    good pair alone holds 25 % (once in 64). Hypotheses are still scored on all matches.
+    Returns ``sim=None`` with a ``reason`` (too few matches, degenerate geometry, too few
+    inliers) instead of raising.
     """
     src = np.asarray(src, float).reshape(-1, 3)
     dst = np.asarray(dst, float).reshape(-1, 3)
@@ -102,9 +107,10 @@ def ransac_umeyama(src: np.ndarray, dst: np.ndarray, threshold: float, iteration
     if n < max(3, min_inliers):
         return RansacResult(None, none, np.full(n, np.inf), f"only {n} 3D-3D matches (need {max(3, min_inliers)})")
     rng = np.random.default_rng(seed)
+    draw = _sampler(n, groups, rng)
     best = none
     for _ in range(iterations):
-        sample = rng.choice(n, 3, replace=False)
+        sample = draw()
         if _is_degenerate(src[sample], 1e-2) or _is_degenerate(dst[sample], 1e-2):
             continue
         candidate = umeyama(src[sample], dst[sample])
@@ -117,6 +123,28 @@ def ransac_umeyama(src: np.ndarray, dst: np.ndarray, threshold: float, iteration
         return RansacResult(None, best, np.full(n, np.inf), "degenerate: inlier matches are collinear")
     sim, inl = _refine(src, dst, best, threshold)
     return RansacResult(sim, inl, np.linalg.norm(sim.apply(src) - dst, axis=1))
+
+
+def _sampler(n: int, groups: np.ndarray | None, rng: np.random.Generator):  # noqa: ANN202 - () -> (3,) indices
+    """Minimal-sample drawer: 3 of all ``n`` matches; with ``groups``, every other draw takes a group (in
+    proportion to its size, among those with at least 3 matches) and 3 of its members."""
+    if groups is not None:
+        labels = np.asarray(groups).reshape(-1)
+        if len(labels) != n:
+            raise ValueError(f"groups has {len(labels)} labels for {n} matches")
+        _, inverse, counts = np.unique(labels, return_inverse=True, return_counts=True)
+        members = [np.nonzero(inverse == g)[0] for g in np.nonzero(counts >= 3)[0]]
+        if members:
+            weights = np.array([len(m) for m in members], float)
+            weights /= weights.sum()
+            turn = iter(range(1 << 62))
+
+            def draw() -> np.ndarray:  # alternate: within a group, then over all matches
+                if next(turn) % 2 == 0:
+                    return rng.choice(members[rng.choice(len(members), p=weights)], 3, replace=False)
+                return rng.choice(n, 3, replace=False)
+            return draw
+    return lambda: rng.choice(n, 3, replace=False)
 
 
 def _refine(src: np.ndarray, dst: np.ndarray, inliers: np.ndarray, threshold: float) -> tuple[Sim3, np.ndarray]:

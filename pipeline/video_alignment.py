@@ -17,9 +17,9 @@ import pandas as pd
 import pycolmap
 
 from pipeline.artifacts import write_json, write_parquet
-from pipeline.cross_matching import CrossMatches, match_frames
+from pipeline.cross_matching import CrossMatches, epipolar_inliers, match_frames
 from pipeline.dense_flow import DenseFlow
-from pipeline.frame_pairs import top_frame_pairs
+from pipeline.frame_pairs import rerank_frame_pairs, top_frame_pairs
 from pipeline.lift_3d import lift_points
 from pipeline.local_features import Features
 from pipeline.similarity import Sim3, ransac_umeyama
@@ -29,15 +29,25 @@ from pipeline.similarity import Sim3, ransac_umeyama
 class AlignmentConfig:
     num_frame_pairs: int = 20  # N_M
     max_pairs_per_frame: int = 3
-    match_mode: str = "combined"  # combined | local | flow (the paper's Fig. 3 ablation)
+    # Spatial re-ranking: a shortlist this long (0: off) is verified by local matches that pass an epipolar
+    # RANSAC and have a 3D track on both sides; the N_M best verified pairs are kept. See bench/bench_align.py.
+    rerank_candidates: int = 0
+    rerank_max_per_frame: int = 8
+    epipolar_px: float = 4.0
+    match_mode: str = "combined"  # combined | local | flow (the paper's Fig. 3 ablation) | verified
     tolerance_px: float = 8.0  # t: local match kept when the dense field agrees within t pixels
     interpolate_depth: bool = False
     inlier_threshold: float = 0.02  # RANSAC inlier distance, as a fraction of the target model's extent
     min_inliers: int = 15
     min_inlier_ratio: float = 0.1
+    # The inliers must spread over at least this fraction of the target model's extent (standard deviation
+    # along their main axis): a Sim(3) fitted on one small patch extrapolates badly, and a repeated part
+    # (two identical bolts 90 cm apart) gives a compact, self-consistent and wrong set of matches.
+    min_inlier_spread: float = 0.1
     min_scale: float = 1e-3
     max_scale: float = 1e3
     ransac_iterations: int = 2000
+    sample_per_frame_pair: bool = True  # RANSAC draws half its samples within one frame pair (see ransac_umeyama)
     seed: int = 0
 
 
@@ -51,11 +61,23 @@ class VideoView:
     features: list[Features]
     descriptors: np.ndarray  # (N, d) global descriptors, one per frame
     rec: pycolmap.Reconstruction
+    _tracked: dict[int, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
 
     def registered(self) -> np.ndarray:
         """Indices of the frames registered in the model."""
         names = {im.name for im in self.rec.images.values() if im.has_pose}
         return np.array([i for i, n in enumerate(self.names) if n in names], dtype=int)
+
+    def tracked(self, i: int) -> np.ndarray:
+        """``(K,)`` bool: which keypoints of frame ``i`` have a 3D point in the model (all False if unregistered)."""
+        if i not in self._tracked:
+            image = self.rec.find_image_with_name(self.names[i])
+            mask = np.zeros(len(self.features[i]), bool)
+            if image is not None and image.has_pose:
+                ids = np.array([p.has_point3D() for p in image.points2D], bool)[:len(mask)]
+                mask[:len(ids)] = ids
+            self._tracked[i] = mask
+        return self._tracked[i]
 
 
 def model_extent(rec: pycolmap.Reconstruction) -> float:
@@ -66,15 +88,38 @@ def model_extent(rec: pycolmap.Reconstruction) -> float:
     return float(np.median(np.linalg.norm(pts - np.median(pts, axis=0), axis=1))) or 1.0
 
 
+def model_centre(rec: pycolmap.Reconstruction) -> np.ndarray:
+    """``(3,)`` median of the model's points: where its scene is (the origin is at a camera)."""
+    pts = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)
+    return np.median(pts, axis=0) if len(pts) else np.zeros(3)
+
+
 def select_frame_pairs(a: VideoView, b: VideoView, config: AlignmentConfig) -> pd.DataFrame:
     """The top N_M cross-video frame pairs among registered frames: frame_a, frame_b, score."""
     ia, ib = a.registered(), b.registered()
     if len(ia) == 0 or len(ib) == 0:
         return pd.DataFrame(columns=["frame_a", "frame_b", "score"])
-    pairs, scores = top_frame_pairs(a.descriptors[ia], b.descriptors[ib], config.num_frame_pairs,
-                                    config.max_pairs_per_frame)
+    if config.rerank_candidates <= config.num_frame_pairs:
+        pairs, scores = top_frame_pairs(a.descriptors[ia], b.descriptors[ib], config.num_frame_pairs,
+                                        config.max_pairs_per_frame)
+    else:
+        shortlist, _ = top_frame_pairs(a.descriptors[ia], b.descriptors[ib], config.rerank_candidates,
+                                       config.rerank_max_per_frame)
+        verified = [verified_track_matches(a, int(ia[i]), b, int(ib[j]), config.epipolar_px)
+                    for i, j in shortlist]
+        pairs, scores = rerank_frame_pairs(shortlist, np.array(verified, float), config.num_frame_pairs,
+                                           config.max_pairs_per_frame)
     return pd.DataFrame({"frame_a": [a.names[ia[i]] for i, _ in pairs],
                          "frame_b": [b.names[ib[j]] for _, j in pairs], "score": scores.astype(float)})
+
+
+def verified_track_matches(a: VideoView, i: int, b: VideoView, j: int, threshold_px: float = 4.0) -> int:
+    """Mutual-nearest-neighbour matches of frame ``i`` of A and frame ``j`` of B that agree with one
+    fundamental matrix (MAGSAC, ``threshold_px``) and have a 3D track in both models: the matches that can
+    become 3D-3D matches. 0 when fewer than 8 matches or no epipolar geometry is found."""
+    matches = match_frames(a.features[i], b.features[j], None, mode="local")
+    inl = matches.subset(epipolar_inliers(matches, threshold_px))
+    return int((a.tracked(i)[inl.index_a] & b.tracked(j)[inl.index_b]).sum())
 
 
 @dataclass
@@ -90,6 +135,12 @@ class Matches3D:
 
     def dst(self) -> np.ndarray:
         return self.table[["Xb", "Yb", "Zb"]].to_numpy(float).reshape(-1, 3)
+
+    def frame_pair_labels(self) -> np.ndarray:
+        """``(N,)`` int label of each match's frame pair."""
+        if len(self.table) == 0:
+            return np.zeros(0, np.int64)
+        return self.table.groupby(["frame_a", "frame_b"], sort=False).ngroup().to_numpy(np.int64)
 
     def save(self, folder: Path) -> None:
         write_parquet(folder / "matches_3d.parquet", self.table)
@@ -115,7 +166,7 @@ def match_pair_3d(a: VideoView, b: VideoView, frame_pairs: pd.DataFrame, flow: D
         i, j = index_a[fa], index_b[fb]
         dense = flow.field(a.images[i], b.images[j]) if config.match_mode != "local" else None
         m2d = match_frames(a.features[i], b.features[j], dense, mode=config.match_mode,
-                           tolerance_px=config.tolerance_px)
+                           tolerance_px=config.tolerance_px, epipolar_px=config.epipolar_px)
         src, dst, xy_a, xy_b = _lift(a.rec, fa, b.rec, fb, m2d, config.interpolate_depth)
         counts.append({"frame_a": fa, "frame_b": fb, "matches_2d": len(m2d.index_a), "matches_3d": len(src)})
         chunks.append(pd.DataFrame(np.hstack([xy_a, xy_b, src, dst]), columns=_COLUMNS[2:]).assign(
@@ -169,6 +220,14 @@ class SimilarityEdge:
         return cls.from_json(json.loads((folder / "edge.json").read_text()))
 
 
+def inlier_spread(points: np.ndarray) -> float:
+    """Standard deviation of ``(N, 3)`` points along their principal axis (0 for fewer than two points)."""
+    pts = np.asarray(points, float).reshape(-1, 3)
+    if len(pts) < 2:
+        return 0.0
+    return float(np.linalg.svd(pts - pts.mean(0), compute_uv=False)[0] / np.sqrt(len(pts)))
+
+
 def estimate_similarity(matches: Matches3D, source: str, target: str, target_extent: float,
                         config: AlignmentConfig) -> SimilarityEdge:
     """Solver U on the aggregated 3D-3D matches, with the acceptance rules of the config."""
@@ -178,8 +237,10 @@ def estimate_similarity(matches: Matches3D, source: str, target: str, target_ext
     if n == 0:
         edge.reason = "no 3D-3D matches (no overlap found between the videos)"
         return edge
+    groups = matches.frame_pair_labels() if config.sample_per_frame_pair else None
     result = ransac_umeyama(src, dst, threshold=config.inlier_threshold * target_extent,
-                            iterations=config.ransac_iterations, min_inliers=config.min_inliers, seed=config.seed)
+                            iterations=config.ransac_iterations, min_inliers=config.min_inliers, seed=config.seed,
+                            groups=groups)
     edge.num_inliers = result.num_inliers
     edge.inlier_ratio = result.num_inliers / n
     if result.sim is None:
@@ -188,8 +249,13 @@ def estimate_similarity(matches: Matches3D, source: str, target: str, target_ext
     edge.sim = result.sim
     edge.median_residual_rel = float(np.median(result.residuals[result.inliers]) / target_extent)
     edge.stats = {"target_extent": target_extent, "scale": result.sim.scale}
+    spread = inlier_spread(dst[result.inliers]) / target_extent
+    edge.stats["inlier_spread"] = spread
     if edge.inlier_ratio < config.min_inlier_ratio:
         edge.reason = f"inlier ratio {edge.inlier_ratio:.1%} below {config.min_inlier_ratio:.0%}"
+    elif spread < config.min_inlier_spread:
+        edge.reason = (f"inliers cover too small a patch: spread {spread:.1%} of the model extent "
+                       f"(need {config.min_inlier_spread:.0%})")
     elif not config.min_scale <= result.sim.scale <= config.max_scale:
         edge.reason = f"implausible scale {result.sim.scale:.3g}"
     else:

@@ -64,11 +64,40 @@ def test_graph_artifact_round_trip(tmp_path) -> None:  # noqa: ANN001
 
     rng = np.random.default_rng(3)
     worlds = {n: _world_from(rng) for n in "abc"}
-    graph = build_alignment_graph(list(worlds) + ["z"], [_edge(worlds, "a", "b"), _edge(worlds, "b", "c", 40)],
-                                  extents={n: 1.0 for n in "abcz"})
+    wrong = Sim3(1.0, Rotation.from_euler("z", 30, degrees=True).as_matrix(), np.zeros(3))
+    edges = [_edge(worlds, "a", "b"), _edge(worlds, "b", "c", 40), _edge(worlds, "a", "c", 10, noise=wrong)]
+    centres = {n: rng.normal(size=3) for n in "abc"}
+    graph = build_alignment_graph(list(worlds) + ["z"], edges, extents={n: 1.0 for n in "abcz"}, centres=centres)
+    assert len(graph.dropped) == 1 and len(graph.checks) == 0  # a tree is left: nothing to check
     AlignmentGraphArtifact("car", graph, pd.DataFrame({"pair": ["a~z"], "reason": ["no overlap"]})).save(tmp_path)
     back = AlignmentGraphArtifact.load(tmp_path).graph
     assert back.reference == graph.reference and back.disconnected == ["z"]
+    assert back.dropped == graph.dropped and back.checks == graph.checks
+    assert all(np.allclose(back.centres[n], centres[n]) for n in "abc") and "z" not in back.centres
     for n in "abc":
         assert _close(back.to_reference[n], graph.to_reference[n])
     assert _close(back.sim_between("a", "c"), graph.sim_between("a", "c"))
+
+
+def _about(centre: np.ndarray, angle_deg: float) -> Sim3:
+    """A rotation about the z axis through ``centre``."""
+    rot = Rotation.from_euler("z", angle_deg, degrees=True).as_matrix()
+    return Sim3(1.0, rot, centre - rot @ centre)
+
+
+def test_cycle_check_compares_where_the_scene_is_not_at_the_model_origin() -> None:
+    # COLMAP's origin is a camera, here 20 extents from the scene. A correct weak edge that is 2 degrees off
+    # about the scene centre moves the scene by 3 % of its extent, but the far-away origin by 70 %.
+    rng = np.random.default_rng(4)
+    worlds = {n: _world_from(rng) for n in "abc"}
+    centres = {n: worlds[n].inverse().apply(np.array([20.0, 0.0, 0.0])) for n in worlds}
+    extents = {n: 1.0 / worlds[n].scale for n in worlds}  # the same 1 m scene in every model's units
+    noisy = _edge(worlds, "a", "c", 20, noise=_about(centres["c"], 2.0))
+    edges = [_edge(worlds, "a", "b"), _edge(worlds, "b", "c"), noisy]
+    at_origin = build_alignment_graph(list(worlds), edges, extents)
+    assert [(d.source, d.target) for d in at_origin.dropped] == [("a", "c")]
+    at_scene = build_alignment_graph(list(worlds), edges, extents, centres=centres)
+    assert at_scene.dropped == [] and len(at_scene.edges) == 3
+    wrong = _edge(worlds, "a", "c", 20, noise=_about(centres["c"], 30.0))
+    graph = build_alignment_graph(list(worlds), edges[:2] + [wrong], extents, centres=centres)
+    assert [(d.source, d.target) for d in graph.dropped] == [("a", "c")]

@@ -158,7 +158,8 @@ def _check_grounding_assets(all_assets: list, defs, instance: DagsterInstance, m
 
 
 def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_videos: list, tmp_path: Path,
-                                                    capsys: pytest.CaptureFixture) -> None:
+                                                    capsys: pytest.CaptureFixture,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     data, store = tmp_path / "data", tmp_path / "store"
     first, second = tiny_videos[0], tiny_videos[1]
     _copy_video(tiny_data, data, first.video_id)
@@ -187,6 +188,13 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
     # Nothing changed: a third run does no work at all (no re-training either).
     outcomes = run_pipeline(config, out=lambda _s: None)
     assert outcomes == []
+    # A new similarity-fit rule (EDGE_VERSION) re-fits the edge from the stored 3D matches, nothing upstream.
+    monkeypatch.setattr("assets.registration.EDGE_VERSION", "test")
+    outcomes = run_pipeline(config, out=lambda _s: None, stages=("pairs",))
+    assert [o.label for o in outcomes] == [f"{first.car_model}/{pair}"] and outcomes[0].success
+    assert _materialisations(instance, car, "similarity_edge", pair) == 2
+    assert _materialisations(instance, car, "matches_3d", pair) == 1
+    assert run_pipeline(config, out=lambda _s: None, stages=("pairs",)) == []
     _check_grounding_cli(data, store, first.car_model, capsys)
 
 

@@ -167,3 +167,30 @@ def test_combined_is_cleaner_than_local_on_a_wide_fountain_pair(real_data: Path)
     assert len(combined) * f_combined > 0.7 * len(local) * f_local
     assert _gross_fraction(local, F) > 0.08 and _gross_fraction(combined, F) < 0.02
     assert len(flow) >= FLOW_BOUNDS[0] and f_flow >= FLOW_BOUNDS[1] and np.all(flow.index_b == -1)
+
+
+def test_verified_mode_keeps_epipolar_matches_the_field_misses() -> None:
+    # Two calibrated views of a 3D point cloud, 45 degrees apart; the dense field is a wrong (identity)
+    # warp, so combined keeps only the matches near where the views agree; the epipolar test keeps the true ones.
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    k = np.array([[300.0, 0, 200], [0, 300.0, 150], [0, 0, 1]])
+    pts = rng.uniform([-1, -1, 4], [1, 1, 6], size=(120, 3))
+    rot = Rotation.from_euler("y", 45, degrees=True).as_matrix()
+    centre = np.array([0.0, 0.0, 5.0])
+    cam_b = (pts - centre) @ rot.T + centre  # B orbits the cloud's centre
+    def project(x: np.ndarray) -> np.ndarray:
+        uv = x @ k.T
+        return uv[:, :2] / uv[:, 2:]
+    kp_a, kp_b = project(pts), project(cam_b)
+    kp_b[100:] = rng.uniform([0, 0], [400, 300], size=(20, 2))  # 20 wrong matches
+    desc = rng.normal(size=(120, 32))
+    feat_a, feat_b = _features(kp_a, desc, (400, 300)), _features(kp_b, desc, (400, 300))
+    identity = DenseField.from_homography(np.eye(3), (400, 300), (400, 300))
+    combined = match_frames(feat_a, feat_b, identity, mode="combined")
+    verified = match_frames(feat_a, feat_b, identity, mode="verified", epipolar_px=1.0)
+    assert len(combined) < 30
+    good = verified.index_a < 100
+    assert good.sum() >= 95 and (~good).sum() <= 3
+    assert "verified" in MATCH_MODES

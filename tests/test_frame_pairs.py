@@ -289,3 +289,20 @@ def test_retrieval_beats_random_on_synthetic_videos(request: pytest.FixtureReque
     assert len(pairs) == 8 and np.all(np.diff(scores) <= 1e-7)
     retrieved = overlap[pairs[:, 0], pairs[:, 1]]
     assert np.nanmean(retrieved) > 1.5 * np.nanmean(overlap)
+
+
+def test_rerank_puts_verified_pairs_first_and_keeps_the_cap() -> None:
+    from pipeline.frame_pairs import rerank_frame_pairs
+
+    shortlist = np.array([[0, 0], [0, 1], [1, 1], [2, 2], [0, 2], [3, 3]])
+    verified = np.array([0, 5, 40, 40, 90, 0])
+    pairs, scores = rerank_frame_pairs(shortlist, verified, num_pairs=4, max_per_frame=1)
+    # (0, 2) first; (2, 2) shares B's frame 2 and (0, 1) A's frame 0, so (1, 1) follows, then the unverified
+    # pairs in their retrieval order.
+    assert pairs.tolist() == [[0, 2], [1, 1], [3, 3]] and scores.tolist() == [90, 40, 0]
+    pairs, _ = rerank_frame_pairs(shortlist, np.zeros(6), num_pairs=3, max_per_frame=None)
+    assert pairs.tolist() == shortlist[:3].tolist()  # nothing verified: the retrieval order
+    empty, _ = rerank_frame_pairs(np.zeros((0, 2)), np.zeros(0), num_pairs=3)
+    assert empty.shape == (0, 2)
+    with pytest.raises(ValueError, match="scores"):
+        rerank_frame_pairs(shortlist, verified[:2], num_pairs=3)
