@@ -87,7 +87,8 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
                    data_root: DataRootResource) -> Output[Matches3D]:
         t0 = time.perf_counter()
         source, target = context.partition_key.split("~")
-        stamp = match_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target))
+        stamp = match_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target),
+                                  alignment.match_tag(flow.backend))
         a, b = _views(frames, local_features, global_descriptors, sfm_model)
         config = alignment.config()
         pairs_table = select_frame_pairs(a, b, config)
@@ -103,9 +104,11 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
                 "sfm_model": _pair_in(car_key, "sfm_model")},
            description="Sim(3) between the two models by RANSAC + Umeyama, or the reason it was rejected.")
     def similarity_edge(context: AssetExecutionContext, matches_3d: Matches3D, sfm_model: dict,
-                        alignment: AlignmentSettings, data_root: DataRootResource) -> Output[SimilarityEdge]:
+                        alignment: AlignmentSettings, flow: DenseFlowResource,
+                        data_root: DataRootResource) -> Output[SimilarityEdge]:
         source, target = context.partition_key.split("~")
-        stamp = edge_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target))
+        stamp = edge_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target),
+                                 alignment.match_tag(flow.backend), alignment.edge_tag())
         edge = estimate_similarity(matches_3d, source, target, model_extent(sfm_model[target].reconstruction),
                                    alignment.config())
         context.log.info(f"{context.partition_key}: {edge.reason} ({edge.num_inliers}/{edge.num_matches} inliers)")

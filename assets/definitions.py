@@ -90,6 +90,14 @@ class Howto3dConfig:
             grounding_epochs=int(os.environ.get("HOWTO3D_GROUNDING_EPOCHS", "30")),
         )
 
+    def alignment_settings(self) -> AlignmentSettings:
+        return AlignmentSettings(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode)
+
+    def alignment_tags(self) -> tuple[str, str]:
+        """(match tag, edge tag) of the pairs' fingerprints under these settings."""
+        settings = self.alignment_settings()
+        return settings.match_tag(self.dense_flow), settings.edge_tag()
+
     def resources(self, io_manager: IOManager | None = None) -> dict[str, Any]:
         return {
             "io_manager": io_manager or StoreIOManager(root=str(store_artifact_root(self.store_root))),
@@ -100,7 +108,7 @@ class Howto3dConfig:
                                                max_long_side=self.max_long_side, seed=self.seed),
             "descriptor": GlobalDescriptorResource(backend=self.global_descriptor),
             "flow": DenseFlowResource(backend=self.dense_flow),
-            "alignment": AlignmentSettings(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode),
+            "alignment": self.alignment_settings(),
             # every per-video backend is cheap (about 1 s per video): always computed, so choosing which
             # models to train (grounding_backends) never invalidates the per-video training points
             "supervision": SupervisionResource(backends=list(PER_VIDEO_BACKENDS)),
@@ -139,7 +147,7 @@ def build_definitions(config: Howto3dConfig, cars: list[str] | None = None,
         assets += [build_phrase_locations_asset(cars), build_grounding_model_asset(cars)]
         jobs.append(define_asset_job(PHRASE_JOB, selection=AssetSelection.assets(PHRASE_KEY)))
         jobs.append(define_asset_job(GROUNDING_JOB, selection=AssetSelection.assets(GROUNDING_KEY)))
-    sensors = [build_new_video_sensor(config.data_root, cars, [j for j in jobs if not j.name.endswith("reports")])]
+    sensors = [build_new_video_sensor(config.data_root, cars, jobs, config.alignment_tags())]
     return Definitions(
         assets=assets,
         jobs=jobs,

@@ -52,11 +52,8 @@ from resources.models import (
     limit_torch_threads,
 )
 
-from .partitions import video_partitions
+from .partitions import GROUNDING_KEY, PHRASE_KEY, video_partitions
 from .registration import FINGERPRINT, TRAINING_POINTS_VERSION, training_fingerprint
-
-GROUNDING_KEY = AssetKey(["grounding", "grounding_model"])
-PHRASE_KEY = AssetKey(["grounding", "phrase_locations"])
 
 
 def _status_md(table: pd.DataFrame) -> str:

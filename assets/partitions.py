@@ -9,7 +9,7 @@ car's videos through the default all-partitions mapping.
 
 from __future__ import annotations
 
-from dagster import DynamicPartitionsDefinition
+from dagster import AssetKey, DynamicPartitionsDefinition
 
 VIDEO_ASSETS = ("frames", "narration", "local_features", "feature_matches", "sfm_model", "global_descriptors",
                 "training_points")
@@ -17,6 +17,8 @@ PAIR_ASSETS = ("matches_3d", "similarity_edge")
 CAR_ASSETS = ("sfm_report", "alignment_graph", "merged_model", "grounding_data")
 GROUNDING_JOB = "grounding__train"  # the shared grounding model over every car model
 PHRASE_JOB = "grounding__phrase_mil"  # cross-video phrase localisation, before the per-car assets
+GROUNDING_KEY = AssetKey(["grounding", "grounding_model"])
+PHRASE_KEY = AssetKey(["grounding", "phrase_locations"])
 
 
 def video_partitions_name(car_key: str) -> str:

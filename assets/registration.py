@@ -10,7 +10,7 @@ alone, so adding a video runs only that video (and the per-car assets that depen
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from dagster import AssetKey, AssetRecordsFilter, DagsterInstance
@@ -134,10 +134,11 @@ def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
     return plan
 
 
-def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource],
-               known_cars: set[str] | None = None) -> RegistrationPlan:
+def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], known_cars: set[str] | None = None,
+               match_tag: str = "", edge_tag: str = "") -> RegistrationPlan:
     """Pair partitions and runs: a pair ``a~b`` of one car is (re)aligned once both videos have
-    an up-to-date model and its edge was not computed from these two models yet."""
+    an up-to-date model and its edge was not computed from these two models (and these alignment
+    settings, ``match_tag`` / ``edge_tag`` from ``AlignmentSettings``) yet."""
     plan = RegistrationPlan()
     by_car: dict[str, list[VideoSource]] = {}
     for video in videos:
@@ -154,23 +155,25 @@ def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource],
                 key = pair_key(a.video_key, b.video_key)
                 if key not in existing:
                     plan.new_partitions.setdefault(name, []).append(key)
-                run = _pair_run(instance, car, key, a, b)
+                run = _pair_run(instance, car, key, a, b, match_tag, edge_tag)
                 if run is not None:
                     plan.runs.append(run)
     return plan
 
 
-def _pair_run(instance: DagsterInstance, car: str, key: str, a: VideoSource, b: VideoSource) -> PlannedRun | None:
+def _pair_run(instance: DagsterInstance, car: str, key: str, a: VideoSource, b: VideoSource, match_tag: str,
+              edge_tag: str) -> PlannedRun | None:
     """The pair's run: both assets when the models or the matching changed, only the edge when just the
     similarity fit changed (a new acceptance rule re-fits every edge from the stored 3D-3D matches)."""
-    edge_stamp = edge_fingerprint(a, b)
+    edge_stamp = edge_fingerprint(a, b, match_tag, edge_tag)
     recorded_edge = latest_fingerprint(instance, AssetKey([car, "similarity_edge"]), key)
     if recorded_edge == edge_stamp:
         return None
     recorded_matches = latest_fingerprint(instance, AssetKey([car, "matches_3d"]), key)
     # A store made before the matches carried their own stamp: its edge stamp was the bare pair fingerprint.
-    matches_current = recorded_matches == match_fingerprint(a, b) or (
-        recorded_matches is None and MATCHES_VERSION == "1" and recorded_edge == pair_fingerprint(a, b))
+    matches_current = recorded_matches == match_fingerprint(a, b, match_tag) or (
+        recorded_matches is None and MATCHES_VERSION == "1" and not match_tag
+        and recorded_edge == pair_fingerprint(a, b))
     if matches_current:
         names, reason = ("similarity_edge",), "similarity fit changed"
     else:
@@ -185,17 +188,70 @@ MATCHES_VERSION = "1"
 EDGE_VERSION = "2"
 
 
-def match_fingerprint(a: VideoSource, b: VideoSource) -> str:
+def match_fingerprint(a: VideoSource, b: VideoSource, match_tag: str = "") -> str:
     """What a pair's 3D-3D matches were computed from (recorded on ``matches_3d``)."""
-    return f"m{MATCHES_VERSION}-{pair_fingerprint(a, b)}"
+    return f"m{MATCHES_VERSION}{match_tag}-{pair_fingerprint(a, b)}"
 
 
-def edge_fingerprint(a: VideoSource, b: VideoSource) -> str:
+def edge_fingerprint(a: VideoSource, b: VideoSource, match_tag: str = "", edge_tag: str = "") -> str:
     """What a pair's edge was computed from (recorded on ``similarity_edge``)."""
-    return f"e{EDGE_VERSION}-{match_fingerprint(a, b)}"
+    return f"e{EDGE_VERSION}{edge_tag}-{match_fingerprint(a, b, match_tag)}"
 
 
 def pair_fingerprint(a: VideoSource, b: VideoSource) -> str:
     """The two videos a pair's artifacts are computed from."""
     first, second = sorted((a, b), key=lambda v: v.video_key)
     return f"{first.fingerprint('video')}-{second.fingerprint('video')}"
+
+
+# --------------------------------------------------------------------------------------------------------------
+# fan-in assets: per car model, and the shared phrase localisation / grounding model
+
+
+@dataclass(frozen=True)
+class FanInRun:
+    """A run of an unpartitioned (fan-in) job: ``job`` is a car job or the phrase / grounding job."""
+
+    job: str
+    label: str
+    reason: str
+    run_key: str
+
+
+def _latest_time(instance: DagsterInstance, key: AssetKey) -> float | None:
+    """Timestamp of the latest materialisation of ``key`` (any partition), None if never."""
+    event = instance.get_latest_materialization_event(key)
+    return None if event is None else float(event.timestamp)
+
+
+def _newest(instance: DagsterInstance, keys: Iterable[AssetKey]) -> float:
+    return max((t for k in keys if (t := _latest_time(instance, k)) is not None), default=0.0)
+
+
+def plan_fan_in(instance: DagsterInstance, cars: Iterable[str], phrase_key: AssetKey, grounding_key: AssetKey,
+                car_job: Callable[[str], str], phrase_job: str, grounding_job: str) -> list[FanInRun]:
+    """The fan-in runs a sensor should request once the per-video and pair runs are done, in dependency
+    order one level at a time: phrase localisation when any video's training points are newer than it;
+    then each car whose graph, report or grounding data is older than its newest video, pair or the phrase
+    locations; then the grounding model when any car's grounding data is newer than it. The caller requests
+    these only when no video or pair run is pending; the run key holds the newest input's time, so an
+    evaluation that sees the same inputs requests nothing new."""
+    cars = sorted(cars)
+    points = _newest(instance, [AssetKey([c, "training_points"]) for c in cars])
+    phrase = _latest_time(instance, phrase_key)
+    if points and (phrase is None or phrase < points):
+        return [FanInRun(phrase_job, "phrase_mil", "training points changed", f"phrase/{points:.6f}")]
+    runs = []
+    for car in cars:
+        inputs = _newest(instance, [AssetKey([car, n]) for n in ("sfm_model", "similarity_edge", "training_points")]
+                         + [phrase_key])
+        outputs = [_latest_time(instance, AssetKey([car, n])) for n in ("alignment_graph", "grounding_data")]
+        if inputs and any(t is None or t < inputs for t in outputs):
+            runs.append(FanInRun(car_job(car), car, "videos or pairs changed", f"{car}/car/{inputs:.6f}"))
+    if runs:
+        return runs
+    data = _newest(instance, [AssetKey([c, "grounding_data"]) for c in cars])
+    model = _latest_time(instance, grounding_key)
+    if data and (model is None or model < data):
+        return [FanInRun(grounding_job, "grounding", "grounding data changed", f"grounding/{data:.6f}")]
+    return []

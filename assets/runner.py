@@ -21,8 +21,7 @@ from pipeline.artifacts import MANIFEST, artifact_folder
 from pipeline.data_root import car_models, scan_data_root
 
 from .definitions import Howto3dConfig, build_definitions
-from .grounding import GROUNDING_KEY
-from .partitions import GROUNDING_JOB, PHRASE_JOB, car_job_name, pair_job_name, video_job_name
+from .partitions import GROUNDING_JOB, GROUNDING_KEY, PHRASE_JOB, car_job_name, pair_job_name, video_job_name
 from .registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
 
 Printer = Callable[[str], None]
@@ -136,7 +135,8 @@ def run_pipeline(config: Howto3dConfig, car: str | None = None, force: bool = Fa
         f"({len(videos) - len(runs)} up to date)")
     outcomes = _run_all(defs, instance, runs, out) if "videos" in stages else []
     if "pairs" in stages:  # pairs become ready once both of their videos have an up-to-date model
-        pairs = plan_pairs(instance, videos, known_cars=set(cars))
+        match_tag, edge_tag = config.alignment_tags()
+        pairs = plan_pairs(instance, videos, known_cars=set(cars), match_tag=match_tag, edge_tag=edge_tag)
         pairs.apply_partitions(instance)
         if pairs.runs:
             out(f"{len(pairs.runs)} video pair(s) to align")

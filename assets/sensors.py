@@ -7,9 +7,11 @@ from collections.abc import Sequence
 from dagster import (
     AddDynamicPartitionsRequest,
     DagsterInstance,
+    DagsterRunStatus,
     DefaultSensorStatus,
     JobDefinition,
     RunRequest,
+    RunsFilter,
     ScheduleDefinition,
     ScheduleEvaluationContext,
     SensorDefinition,
@@ -22,8 +24,16 @@ from dagster import (
 
 from pipeline.data_root import scan_data_root
 
-from .partitions import pair_job_name, video_job_name
-from .registration import RegistrationPlan, plan_pairs, plan_registration
+from .partitions import (
+    GROUNDING_JOB,
+    GROUNDING_KEY,
+    PHRASE_JOB,
+    PHRASE_KEY,
+    car_job_name,
+    pair_job_name,
+    video_job_name,
+)
+from .registration import PlannedRun, RegistrationPlan, plan_fan_in, plan_pairs, plan_registration
 
 
 def _run_requests(plan: RegistrationPlan) -> list[RunRequest]:
@@ -39,31 +49,50 @@ def _run_requests(plan: RegistrationPlan) -> list[RunRequest]:
     ]
 
 
-def _plan(instance: DagsterInstance, data_root: str, cars: set[str]) -> RegistrationPlan:
+def _pending(instance: DagsterInstance, run: PlannedRun) -> bool:
+    """Still to come: not yet requested, or requested and not failed. A failed video (a corrupt file) must
+    not hold back its car's graph and the grounding model forever; it reruns when its file changes."""
+    failed = instance.get_runs(RunsFilter(tags={"dagster/run_key": run.run_key},
+                                          statuses=[DagsterRunStatus.FAILURE, DagsterRunStatus.CANCELED]), limit=1)
+    return not failed
+
+
+def _plan(instance: DagsterInstance, data_root: str, cars: set[str], tags: tuple[str, str]) -> RegistrationPlan:
     """New/changed videos, plus the video pairs whose two models are both up to date."""
     videos = scan_data_root(data_root)
-    return plan_registration(instance, videos, known_cars=cars).merged(plan_pairs(instance, videos, known_cars=cars))
+    pairs = plan_pairs(instance, videos, known_cars=cars, match_tag=tags[0], edge_tag=tags[1])
+    return plan_registration(instance, videos, known_cars=cars).merged(pairs)
 
 
 def build_new_video_sensor(data_root: str, cars: Sequence[str], jobs: Sequence[JobDefinition],
+                           alignment_tags: tuple[str, str] = ("", ""),
                            minimum_interval_seconds: int = 60) -> SensorDefinition:
-    """Adds partitions for videos dropped into the data root and requests their runs."""
+    """Adds partitions for videos dropped into the data root and requests their runs (``alignment_tags``:
+    the pairs' settings tags, see ``AlignmentSettings.match_tag``)."""
 
     @sensor(name="new_video_sensor", jobs=list(jobs), minimum_interval_seconds=minimum_interval_seconds,
             default_status=DefaultSensorStatus.RUNNING,
-            description="Registers new or changed videos of the data root and reconstructs them.")
+            description="Registers new or changed videos of the data root and reconstructs them; once their "
+                        "runs are done, re-derives the per-car assets and the shared grounding model.")
     def new_video_sensor(context: SensorEvaluationContext) -> SensorResult | SkipReason:
         try:
-            plan = _plan(context.instance, data_root, set(cars))
+            plan = _plan(context.instance, data_root, set(cars), alignment_tags)
         except FileNotFoundError as exc:
             return SkipReason(str(exc))
         if plan.unknown_cars:
             context.log.warning(f"new car model folder(s) {plan.unknown_cars}: reload the code location to add "
                                 "their assets")
-        if not plan.runs and not plan.new_partitions:
-            return SkipReason("no new or changed videos")
+        requests = _run_requests(plan)
+        if not any(_pending(context.instance, run) for run in plan.runs):
+            # Per-video and pair work is done (or failed for good): re-derive what fans in over it.
+            requests += [RunRequest(run_key=r.run_key, job_name=r.job, tags={"howto3d/video": r.label,
+                                                                             "howto3d/reason": r.reason})
+                         for r in plan_fan_in(context.instance, cars, PHRASE_KEY, GROUNDING_KEY, car_job_name,
+                                              PHRASE_JOB, GROUNDING_JOB)]
+        if not requests and not plan.new_partitions:
+            return SkipReason("no new or changed videos, and every per-car and grounding asset is current")
         return SensorResult(
-            run_requests=_run_requests(plan),
+            run_requests=requests,
             dynamic_partitions_requests=[AddDynamicPartitionsRequest(name, keys)
                                          for name, keys in plan.new_partitions.items()],
         )

@@ -242,7 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--global-descriptor", default="gem_xfeat", help="frame retrieval descriptor D")
     p.add_argument("--dense-flow", default="pixelmap", help="dense flow G: pixelmap, xfeat_star, homography, none")
-    p.add_argument("--match-mode", default="combined", choices=["combined", "local", "flow"])
+    p.add_argument("--match-mode", default="combined", choices=["combined", "local", "flow", "verified"])
     p.add_argument("--num-frame-pairs", type=int, default=20, help="N_M cross-video frame pairs per video pair")
     p.add_argument("--force", action="store_true", help="re-materialise up-to-date videos too")
     p.add_argument("--keep-going", action="store_true", help="exit 0 even when some partitions failed")

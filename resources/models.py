@@ -3,6 +3,8 @@ reconstruction settings. Each is plain configuration, so a step can run on any m
 
 from __future__ import annotations
 
+import hashlib
+import json
 from collections.abc import Callable
 from typing import Any
 
@@ -129,6 +131,28 @@ class AlignmentSettings(ConfigurableResource):
         return AlignmentConfig(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode,
                                tolerance_px=self.tolerance_px, interpolate_depth=self.interpolate_depth,
                                inlier_threshold=self.inlier_threshold, min_inliers=self.min_inliers)
+
+    def match_tag(self, flow_backend: str) -> str:
+        """What the 3D-3D matches depend on besides the two videos: '' at the defaults, else a short hash.
+        Part of the pairs' fingerprints, so ``howto3d run --match-mode verified`` re-matches every pair."""
+        return _settings_tag({"num_frame_pairs": self.num_frame_pairs, "match_mode": self.match_mode,
+                              "tolerance_px": self.tolerance_px, "interpolate_depth": self.interpolate_depth,
+                              "flow": flow_backend},
+                             {"num_frame_pairs": 20, "match_mode": "combined", "tolerance_px": 8.0,
+                              "interpolate_depth": False, "flow": "pixelmap"})
+
+    def edge_tag(self) -> str:
+        """What the similarity fit depends on besides the matches (see :meth:`match_tag`)."""
+        return _settings_tag({"inlier_threshold": self.inlier_threshold, "min_inliers": self.min_inliers},
+                             {"inlier_threshold": 0.02, "min_inliers": 15})
+
+
+def _settings_tag(values: dict[str, object], defaults: dict[str, object]) -> str:
+    """'' when every value equals its default (stores made before settings were tagged stay current), else
+    ``s`` and 8 hex digits of a hash of the values."""
+    if values == defaults:
+        return ""
+    return "s" + hashlib.sha1(json.dumps(values, sort_keys=True).encode()).hexdigest()[:8]
 
 
 class SupervisionResource(ConfigurableResource):

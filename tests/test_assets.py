@@ -3,6 +3,7 @@ materialisation when a video is added, the sensor's requests, and per-partition 
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import pytest
 from dagster import AssetKey, DagsterInstance, SensorResult, build_sensor_context, materialize
 
 from assets.definitions import Howto3dConfig, build_definitions
-from assets.partitions import pair_partitions_name, video_partitions_name
+from assets.partitions import GROUNDING_JOB, car_job_name, pair_partitions_name, video_partitions_name
 from assets.runner import run_pipeline, store_instance
 from pipeline.data_root import scan_data_root
 from pipeline.evaluate_align import sim_error_to_reference, video_truth
@@ -195,6 +196,21 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
     assert _materialisations(instance, car, "similarity_edge", pair) == 2
     assert _materialisations(instance, car, "matches_3d", pair) == 1
     assert run_pipeline(config, out=lambda _s: None, stages=("pairs",)) == []
+    # The sensor then re-derives what fans in over the new edge: the car's graph, then the grounding model.
+    defs = build_definitions(config, [car])
+    sensor = defs.get_sensor_def("new_video_sensor")
+    for expected in (car_job_name(car), GROUNDING_JOB):
+        tick = sensor(build_sensor_context(instance=instance))
+        assert isinstance(tick, SensorResult) and [r.job_name for r in tick.run_requests] == [expected]
+        assert defs.resolve_job_def(expected).execute_in_process(instance=instance).success
+    assert not isinstance(sensor(build_sensor_context(instance=instance)), SensorResult)  # all current
+    # Other matching settings re-match the pair (and re-fit its edge); the videos are left alone.
+    local = dataclasses.replace(config, match_mode="local")
+    outcomes = run_pipeline(local, out=lambda _s: None, stages=("videos", "pairs"))
+    assert [o.label for o in outcomes] == [f"{first.car_model}/{pair}"] and outcomes[0].success
+    assert _materialisations(instance, car, "matches_3d", pair) == 2
+    assert _materialisations(instance, car, "sfm_model", first.video_key) == 1
+    assert run_pipeline(local, out=lambda _s: None, stages=("videos", "pairs")) == []
     _check_grounding_cli(data, store, first.car_model, capsys)
 
 
