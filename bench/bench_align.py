@@ -74,7 +74,7 @@ def variant_config(variant: str, num_pairs: int) -> AlignmentConfig:
     """``mode`` or ``mode:key=value,key=value`` (AlignmentConfig fields) -> the config of that variant."""
     mode, _, options = variant.partition(":")
     config = AlignmentConfig(match_mode=mode, num_frame_pairs=num_pairs, interpolate_depth=mode == "flow")
-    fields = {f.name: f.type for f in dataclasses.fields(AlignmentConfig)}
+    fields = {f.name for f in dataclasses.fields(AlignmentConfig)}
     for item in filter(None, options.split(",")):
         key, _, value = item.partition("=")
         if key not in fields:

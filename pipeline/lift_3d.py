@@ -19,7 +19,7 @@ import pycolmap
 
 from pipeline.cross_matching import CrossMatches
 
-__all__ = ["MIN_NEIGHBOURS", "lift_matches", "lift_points", "observed_depths"]
+__all__ = ["MIN_NEIGHBOURS", "lift_matches", "lift_points", "observed_depths", "track_ids"]
 
 #: Fewest observed 3D points within the radius for an interpolated depth.
 MIN_NEIGHBOURS = 3
@@ -32,7 +32,7 @@ def _registered_image(rec: pycolmap.Reconstruction, image_name: str) -> pycolmap
     return image
 
 
-def _track_ids(image: pycolmap.Image) -> np.ndarray:
+def track_ids(image: pycolmap.Image) -> np.ndarray:
     """``(K,)`` int64 3D point id of each keypoint of ``image`` (``-1`` when it has no track)."""
     return np.array([p.point3D_id if p.has_point3D() else -1 for p in image.points2D], np.int64)
 
@@ -97,7 +97,7 @@ def lift_points(
     image = _registered_image(rec, image_name) if m else None
     if image is None:
         return points, valid
-    ids = _track_ids(image)
+    ids = track_ids(image)
     in_range = (index >= 0) & (index < ids.shape[0])
     tracked = np.zeros(m, bool)
     tracked[in_range] = ids[index[in_range]] >= 0

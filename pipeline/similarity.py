@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -109,8 +110,8 @@ def ransac_umeyama(src: np.ndarray, dst: np.ndarray, threshold: float, iteration
     rng = np.random.default_rng(seed)
     draw = _sampler(n, groups, rng)
     best = none
-    for _ in range(iterations):
-        sample = draw()
+    for it in range(iterations):
+        sample = draw(it)
         if _is_degenerate(src[sample], 1e-2) or _is_degenerate(dst[sample], 1e-2):
             continue
         candidate = umeyama(src[sample], dst[sample])
@@ -125,26 +126,23 @@ def ransac_umeyama(src: np.ndarray, dst: np.ndarray, threshold: float, iteration
     return RansacResult(sim, inl, np.linalg.norm(sim.apply(src) - dst, axis=1))
 
 
-def _sampler(n: int, groups: np.ndarray | None, rng: np.random.Generator):  # noqa: ANN202 - () -> (3,) indices
-    """Minimal-sample drawer: 3 of all ``n`` matches; with ``groups``, every other draw takes a group (in
-    proportion to its size, among those with at least 3 matches) and 3 of its members."""
+def _sampler(n: int, groups: np.ndarray | None, rng: np.random.Generator) -> Callable[[int], np.ndarray]:
+    """Minimal-sample drawer ``draw(iteration)``: 3 of all ``n`` matches; with ``groups``, even iterations take
+    a group (in proportion to its size, among those with at least 3 matches) and 3 of its members."""
+    members: list[np.ndarray] = []
     if groups is not None:
         labels = np.asarray(groups).reshape(-1)
         if len(labels) != n:
             raise ValueError(f"groups has {len(labels)} labels for {n} matches")
         _, inverse, counts = np.unique(labels, return_inverse=True, return_counts=True)
         members = [np.nonzero(inverse == g)[0] for g in np.nonzero(counts >= 3)[0]]
-        if members:
-            weights = np.array([len(m) for m in members], float)
-            weights /= weights.sum()
-            turn = iter(range(1 << 62))
+    weights = np.array([len(m) for m in members], float)
 
-            def draw() -> np.ndarray:  # alternate: within a group, then over all matches
-                if next(turn) % 2 == 0:
-                    return rng.choice(members[rng.choice(len(members), p=weights)], 3, replace=False)
-                return rng.choice(n, 3, replace=False)
-            return draw
-    return lambda: rng.choice(n, 3, replace=False)
+    def draw(iteration: int) -> np.ndarray:
+        if members and iteration % 2 == 0:
+            return rng.choice(members[rng.choice(len(members), p=weights / weights.sum())], 3, replace=False)
+        return rng.choice(n, 3, replace=False)
+    return draw
 
 
 def _refine(src: np.ndarray, dst: np.ndarray, inliers: np.ndarray, threshold: float) -> tuple[Sim3, np.ndarray]:

@@ -20,7 +20,7 @@ from pipeline.artifacts import write_json, write_parquet
 from pipeline.cross_matching import CrossMatches, epipolar_inliers, match_frames
 from pipeline.dense_flow import DenseFlow
 from pipeline.frame_pairs import rerank_frame_pairs, top_frame_pairs
-from pipeline.lift_3d import lift_points
+from pipeline.lift_3d import lift_points, track_ids
 from pipeline.local_features import Features
 from pipeline.similarity import Sim3, ransac_umeyama
 
@@ -74,7 +74,7 @@ class VideoView:
             image = self.rec.find_image_with_name(self.names[i])
             mask = np.zeros(len(self.features[i]), bool)
             if image is not None and image.has_pose:
-                ids = np.array([p.has_point3D() for p in image.points2D], bool)[:len(mask)]
+                ids = track_ids(image)[:len(mask)] >= 0
                 mask[:len(ids)] = ids
             self._tracked[i] = mask
         return self._tracked[i]

@@ -132,19 +132,22 @@ class AlignmentSettings(ConfigurableResource):
                                tolerance_px=self.tolerance_px, interpolate_depth=self.interpolate_depth,
                                inlier_threshold=self.inlier_threshold, min_inliers=self.min_inliers)
 
+    _MATCH_FIELDS = ("num_frame_pairs", "match_mode", "tolerance_px", "interpolate_depth")
+    _EDGE_FIELDS = ("inlier_threshold", "min_inliers")
+
     def match_tag(self, flow_backend: str) -> str:
         """What the 3D-3D matches depend on besides the two videos: '' at the defaults, else a short hash.
         Part of the pairs' fingerprints, so ``howto3d run --match-mode verified`` re-matches every pair."""
-        return _settings_tag({"num_frame_pairs": self.num_frame_pairs, "match_mode": self.match_mode,
-                              "tolerance_px": self.tolerance_px, "interpolate_depth": self.interpolate_depth,
-                              "flow": flow_backend},
-                             {"num_frame_pairs": 20, "match_mode": "combined", "tolerance_px": 8.0,
-                              "interpolate_depth": False, "flow": "pixelmap"})
+        values = {**self._values(self._MATCH_FIELDS), "flow": flow_backend}
+        defaults = {**AlignmentSettings()._values(self._MATCH_FIELDS), "flow": DenseFlowResource().backend}
+        return _settings_tag(values, defaults)
 
     def edge_tag(self) -> str:
         """What the similarity fit depends on besides the matches (see :meth:`match_tag`)."""
-        return _settings_tag({"inlier_threshold": self.inlier_threshold, "min_inliers": self.min_inliers},
-                             {"inlier_threshold": 0.02, "min_inliers": 15})
+        return _settings_tag(self._values(self._EDGE_FIELDS), AlignmentSettings()._values(self._EDGE_FIELDS))
+
+    def _values(self, names: tuple[str, ...]) -> dict[str, object]:
+        return {n: getattr(self, n) for n in names}
 
 
 def _settings_tag(values: dict[str, object], defaults: dict[str, object]) -> str:
