@@ -24,29 +24,32 @@ from dagster import (
     asset,
 )
 
-from pipeline.alignment_graph import AlignmentEdge, AlignmentGraphArtifact, build_alignment_graph
-from pipeline.frames import FrameSet
-from pipeline.global_descriptors import describe_images
-from pipeline.merged_model import MergedModel, merge_models, sim3_table, top_view_by_video
-from pipeline.pictures import png_markdown
-from pipeline.sfm import SfmModel
-from pipeline.video_alignment import (
-    GlobalDescriptors,
-    Matches3D,
-    SimilarityEdge,
-    VideoView,
-    estimate_similarity,
-    match_pair_3d,
-    model_centre,
-    model_extent,
-    select_frame_pairs,
+from pipeline.alignment.alignment_graph import AlignmentEdge, AlignmentGraphArtifact, build_alignment_graph
+from pipeline.alignment.global_descriptors import GlobalDescriptors, describe_images
+from pipeline.alignment.matches_3d import Matches3D, VideoView, match_pair_3d, select_frame_pairs
+from pipeline.alignment.merged_model import MergedModel, merge_models, sim3_table, top_view_by_video
+from pipeline.alignment.similarity import SimilarityEdge, estimate_similarity
+from pipeline.common.geometry import model_centre, model_extent
+from pipeline.common.pictures import png_markdown
+from pipeline.common.store import (
+    ALIGNMENT_GRAPH,
+    FRAMES,
+    GLOBAL_DESCRIPTORS,
+    LOCAL_FEATURES,
+    MATCHES_3D,
+    MERGED_MODEL,
+    SFM_MODEL,
+    SIMILARITY_EDGE,
 )
-from pipeline.video_features import VideoFeatures
+from pipeline.reconstruction.frames import FrameSet
+from pipeline.reconstruction.local_features import VideoFeatures
+from pipeline.reconstruction.sfm import SfmModel
 from resources.io_managers import PAIR_INPUT
 from resources.models import AlignmentSettings, DataRootResource, DenseFlowResource, GlobalDescriptorResource
 
 from .partitions import pair_partitions, video_partitions
 from .registration import FINGERPRINT, edge_fingerprint, match_fingerprint
+from .versions import VERSIONS
 
 
 def _pair_in(car_key: str, name: str) -> AssetIn:
@@ -65,8 +68,8 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
     per_video = {"key_prefix": [car_key], "group_name": car_key, "partitions_def": videos}
     per_pair = {"key_prefix": [car_key], "group_name": car_key, "partitions_def": pairs}
 
-    @asset(name="global_descriptors", code_version="1", **per_video,
-           ins={"frames": AssetIn(key=AssetKey([car_key, "frames"]))},
+    @asset(name=GLOBAL_DESCRIPTORS, code_version=VERSIONS[GLOBAL_DESCRIPTORS], **per_video,
+           ins={"frames": AssetIn(key=AssetKey([car_key, FRAMES]))},
            description="Image-level descriptor D of every sampled frame (for cross-video retrieval).")
     def global_descriptors(context: AssetExecutionContext, frames: FrameSet, descriptor: GlobalDescriptorResource,
                            data_root: DataRootResource) -> Output[GlobalDescriptors]:
@@ -77,10 +80,10 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
             "backend": descriptor.backend, "dim": int(desc.shape[1]) if desc.ndim == 2 else 0,
             "seconds_per_frame": (time.perf_counter() - t0) / max(len(frames), 1), FINGERPRINT: stamp})
 
-    @asset(name="matches_3d", code_version="1", **per_pair,
-           ins={"frames": _pair_in(car_key, "frames"), "local_features": _pair_in(car_key, "local_features"),
-                "global_descriptors": _pair_in(car_key, "global_descriptors"),
-                "sfm_model": _pair_in(car_key, "sfm_model")},
+    @asset(name=MATCHES_3D, code_version=VERSIONS[MATCHES_3D], **per_pair,
+           ins={"frames": _pair_in(car_key, FRAMES), "local_features": _pair_in(car_key, LOCAL_FEATURES),
+                "global_descriptors": _pair_in(car_key, GLOBAL_DESCRIPTORS),
+                "sfm_model": _pair_in(car_key, SFM_MODEL)},
            description="Top-N_M frame pairs, flow-filtered 2D matches and their 3D-3D lifts for a video pair.")
     def matches_3d(context: AssetExecutionContext, frames: dict, local_features: dict, global_descriptors: dict,
                    sfm_model: dict, flow: DenseFlowResource, alignment: AlignmentSettings,
@@ -99,9 +102,9 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
             "mode": config.match_mode, "seconds": time.perf_counter() - t0, FINGERPRINT: stamp,
             "pairs": MetadataValue.md(result.per_frame_pair.head(20).to_markdown(index=False))})
 
-    @asset(name="similarity_edge", code_version="2", **per_pair,
-           ins={"matches_3d": AssetIn(key=AssetKey([car_key, "matches_3d"])),
-                "sfm_model": _pair_in(car_key, "sfm_model")},
+    @asset(name=SIMILARITY_EDGE, code_version=VERSIONS[SIMILARITY_EDGE], **per_pair,
+           ins={"matches_3d": AssetIn(key=AssetKey([car_key, MATCHES_3D])),
+                "sfm_model": _pair_in(car_key, SFM_MODEL)},
            description="Sim(3) between the two models by RANSAC + Umeyama, or the reason it was rejected.")
     def similarity_edge(context: AssetExecutionContext, matches_3d: Matches3D, sfm_model: dict,
                         alignment: AlignmentSettings, flow: DenseFlowResource,
@@ -122,9 +125,9 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
 def build_car_alignment_assets(car_key: str) -> list[AssetsDefinition]:
     common = {"key_prefix": [car_key], "group_name": car_key}
 
-    @asset(name="alignment_graph", code_version="2", **common,
-           ins={"similarity_edge": AssetIn(key=AssetKey([car_key, "similarity_edge"])),
-                "sfm_model": AssetIn(key=AssetKey([car_key, "sfm_model"]))},
+    @asset(name=ALIGNMENT_GRAPH, code_version=VERSIONS[ALIGNMENT_GRAPH], **common,
+           ins={"similarity_edge": AssetIn(key=AssetKey([car_key, SIMILARITY_EDGE])),
+                "sfm_model": AssetIn(key=AssetKey([car_key, SFM_MODEL]))},
            description="3D alignment graph: reference video, Sim(3) of every connected video, rejected edges.")
     def alignment_graph(context: AssetExecutionContext, similarity_edge: dict[str, SimilarityEdge],
                         sfm_model: dict[str, SfmModel]) -> Output[AlignmentGraphArtifact]:
@@ -144,9 +147,9 @@ def build_car_alignment_assets(car_key: str) -> list[AssetsDefinition]:
                 rejected.get("pair", []), rejected.get("reason", []), strict=True)) or "(none)"),
             "dropped_by_cycle_check": ", ".join(dropped) or "(none)"})
 
-    @asset(name="merged_model", code_version="1", **common,
-           ins={"alignment_graph": AssetIn(key=AssetKey([car_key, "alignment_graph"])),
-                "sfm_model": AssetIn(key=AssetKey([car_key, "sfm_model"]))},
+    @asset(name=MERGED_MODEL, code_version=VERSIONS[MERGED_MODEL], **common,
+           ins={"alignment_graph": AssetIn(key=AssetKey([car_key, ALIGNMENT_GRAPH])),
+                "sfm_model": AssetIn(key=AssetKey([car_key, SFM_MODEL]))},
            description="All connected videos' cameras and points in the reference frame (COLMAP + PLY).")
     def merged_model(alignment_graph: AlignmentGraphArtifact, sfm_model: dict[str, SfmModel]) -> Output[MergedModel]:
         graph = alignment_graph.graph

@@ -24,14 +24,25 @@ from dagster import (
     asset,
 )
 
-from pipeline.alignment_graph import AlignmentGraphArtifact
-from pipeline.back_projection import model_points
-from pipeline.frames import FrameSet
-from pipeline.grounding_model import GroundingModels, train_backend
-from pipeline.merged_model import MergedModel
-from pipeline.narration import Narration
-from pipeline.sfm import SfmModel
-from pipeline.training_pairs import (
+from pipeline.alignment.alignment_graph import AlignmentGraphArtifact
+from pipeline.alignment.merged_model import MergedModel
+from pipeline.common.store import (
+    ALIGNMENT_GRAPH,
+    FRAMES,
+    GROUNDING_DATA,
+    GROUNDING_MODEL,
+    LOCAL_FEATURES,
+    MERGED_MODEL,
+    NARRATION,
+    PHRASE_LOCATIONS,
+    SFM_MODEL,
+    SHARED,
+    TRAINING_POINTS,
+)
+from pipeline.grounding.back_projection import model_points
+from pipeline.grounding.model import GroundingModels, train_backend
+from pipeline.grounding.narration import Narration
+from pipeline.grounding.training_pairs import (
     GroundingData,
     PhraseLocations,
     TrainingPoints,
@@ -41,8 +52,10 @@ from pipeline.training_pairs import (
     to_reference,
     video_training_points,
 )
-from pipeline.video_features import VideoFeatures
-from pipeline.voxels import build_voxel_grid
+from pipeline.grounding.voxels import build_voxel_grid
+from pipeline.reconstruction.frames import FrameSet
+from pipeline.reconstruction.local_features import VideoFeatures
+from pipeline.reconstruction.sfm import SfmModel
 from resources.io_managers import OPTIONAL_INPUT
 from resources.models import (
     DataRootResource,
@@ -53,7 +66,8 @@ from resources.models import (
 )
 
 from .partitions import GROUNDING_KEY, PHRASE_KEY, video_partitions
-from .registration import FINGERPRINT, TRAINING_POINTS_VERSION, training_fingerprint
+from .registration import FINGERPRINT, training_fingerprint
+from .versions import VERSIONS
 
 
 def _status_md(table: pd.DataFrame) -> str:
@@ -64,12 +78,12 @@ def _status_md(table: pd.DataFrame) -> str:
 
 
 def build_video_grounding_assets(car_key: str) -> list[AssetsDefinition]:
-    @asset(name="training_points", key_prefix=[car_key], group_name=car_key, code_version=TRAINING_POINTS_VERSION,
+    @asset(name=TRAINING_POINTS, key_prefix=[car_key], group_name=car_key, code_version=VERSIONS[TRAINING_POINTS],
            partitions_def=video_partitions(car_key),
-           ins={"narration": AssetIn(key=AssetKey([car_key, "narration"])),
-                "frames": AssetIn(key=AssetKey([car_key, "frames"])),
-                "local_features": AssetIn(key=AssetKey([car_key, "local_features"])),
-                "sfm_model": AssetIn(key=AssetKey([car_key, "sfm_model"]))},
+           ins={"narration": AssetIn(key=AssetKey([car_key, NARRATION])),
+                "frames": AssetIn(key=AssetKey([car_key, FRAMES])),
+                "local_features": AssetIn(key=AssetKey([car_key, LOCAL_FEATURES])),
+                "sfm_model": AssetIn(key=AssetKey([car_key, SFM_MODEL]))},
            description="Per narration segment: registered frames, 2D supervision points, back-projected 3D points.")
     def training_points(context: AssetExecutionContext, narration: Narration, frames: FrameSet,
                         local_features: VideoFeatures, sfm_model: SfmModel, supervision: SupervisionResource,
@@ -102,11 +116,11 @@ def build_car_grounding_assets(car_key: str) -> list[AssetsDefinition]:
     def key(name: str) -> AssetKey:
         return AssetKey([car_key, name])
 
-    @asset(name="grounding_data", key_prefix=[car_key], group_name=car_key, code_version="1",
-           ins={"training_points": AssetIn(key=key("training_points")), "sfm_model": AssetIn(key=key("sfm_model")),
+    @asset(name=GROUNDING_DATA, key_prefix=[car_key], group_name=car_key, code_version=VERSIONS[GROUNDING_DATA],
+           ins={"training_points": AssetIn(key=key(TRAINING_POINTS)), "sfm_model": AssetIn(key=key(SFM_MODEL)),
                 "phrase_locations": AssetIn(key=PHRASE_KEY, metadata={OPTIONAL_INPUT: True}),
-                "alignment_graph": AssetIn(key=key("alignment_graph")),
-                "merged_model": AssetIn(key=key("merged_model"))},
+                "alignment_graph": AssetIn(key=key(ALIGNMENT_GRAPH)),
+                "merged_model": AssetIn(key=key(MERGED_MODEL))},
            description="Voxel grid (20^3, top 500) around the aligned model and (text, voxel) training pairs.")
     def grounding_data(context: AssetExecutionContext, training_points: dict[str, TrainingPoints],
                        sfm_model: dict[str, SfmModel], phrase_locations: PhraseLocations | None,
@@ -140,8 +154,8 @@ def build_car_grounding_assets(car_key: str) -> list[AssetsDefinition]:
 def build_phrase_locations_asset(cars: list[str]) -> AssetsDefinition:
     """The ``phrase_mil`` backend compares narrated frames across every video of every car model."""
 
-    @asset(key=PHRASE_KEY, group_name="grounding", code_version="1",
-           ins={f"points_{car}": AssetIn(key=AssetKey([car, "training_points"])) for car in cars},
+    @asset(key=PHRASE_KEY, group_name=SHARED, code_version=VERSIONS[PHRASE_LOCATIONS],
+           ins={f"points_{car}": AssetIn(key=AssetKey([car, TRAINING_POINTS])) for car in cars},
            description="phrase_mil supervision: per narrated frame, the content that recurs with the same "
                        "phrase in other videos (multiple-instance learning over local features).")
     def phrase_locations(context: AssetExecutionContext, text_encoder: TextEncoderResource,
@@ -161,8 +175,8 @@ def build_phrase_locations_asset(cars: list[str]) -> AssetsDefinition:
 def build_grounding_model_asset(cars: list[str]) -> AssetsDefinition:
     """One asset over every car model: the shared encoder must see all of their narrations."""
 
-    @asset(key=GROUNDING_KEY, group_name="grounding", code_version="1",
-           ins={f"data_{car}": AssetIn(key=AssetKey([car, "grounding_data"]), metadata={OPTIONAL_INPUT: True})
+    @asset(key=GROUNDING_KEY, group_name=SHARED, code_version=VERSIONS[GROUNDING_MODEL],
+           ins={f"data_{car}": AssetIn(key=AssetKey([car, GROUNDING_DATA]), metadata={OPTIONAL_INPUT: True})
                 for car in cars},
            description="Shared text encoder B + one linear head C per car model, one model per supervision backend.")
     def grounding_model(context: AssetExecutionContext, grounding_settings: GroundingSettings,

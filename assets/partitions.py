@@ -11,14 +11,12 @@ from __future__ import annotations
 
 from dagster import AssetKey, DynamicPartitionsDefinition
 
-VIDEO_ASSETS = ("frames", "narration", "local_features", "feature_matches", "sfm_model", "global_descriptors",
-                "training_points")
-PAIR_ASSETS = ("matches_3d", "similarity_edge")
-CAR_ASSETS = ("sfm_report", "alignment_graph", "merged_model", "grounding_data")
+from pipeline.common.store import GROUNDING_MODEL, PHRASE_LOCATIONS, SHARED
+
 GROUNDING_JOB = "grounding__train"  # the shared grounding model over every car model
 PHRASE_JOB = "grounding__phrase_mil"  # cross-video phrase localisation, before the per-car assets
-GROUNDING_KEY = AssetKey(["grounding", "grounding_model"])
-PHRASE_KEY = AssetKey(["grounding", "phrase_locations"])
+GROUNDING_KEY = AssetKey([SHARED, GROUNDING_MODEL])
+PHRASE_KEY = AssetKey([SHARED, PHRASE_LOCATIONS])
 
 
 def video_partitions_name(car_key: str) -> str:
@@ -44,10 +42,6 @@ def pair_partitions_name(car_key: str) -> str:
 def pair_partitions(car_key: str) -> DynamicPartitionsDefinition:
     """Unordered video pairs ``a~b`` (a < b) of one car model."""
     return DynamicPartitionsDefinition(name=pair_partitions_name(car_key))
-
-
-def pair_key(a: str, b: str) -> str:
-    return "~".join(sorted((a, b)))
 
 
 def pair_job_name(car_key: str) -> str:

@@ -24,17 +24,19 @@ from dagster import (
     asset,
 )
 
-from pipeline.frames import FrameSet, VideoDecodeError, sample_frames
-from pipeline.matching import match_exhaustive
-from pipeline.narration import Narration, NarrationError, load_narration
-from pipeline.pictures import draw_keypoints, draw_top_view, png_markdown
-from pipeline.report import ReportTable
-from pipeline.sfm import ReconstructionError, SfmModel, reconstruct_video
-from pipeline.video_features import VideoFeatures, VideoMatches
+from pipeline.common.pictures import draw_keypoints, draw_top_view, png_markdown
+from pipeline.common.report import ReportTable
+from pipeline.common.store import FEATURE_MATCHES, FRAMES, LOCAL_FEATURES, NARRATION, SFM_MODEL, SFM_REPORT
+from pipeline.grounding.narration import Narration, NarrationError, load_narration
+from pipeline.reconstruction.frames import FrameSet, VideoDecodeError, sample_frames
+from pipeline.reconstruction.local_features import VideoFeatures
+from pipeline.reconstruction.matching import VideoMatches, match_exhaustive
+from pipeline.reconstruction.sfm import ReconstructionError, SfmModel, reconstruct_video
 from resources.models import DataRootResource, LocalFeaturesResource, MatcherResource, ReconstructionSettings
 
 from .partitions import video_partitions, video_partitions_name
-from .registration import FINGERPRINT, NARRATION_VERSION, narration_fingerprint
+from .registration import FINGERPRINT, narration_fingerprint
+from .versions import VERSIONS
 
 
 def _fail_cleanly(label: str, fn: Callable[[], object]) -> object:
@@ -50,7 +52,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
     parts = video_partitions(car_key)
     common = {"key_prefix": [car_key], "partitions_def": parts, "group_name": car_key}
 
-    @asset(name="frames", code_version="1", kinds={"python"}, **common,
+    @asset(name=FRAMES, code_version=VERSIONS[FRAMES], kinds={"python"}, **common,
            description="N frames sampled from the video (PNG + frames.parquet with source names and times).")
     def frames(context: AssetExecutionContext, data_root: DataRootResource,
                settings: ReconstructionSettings) -> Output[FrameSet]:
@@ -66,7 +68,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
             "preview": MetadataValue.md(png_markdown(result.images[len(result) // 2], "middle frame")),
         })
 
-    @asset(name="narration", code_version=NARRATION_VERSION, **common,
+    @asset(name=NARRATION, code_version=VERSIONS[NARRATION], **common,
            description="Narration segments parsed from the .srt/.vtt beside the video (empty without one).")
     def narration(context: AssetExecutionContext, data_root: DataRootResource) -> Output[Narration]:
         source = data_root.video(car_key, context.partition_key)
@@ -79,8 +81,8 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
                                                if result.segments else "(no narration)"),
         })
 
-    @asset(name="local_features", code_version="1", **common,
-           ins={"frames": AssetIn(key=AssetKey([car_key, "frames"]))},
+    @asset(name=LOCAL_FEATURES, code_version=VERSIONS[LOCAL_FEATURES], **common,
+           ins={"frames": AssetIn(key=AssetKey([car_key, FRAMES]))},
            description="Local features L of every sampled frame (features.parquet).")
     def local_features(context: AssetExecutionContext, frames: FrameSet,
                        features: LocalFeaturesResource) -> Output[VideoFeatures]:
@@ -98,8 +100,8 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
                 draw_keypoints(frames.images[middle], feats[middle].keypoints), "keypoints")),
         })
 
-    @asset(name="feature_matches", code_version="1", **common,
-           ins={"local_features": AssetIn(key=AssetKey([car_key, "local_features"]))},
+    @asset(name=FEATURE_MATCHES, code_version=VERSIONS[FEATURE_MATCHES], **common,
+           ins={"local_features": AssetIn(key=AssetKey([car_key, LOCAL_FEATURES]))},
            description="Exhaustive in-video matching (mutual nearest neighbours by default).")
     def feature_matches(context: AssetExecutionContext, local_features: VideoFeatures,
                         matcher: MatcherResource) -> Output[VideoMatches]:
@@ -113,10 +115,10 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
             "median_matches_per_pair": float(np.median(sizes)), "seconds": time.perf_counter() - t0,
         })
 
-    @asset(name="sfm_model", code_version="1", **common,
-           ins={"frames": AssetIn(key=AssetKey([car_key, "frames"])),
-                "local_features": AssetIn(key=AssetKey([car_key, "local_features"])),
-                "feature_matches": AssetIn(key=AssetKey([car_key, "feature_matches"]))},
+    @asset(name=SFM_MODEL, code_version=VERSIONS[SFM_MODEL], **common,
+           ins={"frames": AssetIn(key=AssetKey([car_key, FRAMES])),
+                "local_features": AssetIn(key=AssetKey([car_key, LOCAL_FEATURES])),
+                "feature_matches": AssetIn(key=AssetKey([car_key, FEATURE_MATCHES]))},
            description="Per-video COLMAP model (largest one kept; model/ binary, points.ply).")
     def sfm_model(context: AssetExecutionContext, data_root: DataRootResource, settings: ReconstructionSettings,
                   frames: FrameSet, local_features: VideoFeatures,
@@ -144,8 +146,9 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
 def build_car_assets(car_key: str) -> list[AssetsDefinition]:
     """Per-car assets that fan in over all of the car's videos."""
 
-    @asset(name="sfm_report", key_prefix=[car_key], group_name=car_key, code_version="1",
-           ins={"sfm_model": AssetIn(key=AssetKey([car_key, "sfm_model"]))},
+    @asset(name=SFM_REPORT, key_prefix=[car_key], group_name=car_key,
+           code_version=VERSIONS[SFM_REPORT],
+           ins={"sfm_model": AssetIn(key=AssetKey([car_key, SFM_MODEL]))},
            automation_condition=AutomationCondition.eager(),
            description="One row per video of the car: registration and model statistics; lists failures.")
     def sfm_report(context: AssetExecutionContext, sfm_model: dict[str, SfmModel]) -> Output[ReportTable]:

@@ -15,13 +15,28 @@ from dataclasses import dataclass, field
 
 from dagster import AssetKey, AssetRecordsFilter, DagsterInstance
 
-from pipeline.data_root import VideoSource
+from pipeline.common.data_root import VideoSource
+from pipeline.common.store import (
+    ALIGNMENT_GRAPH,
+    FEATURE_MATCHES,
+    FRAMES,
+    GLOBAL_DESCRIPTORS,
+    GROUNDING_DATA,
+    LOCAL_FEATURES,
+    MATCHES_3D,
+    NARRATION,
+    SFM_MODEL,
+    SIMILARITY_EDGE,
+    TRAINING_POINTS,
+    pair_key,
+)
 
-from .partitions import pair_key, pair_partitions_name, video_partitions_name
+from .partitions import pair_partitions_name, video_partitions_name
+from .versions import VERSIONS
 
-RECONSTRUCTION_CHAIN = ("frames", "local_features", "feature_matches", "sfm_model", "global_descriptors")
-PAIR_CHAIN = ("matches_3d", "similarity_edge")
-GROUNDING_CHAIN = ("training_points",)
+RECONSTRUCTION_CHAIN = (FRAMES, LOCAL_FEATURES, FEATURE_MATCHES, SFM_MODEL, GLOBAL_DESCRIPTORS)
+PAIR_CHAIN = (MATCHES_3D, SIMILARITY_EDGE)
+GROUNDING_CHAIN = (TRAINING_POINTS,)
 FINGERPRINT = "source_fingerprint"
 
 
@@ -70,40 +85,34 @@ def latest_fingerprint(instance: DagsterInstance, key: AssetKey, partition: str)
 def _needs(instance: DagsterInstance, video: VideoSource) -> tuple[tuple[str, ...], str]:
     names: tuple[str, ...] = ()
     reasons = []
-    recorded = latest_fingerprint(instance, AssetKey([video.car_key, "sfm_model"]), video.video_key)
+    recorded = latest_fingerprint(instance, AssetKey([video.car_key, SFM_MODEL]), video.video_key)
     if recorded != video.fingerprint("video"):
         names += RECONSTRUCTION_CHAIN
         reasons.append("new video" if recorded is None else "video changed")
-    elif latest_fingerprint(instance, AssetKey([video.car_key, "global_descriptors"]),
+    elif latest_fingerprint(instance, AssetKey([video.car_key, GLOBAL_DESCRIPTORS]),
                             video.video_key) != video.fingerprint("video"):
-        names += ("global_descriptors",)  # e.g. a store made before cross-video alignment existed
+        names += (GLOBAL_DESCRIPTORS,)  # e.g. a store made before cross-video alignment existed
         reasons.append("global descriptors missing")
-    recorded = latest_fingerprint(instance, AssetKey([video.car_key, "narration"]), video.video_key)
+    recorded = latest_fingerprint(instance, AssetKey([video.car_key, NARRATION]), video.video_key)
     if recorded != narration_fingerprint(video):
-        names = ("narration", *names)
+        names = (NARRATION, *names)
         reasons.append("narration new or changed")
     if names:
         names += GROUNDING_CHAIN
-    elif latest_fingerprint(instance, AssetKey([video.car_key, "training_points"]),
+    elif latest_fingerprint(instance, AssetKey([video.car_key, TRAINING_POINTS]),
                             video.video_key) != training_fingerprint(video):
         names = GROUNDING_CHAIN  # e.g. a store made before text grounding existed
         reasons.append("training points missing")
     return names, ", ".join(reasons)
 
 
-# Bumped when the parsing/segmentation or the training-point logic changes, so that stores made by
-# an older version re-derive exactly these assets (and nothing upstream of them).
-NARRATION_VERSION = "2"
-TRAINING_POINTS_VERSION = "3"
-
-
 def narration_fingerprint(video: VideoSource) -> str:
-    return f"n{NARRATION_VERSION}-{video.fingerprint('narration')}"
+    return f"n{VERSIONS[NARRATION]}-{video.fingerprint('narration')}"
 
 
 def training_fingerprint(video: VideoSource) -> str:
     """Grounding training points depend on the video (its model) and on its narration."""
-    return f"t{TRAINING_POINTS_VERSION}-{video.fingerprint('video')}-{narration_fingerprint(video)}"
+    return f"t{VERSIONS[TRAINING_POINTS]}-{video.fingerprint('video')}-{narration_fingerprint(video)}"
 
 
 def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
@@ -146,7 +155,7 @@ def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], known_c
             by_car.setdefault(video.car_key, []).append(video)
     for car, car_videos in by_car.items():
         ready = [v for v in car_videos if latest_fingerprint(
-            instance, AssetKey([car, "sfm_model"]), v.video_key) == v.fingerprint("video")]
+            instance, AssetKey([car, SFM_MODEL]), v.video_key) == v.fingerprint("video")]
         name = pair_partitions_name(car)
         existing = set(instance.get_dynamic_partitions(name))
         ready.sort(key=lambda v: v.video_key)
@@ -166,36 +175,25 @@ def _pair_run(instance: DagsterInstance, car: str, key: str, a: VideoSource, b: 
     """The pair's run: both assets when the models or the matching changed, only the edge when just the
     similarity fit changed (a new acceptance rule re-fits every edge from the stored 3D-3D matches)."""
     edge_stamp = edge_fingerprint(a, b, match_tag, edge_tag)
-    recorded_edge = latest_fingerprint(instance, AssetKey([car, "similarity_edge"]), key)
+    recorded_edge = latest_fingerprint(instance, AssetKey([car, SIMILARITY_EDGE]), key)
     if recorded_edge == edge_stamp:
         return None
-    recorded_matches = latest_fingerprint(instance, AssetKey([car, "matches_3d"]), key)
-    # A store made before the matches carried their own stamp: its edge stamp was the bare pair fingerprint.
-    matches_current = recorded_matches == match_fingerprint(a, b, match_tag) or (
-        recorded_matches is None and MATCHES_VERSION == "1" and not match_tag
-        and recorded_edge == pair_fingerprint(a, b))
-    if matches_current:
-        names, reason = ("similarity_edge",), "similarity fit changed"
+    if latest_fingerprint(instance, AssetKey([car, MATCHES_3D]), key) == match_fingerprint(a, b, match_tag):
+        names, reason = (SIMILARITY_EDGE,), "similarity fit changed"
     else:
         names, reason = PAIR_CHAIN, "new pair" if recorded_edge is None else "model or matching changed"
     return PlannedRun(car, key, f"{a.car_model}/{key}", names, reason, run_key=f"{car}/{key}/{edge_stamp}",
                       kind="pair")
 
 
-# Bumped when frame-pair selection / 2D matching / lifting (MATCHES_VERSION) or the similarity fit and
-# its acceptance rules (EDGE_VERSION) change, so stores re-derive only what the change affects.
-MATCHES_VERSION = "1"
-EDGE_VERSION = "2"
-
-
 def match_fingerprint(a: VideoSource, b: VideoSource, match_tag: str = "") -> str:
     """What a pair's 3D-3D matches were computed from (recorded on ``matches_3d``)."""
-    return f"m{MATCHES_VERSION}{match_tag}-{pair_fingerprint(a, b)}"
+    return f"m{VERSIONS[MATCHES_3D]}{match_tag}-{pair_fingerprint(a, b)}"
 
 
 def edge_fingerprint(a: VideoSource, b: VideoSource, match_tag: str = "", edge_tag: str = "") -> str:
     """What a pair's edge was computed from (recorded on ``similarity_edge``)."""
-    return f"e{EDGE_VERSION}{edge_tag}-{match_fingerprint(a, b, match_tag)}"
+    return f"e{VERSIONS[SIMILARITY_EDGE]}{edge_tag}-{match_fingerprint(a, b, match_tag)}"
 
 
 def pair_fingerprint(a: VideoSource, b: VideoSource) -> str:
@@ -237,20 +235,20 @@ def plan_fan_in(instance: DagsterInstance, cars: Iterable[str], phrase_key: Asse
     these only when no video or pair run is pending; the run key holds the newest input's time, so an
     evaluation that sees the same inputs requests nothing new."""
     cars = sorted(cars)
-    points = _newest(instance, [AssetKey([c, "training_points"]) for c in cars])
+    points = _newest(instance, [AssetKey([c, TRAINING_POINTS]) for c in cars])
     phrase = _latest_time(instance, phrase_key)
     if points and (phrase is None or phrase < points):
         return [FanInRun(phrase_job, "phrase_mil", "training points changed", f"phrase/{points:.6f}")]
     runs = []
     for car in cars:
-        inputs = _newest(instance, [AssetKey([car, n]) for n in ("sfm_model", "similarity_edge", "training_points")]
+        inputs = _newest(instance, [AssetKey([car, n]) for n in (SFM_MODEL, SIMILARITY_EDGE, TRAINING_POINTS)]
                          + [phrase_key])
-        outputs = [_latest_time(instance, AssetKey([car, n])) for n in ("alignment_graph", "grounding_data")]
+        outputs = [_latest_time(instance, AssetKey([car, n])) for n in (ALIGNMENT_GRAPH, GROUNDING_DATA)]
         if inputs and any(t is None or t < inputs for t in outputs):
             runs.append(FanInRun(car_job(car), car, "videos or pairs changed", f"{car}/car/{inputs:.6f}"))
     if runs:
         return runs
-    data = _newest(instance, [AssetKey([c, "grounding_data"]) for c in cars])
+    data = _newest(instance, [AssetKey([c, GROUNDING_DATA]) for c in cars])
     model = _latest_time(instance, grounding_key)
     if data and (model is None or model < data):
         return [FanInRun(grounding_job, "grounding", "grounding data changed", f"grounding/{data:.6f}")]

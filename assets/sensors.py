@@ -22,7 +22,7 @@ from dagster import (
     sensor,
 )
 
-from pipeline.data_root import scan_data_root
+from pipeline.common.data_root import scan_data_root
 
 from .partitions import (
     GROUNDING_JOB,

@@ -25,39 +25,35 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from howto3d.cli import format_table
-from pipeline.alignment_graph import AlignmentEdge, build_alignment_graph
-from pipeline.artifacts import MANIFEST, artifact_folder, load_artifact, write_png
-from pipeline.data_root import scan_data_root
-from pipeline.dense_flow import create_dense_flow
-from pipeline.evaluate_align import THRESHOLDS_CM, direct_lookup, evaluate_pairs, pck_curve, video_truth
-from pipeline.global_descriptors import create_global_descriptor, describe_images
-from pipeline.groundtruth import load_ground_truth
-from pipeline.pictures import draw_curves
-from pipeline.video_alignment import (
-    AlignmentConfig,
-    VideoView,
-    estimate_similarity,
-    match_pair_3d,
-    model_centre,
-    model_extent,
-    select_frame_pairs,
-)
+from howto3d.tables import format_table
+from pipeline.alignment.alignment_graph import AlignmentEdge, build_alignment_graph
+from pipeline.alignment.config import AlignmentConfig
+from pipeline.alignment.dense_flow import create_dense_flow
+from pipeline.alignment.global_descriptors import create_global_descriptor, describe_images
+from pipeline.alignment.matches_3d import VideoView, match_pair_3d, select_frame_pairs
+from pipeline.alignment.similarity import estimate_similarity
+from pipeline.common.artifacts import write_png
+from pipeline.common.data_root import scan_data_root
+from pipeline.common.geometry import model_centre, model_extent
+from pipeline.common.pictures import draw_curves
+from pipeline.common.store import FRAMES, GLOBAL_DESCRIPTORS, LOCAL_FEATURES, SFM_MODEL, Store
+from pipeline.evaluation.align import THRESHOLDS_CM, direct_lookup, evaluate_pairs, pck_curve, video_truth
+from pipeline.evaluation.groundtruth import load_ground_truth
 
 
 def load_views(data: str, store: str, car: str, descriptor: str) -> tuple[dict, dict]:
     views, truths = {}, {}
     describer = None
+    artifacts = Store(store)
     for v in scan_data_root(data, car=car):
-        model_dir = artifact_folder(store, v.car_key, "sfm_model", v.video_key)
-        if not (model_dir / MANIFEST).is_file():
+        model = artifacts.load_if_present(v.car_key, SFM_MODEL, v.video_key)
+        if model is None:
             continue
-        frames = load_artifact(artifact_folder(store, v.car_key, "frames", v.video_key))
-        feats = load_artifact(artifact_folder(store, v.car_key, "local_features", v.video_key))
-        model = load_artifact(model_dir)
-        gd_dir = artifact_folder(store, v.car_key, "global_descriptors", v.video_key)
-        if (gd_dir / MANIFEST).is_file():
-            desc = load_artifact(gd_dir).descriptors
+        frames = artifacts.load(v.car_key, FRAMES, v.video_key)
+        feats = artifacts.load(v.car_key, LOCAL_FEATURES, v.video_key)
+        stored = artifacts.load_if_present(v.car_key, GLOBAL_DESCRIPTORS, v.video_key)
+        if stored is not None:
+            desc = stored.descriptors
         else:
             describer = describer or create_global_descriptor(descriptor)
             desc = describe_images(frames.images, describer)

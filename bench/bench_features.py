@@ -17,8 +17,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.local_features import Features, available_backends, create_extractor
-from pipeline.matching import create_matcher, fundamental_from_poses, sampson_distance
+from pipeline.reconstruction.local_features import Features, available_backends, create_extractor
+from pipeline.reconstruction.matching import create_matcher, fundamental_from_poses, sampson_distance
 
 FOUNTAIN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "fountain-P11"
 PAIR_SIZE = (768, 512)

@@ -4,7 +4,7 @@ Per ``G`` backend, on fountain-P11 wide-baseline pairs (0-2, 0-4, 3-7 at 768x512
 field, fraction of valid pixels, and the ground-truth epipolar (Sampson) error of the field on a grid of valid
 pixels. Per backend and match mode (``local``, ``combined`` at several tolerances ``t``, ``flow``): matches per
 pair and the fraction (and number) of them within 2 px Sampson distance of the ground-truth epipolar geometry.
-With ``--synthetic`` (and ``pipeline.synthetic`` importable, or ``--synthetic-root`` naming a rendered data root)
+With ``--synthetic`` (and ``synthetic`` importable, or ``--synthetic-root`` naming a rendered data root)
 the same table is made on cross-video frame pairs of synthetic videos, whose ground-truth cameras share one world
 frame per car model.
 
@@ -42,10 +42,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.cross_matching import MATCH_MODES, CrossMatches, match_frames
-from pipeline.dense_flow import DenseField, available_dense_flows, create_dense_flow
-from pipeline.local_features import create_extractor
-from pipeline.matching import fundamental_from_poses, sampson_distance
+from pipeline.alignment.cross_matching import MATCH_MODES, CrossMatches, match_frames
+from pipeline.alignment.dense_flow import DenseField, available_dense_flows, create_dense_flow
+from pipeline.reconstruction.local_features import create_extractor
+from pipeline.reconstruction.matching import fundamental_from_poses, sampson_distance
 
 FOUNTAIN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / "fountain-P11"
 PAIR_SIZE = (768, 512)
@@ -120,10 +120,10 @@ def synthetic_pairs(root: Path | None, max_pairs: int) -> list[tuple[str, np.nda
     """
     import tempfile
 
-    from pipeline.groundtruth import load_ground_truth
+    from pipeline.evaluation.groundtruth import load_ground_truth
 
     if root is None:
-        from pipeline.synthetic import generate
+        from synthetic import generate
 
         root = Path(tempfile.mkdtemp(prefix="bench-flow-"))
         generate("tiny", 0, root)

@@ -17,20 +17,22 @@ from pathlib import Path
 
 import pandas as pd
 
-from howto3d.cli import format_table
-from pipeline.artifacts import MANIFEST, artifact_folder, load_artifact
-from pipeline.data_root import scan_data_root
-from pipeline.evaluate_ground import DEFAULT_QUERIES, evaluate_car, summarise
-from pipeline.grounding_model import GroundingModels, TrainConfig, train_backend
+from howto3d.evaluate import grounding_per_car
+from howto3d.tables import format_table
+from pipeline.common.data_root import scan_data_root
+from pipeline.common.store import GROUNDING_DATA, Store
+from pipeline.evaluation.ground import DEFAULT_QUERIES, summarise
+from pipeline.grounding.config import TrainConfig
+from pipeline.grounding.model import GroundingModels, train_backend
 from resources.models import limit_torch_threads
 
 
 def load_data(data: str, store: str) -> dict:
     out = {}
     for car in sorted({v.car_key for v in scan_data_root(data)}):
-        folder = artifact_folder(store, car, "grounding_data")
-        if (folder / MANIFEST).is_file():
-            out[car] = load_artifact(folder)
+        data = Store(store).load_if_present(car, GROUNDING_DATA)
+        if data is not None:
+            out[car] = data
     return out
 
 
@@ -53,8 +55,7 @@ def main() -> None:
                 continue
             seconds = trained.manifest["train_seconds"]
             models = GroundingModels({backend: trained})
-            per_car = [r for car in datasets
-                       if (r := evaluate_car(args.data, args.store, car, models, DEFAULT_QUERIES)) is not None]
+            per_car = grounding_per_car(args.data, Store(args.store), models, DEFAULT_QUERIES)
             summary = summarise(per_car, DEFAULT_QUERIES)["summary"]
             name = f"{backend} ({'frozen' if frozen else 'fine-tuned'})"
             results[name] = {"seconds": seconds, **summary}

@@ -28,25 +28,26 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from assets.definitions import Howto3dConfig
-from assets.runner import run_pipeline
-from howto3d.cli import format_table
-from pipeline.artifacts import artifact_folder, load_artifact
-from pipeline.data_root import scan_data_root
-from pipeline.evaluate_align import evaluate_car, pck_curve, transfer_errors_cm, video_truth
-from pipeline.groundtruth import GroundTruth, load_ground_truth
-from pipeline.local_features import create_extractor
-from pipeline.matching import create_matcher, match_exhaustive
-from pipeline.sfm import ReconstructionError, SfmConfig, reconstruct_video
-from pipeline.similarity import Sim3
+from howto3d.evaluate import evaluate_alignment
+from howto3d.runner import run_pipeline
+from howto3d.tables import format_table
+from pipeline.alignment.similarity import Sim3
+from pipeline.common.data_root import scan_data_root
+from pipeline.common.store import FRAMES, SFM_MODEL, Store
+from pipeline.evaluation.align import pck_curve, transfer_errors_cm, video_truth
+from pipeline.evaluation.groundtruth import GroundTruth, load_ground_truth
+from pipeline.reconstruction.local_features import create_extractor
+from pipeline.reconstruction.matching import create_matcher, match_exhaustive
+from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, reconstruct_video
+from pipeline.settings import Settings
 from resources.models import limit_torch_threads
 
 
-def divide_and_conquer(data: Path, car: str, store: Path, config: Howto3dConfig) -> tuple[float, dict]:
+def divide_and_conquer(data: Path, car: str, store: Path, config: Settings) -> tuple[float, dict]:
     t0 = time.perf_counter()
     run_pipeline(config, car=car, stages=("videos", "pairs", "cars"), out=lambda _s: None)
     seconds = time.perf_counter() - t0
-    result = evaluate_car(data, store, car) or {}
+    result = next(iter(evaluate_alignment(data, store, car)["cars"]), {})
     return seconds, result
 
 
@@ -54,12 +55,12 @@ def _prefixed(gt: GroundTruth, video: str) -> GroundTruth:
     return GroundTruth(gt.units, {f"{video}/{n}": f for n, f in gt.frames.items()}, gt.objects, gt.keypoints, gt.extra)
 
 
-def joint_baseline(data: Path, car: str, store: Path, config: Howto3dConfig) -> tuple[float, dict]:
+def joint_baseline(data: Path, car: str, store: Path, config: Settings) -> tuple[float, dict]:
     """One model of every sampled frame (frames taken from the divide-and-conquer store)."""
     videos = [v for v in scan_data_root(data, car=car) if v.ground_truth is not None]
     names, images, truths = [], [], {}
     for v in videos:
-        frames = load_artifact(artifact_folder(store, v.car_key, "frames", v.video_key))
+        frames = Store(store).load(v.car_key, FRAMES, v.video_key)
         names += [f"{v.video_key}/{n}" for n in frames.names]
         images += frames.images
         truths[v.video_key] = _prefixed(load_ground_truth(v.ground_truth), v.video_key)
@@ -116,7 +117,7 @@ def main() -> None:
     shutil.rmtree(work, ignore_errors=True)
     data = Path(args.data)
     store = work / "store"
-    config = Howto3dConfig(data_root=str(data), store_root=str(store))
+    config = Settings(data_root=str(data), store_root=str(store))
     dc_seconds, dc = divide_and_conquer(data, args.car, store, config)
     dc_registered = _registered_fraction(store, data, args.car, config.num_frames)
     print(f"divide and conquer: {dc_seconds:.0f} s")
@@ -139,10 +140,10 @@ def main() -> None:
 def _registered_fraction(store: Path, data: Path, car: str, num_frames: int) -> float:
     total = registered = 0
     for v in scan_data_root(data, car=car):
-        folder = artifact_folder(store, v.car_key, "sfm_model", v.video_key)
+        model = Store(store).load_if_present(v.car_key, SFM_MODEL, v.video_key)
         total += num_frames
-        if folder.is_dir():
-            registered += load_artifact(folder).reconstruction.num_reg_images()
+        if model is not None:
+            registered += model.reconstruction.num_reg_images()
     return registered / max(total, 1)
 
 

@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.synthetic import dataroot as gen
-from pipeline.synthetic import textures as tx
-from pipeline.synthetic.layout import build_layout, car_rng
-from pipeline.synthetic.presets import PRESETS
-from pipeline.synthetic.render import Renderer
-from pipeline.synthetic.video import H264Writer
+from synthetic import dataroot as gen
+from synthetic import textures as tx
+from synthetic.layout import build_layout, car_rng
+from synthetic.presets import PRESETS
+from synthetic.render import Renderer
+from synthetic.video import H264Writer
 
 RESOLUTIONS = ((640, 360), (800, 450), (960, 540))
 

@@ -1,7 +1,7 @@
 """Benchmark cross-video frame-pair retrieval (paper section 3.2) on a synthetic data root with ground truth.
 
 For each global-descriptor backend and every pair of videos of a car, the ``N_M`` (default 20) best frame pairs
-are retrieved with :func:`pipeline.frame_pairs.top_frame_pairs` and scored against the ground-truth overlap of
+are retrieved with :func:`pipeline.alignment.frame_pairs.top_frame_pairs` and scored against the ground-truth overlap of
 their frames. The table gives, per backend (and retrieval variant): milliseconds per image, the precision of the
 returned pairs (overlap >= 0.3), their mean overlap, and two references: random pairs (the expectation over all
 pairs of the two videos) and the oracle (the ``N_M`` truly most-overlapping pairs under the same per-frame cap).
@@ -10,12 +10,14 @@ Overlap of a pair (symmetric): the mean of the two directional overlaps ``A -> B
 defined if only one is).
 
 - With ``--store`` (``STORE/artifacts/<car>/sfm_model/<video>/`` and ``.../frames/<video>/`` as ``howto3d run``
-  writes them): directional overlap = :func:`pipeline.frame_pairs.pair_overlap`, i.e. the 3D points that frame A
+  writes them): directional overlap = :func:`pipeline.alignment.frame_pairs.pair_overlap`, i.e. the 3D points that
+  frame A
   observes in A's own SfM model, mapped to the world by a Sim(3) fitted on A's camera centres, that project into
   frame B's true camera. The frames are the store's sampled frames.
 - Without a store (or for videos the store lacks): frames are sampled from the videos here (``--num-frames``,
   uniform in time) and the scene is approximated by a horizontal plane at the median height of the ground-truth
-  keypoints (the synthetic world is z-up): :func:`pipeline.frame_pairs.plane_overlap`, each camera's pixel lattice
+  keypoints (the synthetic world is z-up): :func:`pipeline.alignment.frame_pairs.plane_overlap`, each camera's pixel
+  lattice
   cast onto that plane and projected into the other camera.
 
 Usage::
@@ -24,7 +26,7 @@ Usage::
         [--num-pairs 20] [--max-per-frame 3] [--threshold 0.3] [--num-frames 30] [--threads 1]
 
 Variants: ``plain`` (raw cosine), ``centred`` (the default of ``top_frame_pairs``: the mean descriptor of both
-videos removed first), ``smoothed`` (:func:`pipeline.frame_pairs.temporal_smoothing`, radius 1) and both.
+videos removed first), ``smoothed`` (:func:`pipeline.alignment.frame_pairs.temporal_smoothing`, radius 1) and both.
 Precision and mean overlap are averaged over video pairs; pairs with undefined overlap are left out.
 """
 
@@ -39,20 +41,23 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.artifacts import MANIFEST, artifact_folder, load_artifact
-from pipeline.data_root import VideoSource, scan_data_root
-from pipeline.frame_pairs import (
+from pipeline.alignment.frame_pairs import temporal_smoothing, top_frame_pairs
+from pipeline.alignment.global_descriptors import (
+    available_global_descriptors,
+    create_global_descriptor,
+    describe_images,
+)
+from pipeline.common.data_root import VideoSource, scan_data_root
+from pipeline.common.store import FRAMES, SFM_MODEL, Store
+from pipeline.evaluation.groundtruth import GroundTruth, load_ground_truth
+from pipeline.evaluation.retrieval import (
     model_to_truth,
     observed_points,
     plane_points,
     points_overlap,
     retrieval_precision,
-    temporal_smoothing,
-    top_frame_pairs,
 )
-from pipeline.frames import FrameSamplingConfig, FrameSet, sample_frames
-from pipeline.global_descriptors import available_global_descriptors, create_global_descriptor, describe_images
-from pipeline.groundtruth import GroundTruth, load_ground_truth
+from pipeline.reconstruction.frames import FrameSamplingConfig, FrameSet, sample_frames
 
 VARIANTS = ("plain", "centred", "smoothed", "centred+smoothed")
 
@@ -76,11 +81,11 @@ def _load_video(source: VideoSource, store: Path | None, num_frames: int) -> Vid
     frames = None
     points: list[np.ndarray] | None = None
     if store is not None:
-        frames_dir = artifact_folder(store, source.car_key, "frames", source.video_key)
-        model_dir = artifact_folder(store, source.car_key, "sfm_model", source.video_key)
-        if (frames_dir / MANIFEST).is_file() and (model_dir / MANIFEST).is_file():
-            frames = load_artifact(frames_dir)
-            model = load_artifact(model_dir)
+        artifacts = Store(store)
+        if artifacts.has(source.car_key, FRAMES, source.video_key) and artifacts.has(
+                source.car_key, SFM_MODEL, source.video_key):
+            frames = artifacts.load(source.car_key, FRAMES, source.video_key)
+            model = artifacts.load(source.car_key, SFM_MODEL, source.video_key)
             sim = model_to_truth(model, gt)
             if sim is not None:
                 points = [sim.apply(observed_points(model, n)) if n in gt.frames else np.zeros((0, 3))

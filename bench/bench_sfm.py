@@ -17,10 +17,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from assets.definitions import Howto3dConfig
-from assets.runner import run_pipeline
-from howto3d.cli import format_table
-from pipeline.evaluate_sfm import evaluate_store
+from howto3d.evaluate import evaluate_sfm
+from howto3d.runner import run_pipeline
+from howto3d.tables import format_table
+from pipeline.settings import Settings
 
 
 def main() -> None:
@@ -37,12 +37,12 @@ def main() -> None:
     for backend in args.backends:
         store = Path(f"{args.store_prefix}_{backend}")
         shutil.rmtree(store, ignore_errors=True)  # timings must include every step
-        config = Howto3dConfig(data_root=args.data, store_root=str(store), features=backend,
+        config = Settings(data_root=args.data, store_root=str(store), features=backend,
                                num_frames=args.num_frames)
         t0 = time.perf_counter()
         outcomes = run_pipeline(config, car=args.car, out=lambda _s: None, stages=("videos",))
         wall = time.perf_counter() - t0
-        videos, summary = evaluate_store(args.data, store, car=args.car)
+        videos, summary = evaluate_sfm(args.data, store, car=args.car)
         rows.append({"backend": backend, **summary, "failed_runs": sum(not o.success for o in outcomes),
                      "wall_s": wall, "s_per_video": wall / max(len(outcomes), 1)})
         per_video += [{"backend": backend, **v} for v in videos]

@@ -1,4 +1,4 @@
-"""The ``howto3d`` command line: synth, run, eval, ui."""
+"""The ``howto3d`` command line: synth, run, eval, ground, guide, export, transfer, ui."""
 
 from __future__ import annotations
 
@@ -11,7 +11,11 @@ from pathlib import Path
 
 import pandas as pd
 
-STAGES = ("videos", "pairs", "cars", "grounding")
+from howto3d.tables import format_table
+from pipeline.alignment.cross_matching import MATCH_MODES
+from pipeline.grounding.supervision import SUPERVISION_BACKENDS
+from pipeline.reconstruction.frames import SAMPLING_STRATEGIES
+from pipeline.settings import STAGES, Settings
 
 
 def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
@@ -20,44 +24,25 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--car", help="only this car model")
 
 
-def _config(args: argparse.Namespace):  # noqa: ANN202 - Howto3dConfig, imported lazily (Dagster start-up)
-    from assets.definitions import Howto3dConfig
-
-    return Howto3dConfig(data_root=args.data, store_root=args.store, features=args.features,
-                         matcher=args.matcher, num_frames=args.num_frames, sampling=args.sampling,
-                         max_keypoints=args.max_keypoints, seed=args.seed, global_descriptor=args.global_descriptor,
-                         dense_flow=args.dense_flow, match_mode=args.match_mode,
-                         num_frame_pairs=args.num_frame_pairs, grounding_backends=tuple(args.supervision),
-                         grounding_epochs=args.grounding_epochs, freeze_encoder=args.freeze_encoder)
+def _config(args: argparse.Namespace) -> Settings:
+    return Settings(data_root=args.data, store_root=args.store, features=args.features,
+                    matcher=args.matcher, num_frames=args.num_frames, sampling=args.sampling,
+                    max_keypoints=args.max_keypoints, seed=args.seed, global_descriptor=args.global_descriptor,
+                    dense_flow=args.dense_flow, match_mode=args.match_mode,
+                    num_frame_pairs=args.num_frame_pairs, grounding_backends=tuple(args.supervision),
+                    grounding_epochs=args.grounding_epochs, freeze_encoder=args.freeze_encoder)
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
-    from pipeline.synthetic import generate
+    from synthetic import generate
 
     paths = generate(args.preset, args.seed, Path(args.out), progress=print, cars=args.cars or None)
     print(f"wrote {len(paths)} video(s) under {args.out}")
     return 0
 
 
-def format_table(df: pd.DataFrame, floatfmt: str = ".3g") -> str:
-    """Plain-text table for terminals."""
-    if df.empty:
-        return "(no rows)"
-
-    def fmt(v: object) -> str:
-        if isinstance(v, float):
-            return "-" if math.isnan(v) else format(v, floatfmt)
-        return str(v)
-
-    cells = [[str(c) for c in df.columns]] + [[fmt(v) for v in row] for row in df.itertuples(index=False)]
-    widths = [max(len(r[i]) for r in cells) for i in range(len(cells[0]))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in cells]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
-
-
 def cmd_run(args: argparse.Namespace) -> int:
-    from assets.runner import reconstruction_summary, run_pipeline
+    from howto3d.runner import reconstruction_summary, run_pipeline
 
     config = _config(args)
     outcomes = run_pipeline(config, car=args.car, force=args.force, stages=tuple(args.stages))
@@ -72,9 +57,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_eval_sfm(args: argparse.Namespace) -> int:
-    from pipeline.evaluate_sfm import evaluate_store
+    from howto3d.evaluate import evaluate_sfm
 
-    rows, summary = evaluate_store(args.data, args.store, car=args.car)
+    rows, summary = evaluate_sfm(args.data, args.store, car=args.car)
     if args.json:
         print(json.dumps({"summary": summary, "videos": rows}, indent=1, default=float))
         return 0
@@ -85,11 +70,11 @@ def cmd_eval_sfm(args: argparse.Namespace) -> int:
 
 
 def cmd_eval_align(args: argparse.Namespace) -> int:
-    from pipeline.artifacts import write_png
-    from pipeline.evaluate_align import evaluate_store_alignment
-    from pipeline.pictures import draw_curves
+    from howto3d.evaluate import evaluate_alignment
+    from pipeline.common.artifacts import write_png
+    from pipeline.common.pictures import draw_curves
 
-    result = evaluate_store_alignment(args.data, args.store, car=args.car)
+    result = evaluate_alignment(args.data, args.store, car=args.car)
     if args.plot:
         write_png(Path(args.plot), draw_curves(result["thresholds_cm"], {
             "3D alignment graph": result["pck_graph"], "direct matching": result["pck_direct"]},
@@ -111,11 +96,11 @@ def cmd_eval_align(args: argparse.Namespace) -> int:
 
 
 def cmd_eval_ground(args: argparse.Namespace) -> int:
-    from pipeline.artifacts import write_png
-    from pipeline.evaluate_ground import evaluate_store_grounding
-    from pipeline.pictures import draw_curves
+    from howto3d.evaluate import evaluate_grounding
+    from pipeline.common.artifacts import write_png
+    from pipeline.common.pictures import draw_curves
 
-    result = evaluate_store_grounding(args.data, args.store, args.queries, car=args.car)
+    result = evaluate_grounding(args.data, args.store, args.queries, car=args.car)
     curves = {**{f"{b}": c for b, c in result["pck"].items()}, "chance": result["chance"]}
     if args.plot:
         write_png(Path(args.plot), draw_curves(result["thresholds_cm"], curves, "text grounding: PCK",
@@ -151,7 +136,7 @@ def _add_query_options(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_ground(args: argparse.Namespace) -> int:
-    from pipeline.ground_cli import grounding_json, load_grounder, write_overlays
+    from howto3d.ground import grounding_json, load_grounder, write_overlays
 
     grounder = load_grounder(args.store, args.car, args.backend, args.data)
     result = grounder.ground(args.text)
@@ -173,7 +158,7 @@ def cmd_ground(args: argparse.Namespace) -> int:
 
 
 def cmd_guide(args: argparse.Namespace) -> int:
-    from pipeline.ground_cli import load_grounder, run_guide
+    from howto3d.ground import load_grounder, run_guide
 
     grounder = load_grounder(args.store, args.car, args.backend, args.data)
     guide = run_guide(grounder, Path(args.steps), Path(args.out))
@@ -185,13 +170,10 @@ def cmd_guide(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from pipeline.artifacts import artifact_folder, load_artifact
-    from pipeline.data_root import sanitise_key
+    from pipeline.common.data_root import sanitise_key
+    from pipeline.common.store import MERGED_MODEL, Store
 
-    folder = artifact_folder(args.store, sanitise_key(args.car), "merged_model")
-    if not folder.is_dir():
-        raise FileNotFoundError(f"no merged model for car {args.car} in {args.store} (run `howto3d run` first)")
-    merged = load_artifact(folder)
+    merged = Store(args.store).load(sanitise_key(args.car), MERGED_MODEL)
     out = Path(args.out)
     (out / "model").mkdir(parents=True, exist_ok=True)
     merged.reconstruction.write(str(out / "model"))
@@ -204,7 +186,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_transfer(args: argparse.Namespace) -> int:
-    from pipeline.transfer_cli import run_transfer
+    from howto3d.transfer import run_transfer
 
     return run_transfer(args.store, args.car, args.source, args.target, Path(args.keypoints), Path(args.out))
 
@@ -234,23 +216,25 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="register videos as partitions and materialise the asset graph")
     _add_pipeline_options(p)
-    p.add_argument("--features", default="xfeat", help="local features: sift, xfeat, aliked, disk")
-    p.add_argument("--matcher", default="mnn", help="in-video matcher: mnn or lightglue")
-    p.add_argument("--max-keypoints", type=int, default=2048)
-    p.add_argument("--num-frames", type=int, default=30, help="frames sampled per video")
-    p.add_argument("--sampling", default="sharpness", choices=["random", "uniform", "sharpness"])
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--global-descriptor", default="gem_xfeat", help="frame retrieval descriptor D")
-    p.add_argument("--dense-flow", default="pixelmap", help="dense flow G: pixelmap, xfeat_star, homography, none")
-    p.add_argument("--match-mode", default="combined", choices=["combined", "local", "flow", "verified"])
-    p.add_argument("--num-frame-pairs", type=int, default=20, help="N_M cross-video frame pairs per video pair")
+    p.add_argument("--features", default=Settings.features, help="local features: sift, xfeat, aliked, disk")
+    p.add_argument("--matcher", default=Settings.matcher, help="in-video matcher: mnn or lightglue")
+    p.add_argument("--max-keypoints", type=int, default=Settings.max_keypoints)
+    p.add_argument("--num-frames", type=int, default=Settings.num_frames, help="frames sampled per video")
+    p.add_argument("--sampling", default=Settings.sampling, choices=list(SAMPLING_STRATEGIES))
+    p.add_argument("--seed", type=int, default=Settings.seed)
+    p.add_argument("--global-descriptor", default=Settings.global_descriptor, help="frame retrieval descriptor D")
+    p.add_argument("--dense-flow", default=Settings.dense_flow,
+                   help="dense flow G: pixelmap, xfeat_star, homography, none")
+    p.add_argument("--match-mode", default=Settings.match_mode, choices=list(MATCH_MODES))
+    p.add_argument("--num-frame-pairs", type=int, default=Settings.num_frame_pairs,
+                   help="N_M cross-video frame pairs per video pair")
     p.add_argument("--force", action="store_true", help="re-materialise up-to-date videos too")
     p.add_argument("--keep-going", action="store_true", help="exit 0 even when some partitions failed")
     p.add_argument("--stages", nargs="+", default=list(STAGES), choices=list(STAGES),
                    help="limit the work to these stages")
-    p.add_argument("--supervision", nargs="+", default=["centre", "hands", "phrase_mil"],
-                   choices=["centre", "hands", "phrase_mil"], help="2D supervision backends to train grounding on")
-    p.add_argument("--grounding-epochs", type=int, default=30)
+    p.add_argument("--supervision", nargs="+", default=list(Settings.grounding_backends),
+                   choices=list(SUPERVISION_BACKENDS), help="2D supervision backends to train grounding on")
+    p.add_argument("--grounding-epochs", type=int, default=Settings.grounding_epochs)
     p.add_argument("--freeze-encoder", action="store_true", help="train only the per-car heads, not the encoder")
     p.set_defaults(func=cmd_run)
 

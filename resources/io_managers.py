@@ -15,7 +15,8 @@ from typing import Any
 
 from dagster import ConfigurableIOManager, InputContext, IOManager, OutputContext
 
-from pipeline.artifacts import MANIFEST, UNPARTITIONED, Artifact, load_artifact, save_artifact
+from pipeline.common.artifacts import Artifact, load_artifact, save_artifact
+from pipeline.common.store import MANIFEST, PAIR_SEPARATOR, UNPARTITIONED, Store
 
 
 def _asset_parts(context: OutputContext | InputContext) -> tuple[str, ...]:
@@ -23,7 +24,6 @@ def _asset_parts(context: OutputContext | InputContext) -> tuple[str, ...]:
 
 
 PAIR_INPUT = "howto3d/pair_input"  # AssetIn metadata flag: load only the two videos of a pair partition
-PAIR_SEPARATOR = "~"
 OPTIONAL_INPUT = "howto3d/optional_input"  # AssetIn metadata flag: a missing unpartitioned artifact loads as None
 
 
@@ -83,16 +83,16 @@ class _KeyedIOManager:
 
 
 class StoreIOManager(_KeyedIOManager, ConfigurableIOManager):
-    """Artifacts under ``root/<car>/<asset>/<video>/`` in open formats (see docs/artifacts.md).
+    """Artifacts of the store at ``store_root`` in open formats (layout: pipeline.common.store).
 
-    ``root`` may be any path every worker can reach (local disk, NFS/EFS, a FUSE-mounted
+    ``store_root`` may be any path every worker can reach (local disk, NFS/EFS, a FUSE-mounted
     bucket): nothing is kept in process memory between steps.
     """
 
-    root: str
+    store_root: str
 
     def folder(self, key: tuple[str, ...]) -> Path:
-        return Path(self.root).joinpath(*key)
+        return Store(self.store_root).key_folder(key)
 
     def _write(self, key: tuple[str, ...], obj: Any) -> None:
         if not isinstance(obj, Artifact):

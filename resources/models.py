@@ -1,26 +1,34 @@
 """Resources: where data lives, the learned models (loaded once per worker process) and the
-reconstruction settings. Each is plain configuration, so a step can run on any machine."""
+stage settings. Each is plain configuration, so a step can run on any machine.
+
+:func:`build_resources` turns one :class:`pipeline.settings.Settings` into the resources of the
+code location; the resources' own defaults are the settings' defaults.
+"""
 
 from __future__ import annotations
 
 import hashlib
 import json
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
-from dagster import ConfigurableResource
+from dagster import ConfigurableResource, IOManager
 from pydantic import PrivateAttr
 
-from pipeline.data_root import VideoSource, find_video
-from pipeline.dense_flow import DenseFlow, create_dense_flow
-from pipeline.frames import FrameSamplingConfig
-from pipeline.global_descriptors import GlobalDescriptor, create_global_descriptor
-from pipeline.grounding_model import TextEncoder, TrainConfig
-from pipeline.grounding_supervision import FrameLocator, create_locator
-from pipeline.local_features import LocalFeatureExtractor, create_extractor
-from pipeline.matching import Matcher, create_matcher
-from pipeline.sfm import SfmConfig
-from pipeline.video_alignment import AlignmentConfig
+from pipeline.alignment.config import AlignmentConfig
+from pipeline.alignment.dense_flow import DenseFlow, create_dense_flow
+from pipeline.alignment.global_descriptors import GlobalDescriptor, create_global_descriptor
+from pipeline.common.data_root import VideoSource, find_video
+from pipeline.grounding.config import TrainConfig
+from pipeline.grounding.model import TextEncoder
+from pipeline.grounding.supervision import PER_VIDEO_BACKENDS, FrameLocator, create_locator
+from pipeline.reconstruction.frames import FrameSamplingConfig
+from pipeline.reconstruction.local_features import LocalFeatureExtractor, create_extractor
+from pipeline.reconstruction.matching import Matcher, create_matcher
+from pipeline.reconstruction.sfm import SfmConfig
+from pipeline.settings import Settings
+from resources.io_managers import StoreIOManager
 
 
 def limit_torch_threads(threads: int) -> None:
@@ -62,8 +70,8 @@ class _ModelResource(ConfigurableResource):
 class LocalFeaturesResource(_ModelResource):
     """The paper's L: a named local-feature backend (sift, xfeat, aliked, disk)."""
 
-    backend: str = "xfeat"
-    max_keypoints: int = 2048
+    backend: str = Settings.features
+    max_keypoints: int = Settings.max_keypoints
 
     def extractor(self) -> LocalFeatureExtractor:
         return self._cached(lambda: create_extractor(self.backend, max_keypoints=self.max_keypoints,
@@ -73,8 +81,8 @@ class LocalFeaturesResource(_ModelResource):
 class MatcherResource(_ModelResource):
     """In-video matcher: ``mnn`` (mutual nearest neighbours, the paper's) or ``lightglue``."""
 
-    name: str = "mnn"
-    features: str = "xfeat"
+    name: str = Settings.matcher
+    features: str = Settings.features
 
     def matcher(self) -> Matcher:
         return self._cached(lambda: create_matcher(self.name, features=self.features, device=self.device))
@@ -83,12 +91,12 @@ class MatcherResource(_ModelResource):
 class ReconstructionSettings(ConfigurableResource):
     """Frame sampling and SfM options (defaults documented in README)."""
 
-    num_frames: int = 30
-    sampling: str = "sharpness"
-    max_long_side: int = 1024
-    seed: int = 0
-    min_model_size: int = 6
-    num_threads: int = -1
+    num_frames: int = Settings.num_frames
+    sampling: str = Settings.sampling
+    max_long_side: int = Settings.max_long_side
+    seed: int = Settings.seed
+    min_model_size: int = SfmConfig.min_model_size
+    num_threads: int = SfmConfig.num_threads
 
     def sampling_config(self) -> FrameSamplingConfig:
         return FrameSamplingConfig(num_frames=self.num_frames, strategy=self.sampling,
@@ -102,7 +110,7 @@ class ReconstructionSettings(ConfigurableResource):
 class GlobalDescriptorResource(_ModelResource):
     """The paper's D: an image-level descriptor backend for cross-video frame retrieval."""
 
-    backend: str = "gem_xfeat"
+    backend: str = Settings.global_descriptor
 
     def descriptor(self) -> GlobalDescriptor:
         return self._cached(lambda: create_global_descriptor(self.backend, device=self.device))
@@ -111,21 +119,21 @@ class GlobalDescriptorResource(_ModelResource):
 class DenseFlowResource(_ModelResource):
     """The paper's G: a dense correspondence backend (pixelmap, xfeat_star, homography, none)."""
 
-    backend: str = "pixelmap"
+    backend: str = Settings.dense_flow
 
     def flow(self) -> DenseFlow:
         return self._cached(lambda: create_dense_flow(self.backend, device=self.device))
 
 
 class AlignmentSettings(ConfigurableResource):
-    """Cross-video alignment options (see pipeline.video_alignment.AlignmentConfig)."""
+    """Cross-video alignment options (see pipeline.alignment.matches_3d.AlignmentConfig)."""
 
-    num_frame_pairs: int = 20
-    match_mode: str = "combined"
-    tolerance_px: float = 8.0
-    interpolate_depth: bool = False
-    inlier_threshold: float = 0.02
-    min_inliers: int = 15
+    num_frame_pairs: int = AlignmentConfig.num_frame_pairs
+    match_mode: str = AlignmentConfig.match_mode
+    tolerance_px: float = AlignmentConfig.tolerance_px
+    interpolate_depth: bool = AlignmentConfig.interpolate_depth
+    inlier_threshold: float = AlignmentConfig.inlier_threshold
+    min_inliers: int = AlignmentConfig.min_inliers
 
     def config(self) -> AlignmentConfig:
         return AlignmentConfig(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode,
@@ -166,7 +174,7 @@ class SupervisionResource(ConfigurableResource):
     failing every video.
     """
 
-    backends: list[str] = ["centre", "hands"]
+    backends: list[str] = list(PER_VIDEO_BACKENDS)
     frames_per_segment: int = 3
 
     def locators(self) -> tuple[list[FrameLocator], dict[str, str]]:
@@ -189,16 +197,48 @@ class TextEncoderResource(_ModelResource):
 class GroundingSettings(ConfigurableResource):
     """Voxels and training of the grounding model (paper section 5: 20^3 voxels, top 500)."""
 
-    backends: list[str] = ["centre", "hands", "phrase_mil"]
+    backends: list[str] = list(Settings.grounding_backends)
     divisions: int = 20
     num_voxels: int = 500
-    epochs: int = 30
-    batch_size: int = 32
-    freeze_encoder: bool = False
-    label_sigma_voxels: float = 1.0
-    seed: int = 0
+    epochs: int = TrainConfig.epochs
+    batch_size: int = TrainConfig.batch_size
+    freeze_encoder: bool = TrainConfig.freeze_encoder
+    label_sigma_voxels: float = TrainConfig.label_sigma_voxels
+    seed: int = TrainConfig.seed
     torch_threads: int = 1
 
     def train_config(self) -> TrainConfig:
         return TrainConfig(epochs=self.epochs, batch_size=self.batch_size, freeze_encoder=self.freeze_encoder,
                            label_sigma_voxels=self.label_sigma_voxels, seed=self.seed)
+
+
+def alignment_settings(settings: Settings) -> AlignmentSettings:
+    return AlignmentSettings(num_frame_pairs=settings.num_frame_pairs, match_mode=settings.match_mode)
+
+
+def alignment_tags(settings: Settings) -> tuple[str, str]:
+    """(match tag, edge tag) of the pairs' fingerprints under these settings."""
+    alignment = alignment_settings(settings)
+    return alignment.match_tag(settings.dense_flow), alignment.edge_tag()
+
+
+def build_resources(settings: Settings, io_manager: IOManager | None = None) -> dict[str, Any]:
+    """The code location's resources under ``settings`` (artifacts in ``settings.store_root``)."""
+    return {
+        "io_manager": io_manager or StoreIOManager(store_root=str(Path(settings.store_root).absolute())),
+        "data_root": DataRootResource(path=str(Path(settings.data_root).absolute())),
+        "features": LocalFeaturesResource(backend=settings.features, max_keypoints=settings.max_keypoints),
+        "matcher": MatcherResource(name=settings.matcher, features=settings.features),
+        "settings": ReconstructionSettings(num_frames=settings.num_frames, sampling=settings.sampling,
+                                           max_long_side=settings.max_long_side, seed=settings.seed),
+        "descriptor": GlobalDescriptorResource(backend=settings.global_descriptor),
+        "flow": DenseFlowResource(backend=settings.dense_flow),
+        "alignment": alignment_settings(settings),
+        # every per-video backend is cheap (about 1 s per video): always computed, so choosing which
+        # models to train (grounding_backends) never invalidates the per-video training points
+        "supervision": SupervisionResource(backends=list(PER_VIDEO_BACKENDS)),
+        "text_encoder": TextEncoderResource(),
+        "grounding_settings": GroundingSettings(backends=list(settings.grounding_backends),
+                                                epochs=settings.grounding_epochs,
+                                                freeze_encoder=settings.freeze_encoder),
+    }

@@ -26,7 +26,7 @@ def real_data() -> Path:
 @pytest.fixture(scope="session")
 def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The `tiny` synthetic preset (1 car, 2 videos), rendered once."""
-    from pipeline.synthetic import generate
+    from synthetic import generate
 
     out = tmp_path_factory.mktemp("tiny_data")
     generate("tiny", 0, out)

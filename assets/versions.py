@@ -1,0 +1,29 @@
+"""One version table: the code version of every asset (Dagster ``code_version``) and of every
+fingerprint stamp recorded on its materialisations (see assets.registration).
+
+Bump an asset's entry when its logic changes so that existing stores re-derive exactly that asset
+and what depends on it: e.g. a new similarity acceptance rule bumps ``similarity_edge`` and re-fits
+every edge from the stored 3D-3D matches, without re-matching or re-reconstructing anything.
+"""
+
+from __future__ import annotations
+
+from pipeline.common import store as names
+
+VERSIONS: dict[str, str] = {
+    names.FRAMES: "1",
+    names.NARRATION: "2",
+    names.LOCAL_FEATURES: "1",
+    names.FEATURE_MATCHES: "1",
+    names.SFM_MODEL: "1",
+    names.GLOBAL_DESCRIPTORS: "1",
+    names.TRAINING_POINTS: "3",
+    names.MATCHES_3D: "1",
+    names.SIMILARITY_EDGE: "2",
+    names.SFM_REPORT: "1",
+    names.ALIGNMENT_GRAPH: "2",
+    names.MERGED_MODEL: "1",
+    names.GROUNDING_DATA: "1",
+    names.PHRASE_LOCATIONS: "1",
+    names.GROUNDING_MODEL: "1",
+}

@@ -1,0 +1,132 @@
+"""``howto3d eval sfm|align|ground``: load a store's artifacts and the data root's ground truth, then
+score them with :mod:`pipeline.evaluation` (which never touches the store itself)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from pipeline.alignment.similarity import Sim3
+from pipeline.common.data_root import VideoSource, scan_data_root
+from pipeline.common.store import (
+    ALIGNMENT_GRAPH,
+    FRAMES,
+    GROUNDING_DATA,
+    GROUNDING_MODEL,
+    MERGED_MODEL,
+    SFM_MODEL,
+    SHARED,
+    SIMILARITY_EDGE,
+    Store,
+    pair_key,
+)
+from pipeline.evaluation import align, ground, sfm
+from pipeline.evaluation.groundtruth import load_ground_truth
+from pipeline.grounding.back_projection import model_points
+from pipeline.grounding.model import GroundingModels
+
+
+def sampled_frame_names(store: Store, car_key: str, video_key: str) -> list[str]:
+    """Names of the frames the pipeline sampled for a video (empty if frames never materialised)."""
+    table = store.folder(car_key, FRAMES, video_key) / "frames.parquet"
+    return [str(n) for n in pd.read_parquet(table, columns=["name"])["name"]] if table.is_file() else []
+
+
+def evaluate_sfm(data_root: Path | str, store_root: Path | str,
+                 car: str | None = None) -> tuple[list[dict[str, object]], dict[str, float]]:
+    """Score every video with ground truth in ``data_root`` against its model in the store.
+
+    A video whose model is missing (failed or never run) counts as 0 registered frames.
+    """
+    store, rows = Store(store_root), []
+    for video in scan_data_root(data_root, car=car):
+        if video.ground_truth is None:
+            continue
+        gt = load_ground_truth(video.ground_truth)
+        model = store.load_if_present(video.car_key, SFM_MODEL, video.video_key)
+        if model is not None:
+            rows.append(sfm.score_model(video.label, model.reconstruction, model.frame_names, gt))
+            continue
+        rows.append({"video": video.label, "frames": len(sampled_frame_names(store, video.car_key, video.video_key)),
+                     "registered": 0, "registered_fraction": 0.0, "median_centre_error_cm": float("nan"),
+                     "median_rotation_error_deg": float("nan"), "mean_reprojection_error_px": float("nan"),
+                     "note": "no model"})
+    return rows, sfm.summarise(rows)
+
+
+def stored_direct_edges(store: Store, car_key: str, videos: list[str]) -> dict[tuple[str, str], Sim3]:
+    """Every accepted pairwise edge of the car in the store."""
+    edges = {}
+    for i, a in enumerate(sorted(videos)):
+        for b in sorted(videos)[i + 1:]:
+            edge = store.load_if_present(car_key, SIMILARITY_EDGE, pair_key(a, b))
+            if edge is not None and edge.accepted and edge.sim is not None:
+                edges[(a, b)] = edge.sim
+    return edges
+
+
+def _video_truths(store: Store, car_key: str, videos: list[VideoSource]) -> dict[str, align.VideoTruth]:
+    truths = {}
+    for v in videos:
+        model = store.load_if_present(car_key, SFM_MODEL, v.video_key)
+        if model is not None:
+            truth = align.video_truth(v.video_key, model.reconstruction, load_ground_truth(v.ground_truth))
+            if truth is not None:
+                truths[v.video_key] = truth
+    return truths
+
+
+def evaluate_alignment(data_root: Path | str, store_root: Path | str, car: str | None = None) -> dict[str, object]:
+    """Keypoint-transfer PCK (direct vs graph) and Sim(3) errors of every car with ground truth."""
+    store, per_car = Store(store_root), []
+    for car_key in sorted({v.car_key for v in scan_data_root(data_root, car=car)}):
+        videos = [v for v in scan_data_root(data_root, car=car_key) if v.ground_truth is not None]
+        graph = store.load_if_present(car_key, ALIGNMENT_GRAPH)
+        if graph is None or not videos:
+            continue
+        truths = _video_truths(store, car_key, videos)
+        direct = stored_direct_edges(store, car_key, sorted(truths))
+        per_car.append(align.evaluate_car(car_key, len(videos), truths, graph.graph, direct))
+    return align.summarise(per_car)
+
+
+def reference_to_world(data_root: Path | str, store: Store, car: str, reference: str) -> tuple[Sim3, dict]:
+    """Reference model -> metres similarity and the true object points, from the reference video's truth."""
+    videos = {v.video_key: v for v in scan_data_root(data_root, car=car)}
+    video = videos.get(reference)
+    if video is None or video.ground_truth is None:
+        raise ValueError(f"{car}: no ground truth for the reference video {reference}")
+    gt = load_ground_truth(video.ground_truth)
+    model = store.load_if_present(car, SFM_MODEL, reference)
+    sim = sfm.pose_aware_fit(model.reconstruction, gt) if model is not None else None
+    if sim is None:
+        raise ValueError(f"{car}: cannot fit the reference model {reference} to its ground truth")
+    return sim, gt.objects
+
+
+def grounding_per_car(data_root: Path | str, store: Store, models: GroundingModels,
+                      queries: dict[str, list[str]], car: str | None = None) -> list[dict[str, object]]:
+    """:func:`pipeline.evaluation.ground.evaluate_car` of every car with grounding data and a merged model."""
+    per_car = []
+    for car_key in sorted({v.car_key for v in scan_data_root(data_root, car=car)}):
+        data, merged = store.load_if_present(car_key, GROUNDING_DATA), store.load_if_present(car_key, MERGED_MODEL)
+        if data is None or merged is None:
+            continue
+        to_world, objects = reference_to_world(data_root, store, car_key, data.reference)
+        cloud_m = to_world.apply(model_points(merged.reconstruction))
+        per_car.append(ground.evaluate_car(car_key, data, cloud_m, to_world, objects, models, queries))
+    return per_car
+
+
+def evaluate_grounding(data_root: Path | str, store_root: Path | str, queries_csv: Path | str | None = None,
+                       car: str | None = None) -> dict[str, object]:
+    """Evaluate the store's grounding models on every car model with ground truth."""
+    store = Store(store_root)
+    models = store.load_if_present(SHARED, GROUNDING_MODEL)
+    if not isinstance(models, GroundingModels):
+        raise FileNotFoundError(f"{store_root}: no grounding_model artifact (run 'howto3d run' first)")
+    queries = ground.load_queries(queries_csv)
+    result = ground.summarise(grounding_per_car(data_root, store, models, queries, car), queries)
+    result["training"] = ground.training_summary(models)
+    return result

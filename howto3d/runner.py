@@ -1,0 +1,200 @@
+"""``howto3d run``: register the data root's videos and materialise the asset graph.
+
+Runs go through the same Dagster instance the UI reads (``STORE/.dagster``), one run per
+video partition so that a bad video fails only its own run, then the per-car assets. A
+progress line is printed for every step.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+from dagster import AssetKey, DagsterEvent, DagsterInstance, Definitions, logger
+
+from assets.definitions import build_definitions
+from assets.partitions import GROUNDING_JOB, GROUNDING_KEY, PHRASE_JOB, car_job_name, pair_job_name, video_job_name
+from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
+from pipeline.common.data_root import car_models, scan_data_root
+from pipeline.common.store import GROUNDING_DATA, NARRATION, SFM_MODEL, Store
+from pipeline.settings import STAGES, Settings
+from resources.models import alignment_tags
+
+Printer = Callable[[str], None]
+
+
+def store_instance(store_root: str | Path) -> DagsterInstance:
+    """The persistent Dagster instance of a store (``STORE/.dagster``; point DAGSTER_HOME at it
+    to see the same runs in ``dagster dev``)."""
+    home = Store(store_root).dagster_home
+    home.mkdir(parents=True, exist_ok=True)
+    yaml = home / "dagster.yaml"
+    if not yaml.exists():
+        yaml.write_text("telemetry:\n  enabled: false\n")
+    return DagsterInstance.from_config(str(home))
+
+
+def step_name(step_key: str) -> str:
+    """``honda_civic_8g__frames`` -> ``frames`` (asset step keys carry the car prefix)."""
+    return step_key.split(".")[-1].split("__")[-1]
+
+
+class _ProgressHandler(logging.Handler):
+    """Turns Dagster's event stream into one short line per step (and user progress messages)."""
+
+    def __init__(self, label: str, out: Printer) -> None:
+        super().__init__(logging.DEBUG)
+        self.label, self.out = label, out
+
+    def emit(self, record: logging.LogRecord) -> None:
+        meta = record.__dict__.get("dagster_meta") or {}
+        event: DagsterEvent | None = meta.get("dagster_event")
+        step = step_name(meta.get("step_key") or "")
+        if event is None:
+            if record.levelno >= logging.INFO and not meta.get("orig_message", "").startswith("Writing"):
+                self.out(f"    {meta.get('orig_message', record.getMessage())}")
+            return
+        kind = event.event_type_value
+        if kind == "STEP_START":
+            self.out(f"  [{self.label}] {step} ...")
+        elif kind == "STEP_SUCCESS":
+            self.out(f"  [{self.label}] {step} done in {event.event_specific_data.duration_ms / 1000:.1f} s")
+        elif kind == "STEP_FAILURE":
+            data = event.step_failure_data
+            why = data.user_failure_data.description if data.user_failure_data else data.error.message.strip()
+            self.out(f"  [{self.label}] {step} FAILED: {why}")
+        elif kind == "STEP_SKIPPED":
+            self.out(f"  [{self.label}] {step} skipped (an upstream step failed)")
+
+
+def _progress_logger(label: str, out: Printer):  # noqa: ANN202 - a Dagster LoggerDefinition
+    @logger
+    def progress(_init_context) -> logging.Logger:  # noqa: ANN001
+        lg = logging.Logger(f"howto3d.{label}")
+        lg.addHandler(_ProgressHandler(label, out))
+        lg.setLevel(logging.DEBUG)
+        return lg
+
+    return progress
+
+
+@dataclass
+class RunOutcome:
+    label: str
+    job: str
+    success: bool
+    seconds: float
+    failures: dict[str, str] = field(default_factory=dict)  # step -> reason
+
+
+def _execute(defs: Definitions, instance: DagsterInstance, job_name: str, label: str, out: Printer,
+             partition_key: str | None = None, asset_selection: list | None = None) -> RunOutcome:
+    job = defs.resolve_job_def(job_name).with_logger_defs({"progress": _progress_logger(label, out)})
+    t0 = time.perf_counter()
+    result = job.execute_in_process(instance=instance, partition_key=partition_key, asset_selection=asset_selection,
+                                    raise_on_error=False, run_config={"loggers": {"progress": {}}},
+                                    tags={"howto3d/video": label})
+    failures = {}
+    for ev in result.all_events:
+        if ev.is_step_failure and ev.step_key:
+            data = ev.step_failure_data
+            failures[step_name(ev.step_key)] = (data.user_failure_data.description if data.user_failure_data
+                                                    else data.error.message.strip().splitlines()[-1])
+    return RunOutcome(label, job_name, result.success, time.perf_counter() - t0, failures)
+
+
+def _force_runs(videos: list) -> list[PlannedRun]:  # noqa: ANN001 - VideoSource list
+    return [PlannedRun(v.car_key, v.video_key, v.label, (NARRATION, *RECONSTRUCTION_CHAIN), "forced", "")
+            for v in videos]
+
+
+def run_pipeline(config: Settings, car: str | None = None, force: bool = False,
+                 out: Printer = print, stages: tuple[str, ...] = STAGES) -> list[RunOutcome]:
+    """Register and materialise everything under ``config.data_root`` (optionally one car).
+
+    ``stages`` limits the work to per-video reconstruction (``videos``), pairwise alignment
+    (``pairs``), the per-car assets (``cars``) and/or the shared grounding model (``grounding``).
+    """
+    videos = scan_data_root(config.data_root, car=car)
+    if not videos:
+        raise FileNotFoundError(f"no videos found under {config.data_root}" + (f" for car {car}" if car else ""))
+    cars = list(car_models(videos))
+    instance = store_instance(config.store_root)
+    defs = build_definitions(config, cars)
+    plan = plan_registration(instance, videos, known_cars=set(cars))
+    plan.apply_partitions(instance)
+    runs = _force_runs(videos) if force else plan.runs
+    out(f"{len(videos)} video(s) of {len(cars)} car model(s); {len(runs)} need work "
+        f"({len(videos) - len(runs)} up to date)")
+    outcomes = _run_all(defs, instance, runs, out) if "videos" in stages else []
+    if "pairs" in stages:  # pairs become ready once both of their videos have an up-to-date model
+        match_tag, edge_tag = alignment_tags(config)
+        pairs = plan_pairs(instance, videos, known_cars=set(cars), match_tag=match_tag, edge_tag=edge_tag)
+        pairs.apply_partitions(instance)
+        if pairs.runs:
+            out(f"{len(pairs.runs)} video pair(s) to align")
+        outcomes += _run_all(defs, instance, pairs.runs, out)
+    # The per-car and shared assets are re-derived only when a video or pair changed (or they are missing).
+    changed = force or bool(outcomes)
+    todo_cars = [c for c in cars if changed or not _materialised(instance, AssetKey([c, GROUNDING_DATA]))]
+    if "cars" in stages and todo_cars:
+        out("[grounding] phrase_mil: localising narrated phrases across all videos")
+        outcomes.append(_execute(defs, instance, PHRASE_JOB, "phrase_mil", out))
+    for car_key in todo_cars if "cars" in stages else []:
+        out(f"[car] {car_key}: per-car assets")
+        outcomes.append(_execute(defs, instance, car_job_name(car_key), car_key, out))
+    if "grounding" in stages and (changed or todo_cars or not _grounding_current(instance, config)):
+        out(f"[grounding] training the shared grounding model over {len(cars)} car model(s)")
+        outcomes.append(_execute(defs, instance, GROUNDING_JOB, "grounding", out))
+    if not outcomes:
+        out("everything is up to date")
+    return outcomes
+
+
+def _materialised(instance: DagsterInstance, key: AssetKey) -> bool:
+    return instance.get_latest_materialization_event(key) is not None
+
+
+def _grounding_current(instance: DagsterInstance, config: Settings) -> bool:
+    """The latest grounding model was trained with the configured backends, epochs and encoder mode."""
+    event = instance.get_latest_materialization_event(GROUNDING_KEY)
+    if event is None or event.asset_materialization is None:
+        return False
+    meta = {k: v.value for k, v in event.asset_materialization.metadata.items()}
+    return (meta.get("requested_backends") == ", ".join(config.grounding_backends)
+            and meta.get("epochs") == config.grounding_epochs and meta.get("freeze_encoder") == config.freeze_encoder)
+
+
+def _run_all(defs: Definitions, instance: DagsterInstance, runs: list[PlannedRun], out: Printer) -> list[RunOutcome]:
+    outcomes = []
+    for i, run in enumerate(runs, 1):
+        out(f"[{i}/{len(runs)}] {run.label}: {run.reason}")
+        job = video_job_name(run.car_key) if run.kind == "video" else pair_job_name(run.car_key)
+        outcomes.append(_execute(defs, instance, job, run.label, out, partition_key=run.video_key,
+                                 asset_selection=run.asset_keys()))
+    return outcomes
+
+def reconstruction_summary(config: Settings, outcomes: list[RunOutcome], car: str | None = None) -> pd.DataFrame:
+    """One row per video: status (ok / FAILED step) and its model statistics from the store."""
+    failures = {o.label: o.failures for o in outcomes if o.failures}
+    rows = []
+    store = Store(config.store_root)
+    for video in scan_data_root(config.data_root, car=car):
+        model = store.load_if_present(video.car_key, SFM_MODEL, video.video_key)
+        row: dict[str, object] = {"video": video.label}
+        if model is not None:
+            stats = model.stats
+            row.update(status="ok", registered=f"{int(stats['registered'])}/{int(stats['frames'])}",
+                       points3D=int(stats["points3D"]), reproj_px=float(stats["mean_reprojection_error_px"]),
+                       sfm_s=float(stats["sfm_seconds"]))
+        else:
+            row.update(status="no model")
+        failed = failures.get(video.label)
+        if failed:
+            row["status"] = "FAILED " + ",".join(failed)
+        rows.append(row)
+    return pd.DataFrame(rows)

@@ -1,0 +1,32 @@
+"""Options of pairwise video alignment (paper sections 3.2-3.4): frame pairs, 2D and 3D matches, the Sim(3) fit
+and its acceptance rules."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class AlignmentConfig:
+    num_frame_pairs: int = 20  # N_M
+    max_pairs_per_frame: int = 3
+    # Spatial re-ranking: a shortlist this long (0: off) is verified by local matches that pass an epipolar
+    # RANSAC and have a 3D track on both sides; the N_M best verified pairs are kept. See bench/bench_align.py.
+    rerank_candidates: int = 0
+    rerank_max_per_frame: int = 8
+    epipolar_px: float = 4.0
+    match_mode: str = "combined"  # combined | local | flow (the paper's Fig. 3 ablation) | verified
+    tolerance_px: float = 8.0  # t: local match kept when the dense field agrees within t pixels
+    interpolate_depth: bool = False
+    inlier_threshold: float = 0.02  # RANSAC inlier distance, as a fraction of the target model's extent
+    min_inliers: int = 15
+    min_inlier_ratio: float = 0.1
+    # The inliers must spread over at least this fraction of the target model's extent (standard deviation
+    # along their main axis): a Sim(3) fitted on one small patch extrapolates badly, and a repeated part
+    # (two identical bolts 90 cm apart) gives a compact, self-consistent and wrong set of matches.
+    min_inlier_spread: float = 0.1
+    min_scale: float = 1e-3
+    max_scale: float = 1e3
+    ransac_iterations: int = 2000
+    sample_per_frame_pair: bool = True  # RANSAC draws half its samples within one frame pair (see ransac_umeyama)
+    seed: int = 0

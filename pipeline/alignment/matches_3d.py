@@ -1,0 +1,156 @@
+"""Pairwise alignment of two videos' models (paper sections 3.2-3.4, Fig. 2 b-d).
+
+frame pairs (global descriptors D, top N_M by nearest neighbours) -> 2D-2D matches (local
+features L filtered by dense flow G) -> 3D-3D matches (lifted through each video's model)
+-> Sim(3) by the solver U (RANSAC + Umeyama), accepted only with enough inliers and a sane
+scale. Every rejection carries its reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pycolmap
+
+from pipeline.alignment.config import AlignmentConfig
+from pipeline.alignment.cross_matching import CrossMatches, epipolar_inliers, match_frames
+from pipeline.alignment.dense_flow import DenseFlow
+from pipeline.alignment.frame_pairs import rerank_frame_pairs, top_frame_pairs
+from pipeline.alignment.lift_3d import lift_points, track_ids
+from pipeline.common.artifacts import write_parquet
+from pipeline.reconstruction.local_features import Features
+
+
+@dataclass
+class VideoView:
+    """What pairwise alignment needs of one video: frames, features, descriptors, model."""
+
+    key: str
+    names: list[str]
+    images: list[np.ndarray]
+    features: list[Features]
+    descriptors: np.ndarray  # (N, d) global descriptors, one per frame
+    rec: pycolmap.Reconstruction
+    _tracked: dict[int, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
+
+    def registered(self) -> np.ndarray:
+        """Indices of the frames registered in the model."""
+        names = {im.name for im in self.rec.images.values() if im.has_pose}
+        return np.array([i for i, n in enumerate(self.names) if n in names], dtype=int)
+
+    def tracked(self, i: int) -> np.ndarray:
+        """``(K,)`` bool: which keypoints of frame ``i`` have a 3D point in the model (all False if unregistered)."""
+        if i not in self._tracked:
+            image = self.rec.find_image_with_name(self.names[i])
+            mask = np.zeros(len(self.features[i]), bool)
+            if image is not None and image.has_pose:
+                ids = track_ids(image)[:len(mask)] >= 0
+                mask[:len(ids)] = ids
+            self._tracked[i] = mask
+        return self._tracked[i]
+
+
+
+
+
+
+def select_frame_pairs(a: VideoView, b: VideoView, config: AlignmentConfig) -> pd.DataFrame:
+    """The top N_M cross-video frame pairs among registered frames: frame_a, frame_b, score."""
+    ia, ib = a.registered(), b.registered()
+    if len(ia) == 0 or len(ib) == 0:
+        return pd.DataFrame(columns=["frame_a", "frame_b", "score"])
+    if config.rerank_candidates <= config.num_frame_pairs:
+        pairs, scores = top_frame_pairs(a.descriptors[ia], b.descriptors[ib], config.num_frame_pairs,
+                                        config.max_pairs_per_frame)
+    else:
+        shortlist, _ = top_frame_pairs(a.descriptors[ia], b.descriptors[ib], config.rerank_candidates,
+                                       config.rerank_max_per_frame)
+        verified = [verified_track_matches(a, int(ia[i]), b, int(ib[j]), config.epipolar_px)
+                    for i, j in shortlist]
+        pairs, scores = rerank_frame_pairs(shortlist, np.array(verified, float), config.num_frame_pairs,
+                                           config.max_pairs_per_frame)
+    return pd.DataFrame({"frame_a": [a.names[ia[i]] for i, _ in pairs],
+                         "frame_b": [b.names[ib[j]] for _, j in pairs], "score": scores.astype(float)})
+
+
+def verified_track_matches(a: VideoView, i: int, b: VideoView, j: int, threshold_px: float = 4.0) -> int:
+    """Mutual-nearest-neighbour matches of frame ``i`` of A and frame ``j`` of B that agree with one
+    fundamental matrix (MAGSAC, ``threshold_px``) and have a 3D track in both models: the matches that can
+    become 3D-3D matches. 0 when fewer than 8 matches or no epipolar geometry is found."""
+    matches = match_frames(a.features[i], b.features[j], None, mode="local")
+    inl = matches.subset(epipolar_inliers(matches, threshold_px))
+    return int((a.tracked(i)[inl.index_a] & b.tracked(j)[inl.index_b]).sum())
+
+
+@dataclass
+class Matches3D:
+    """Aggregated 3D-3D matches of a video pair (src in A's model, dst in B's)."""
+
+    pair: str
+    table: pd.DataFrame  # frame_a, frame_b, xa, ya (2D in A), xb, yb, Xa, Ya, Za, Xb, Yb, Zb
+    per_frame_pair: pd.DataFrame  # frame_a, frame_b, matches_2d, matches_3d
+
+    def src(self) -> np.ndarray:
+        return self.table[["Xa", "Ya", "Za"]].to_numpy(float).reshape(-1, 3)
+
+    def dst(self) -> np.ndarray:
+        return self.table[["Xb", "Yb", "Zb"]].to_numpy(float).reshape(-1, 3)
+
+    def frame_pair_labels(self) -> np.ndarray:
+        """``(N,)`` int label of each match's frame pair."""
+        if len(self.table) == 0:
+            return np.zeros(0, np.int64)
+        return self.table.groupby(["frame_a", "frame_b"], sort=False).ngroup().to_numpy(np.int64)
+
+    def save(self, folder: Path) -> None:
+        write_parquet(folder / "matches_3d.parquet", self.table)
+        write_parquet(folder / "frame_pairs.parquet", self.per_frame_pair)
+        (folder / "pair.txt").write_text(self.pair)
+
+    @classmethod
+    def load(cls, folder: Path) -> Matches3D:
+        return cls((folder / "pair.txt").read_text(), pd.read_parquet(folder / "matches_3d.parquet"),
+                   pd.read_parquet(folder / "frame_pairs.parquet"))
+
+
+_COLUMNS = ["frame_a", "frame_b", "xa", "ya", "xb", "yb", "Xa", "Ya", "Za", "Xb", "Yb", "Zb"]
+
+
+def match_pair_3d(a: VideoView, b: VideoView, frame_pairs: pd.DataFrame, flow: DenseFlow,
+                  config: AlignmentConfig) -> Matches3D:
+    """2D-2D matches of every frame pair, lifted to 3D through both models and aggregated."""
+    index_a = {n: i for i, n in enumerate(a.names)}
+    index_b = {n: i for i, n in enumerate(b.names)}
+    chunks, counts = [], []
+    for fa, fb in zip(frame_pairs["frame_a"], frame_pairs["frame_b"], strict=True):
+        i, j = index_a[fa], index_b[fb]
+        dense = flow.field(a.images[i], b.images[j]) if config.match_mode != "local" else None
+        m2d = match_frames(a.features[i], b.features[j], dense, mode=config.match_mode,
+                           tolerance_px=config.tolerance_px, epipolar_px=config.epipolar_px)
+        src, dst, xy_a, xy_b = _lift(a.rec, fa, b.rec, fb, m2d, config.interpolate_depth)
+        counts.append({"frame_a": fa, "frame_b": fb, "matches_2d": len(m2d.index_a), "matches_3d": len(src)})
+        chunks.append(pd.DataFrame(np.hstack([xy_a, xy_b, src, dst]), columns=_COLUMNS[2:]).assign(
+            frame_a=fa, frame_b=fb))
+    table = pd.concat(chunks, ignore_index=True)[_COLUMNS] if chunks else pd.DataFrame(columns=_COLUMNS)
+    return Matches3D(f"{a.key}~{b.key}", table, pd.DataFrame(counts, columns=["frame_a", "frame_b", "matches_2d",
+                                                                               "matches_3d"]))
+
+
+def _lift(rec_a: pycolmap.Reconstruction, fa: str, rec_b: pycolmap.Reconstruction, fb: str, m2d: CrossMatches,
+          interpolate: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """3D points of both sides and the 2D coordinates of the matches valid on both sides."""
+    pa, ok_a = lift_points(rec_a, fa, m2d.xy_a, m2d.index_a, interpolate_depth=interpolate)
+    pb, ok_b = lift_points(rec_b, fb, m2d.xy_b, m2d.index_b, interpolate_depth=interpolate)
+    keep = ok_a & ok_b
+    return pa[keep], pb[keep], m2d.xy_a[keep], m2d.xy_b[keep]
+
+
+
+
+
+
+
+

@@ -1,0 +1,18 @@
+"""Training options of the grounding model (paper section 4: the text encoder B and per-car heads C)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 30
+    batch_size: int = 32
+    encoder_lr: float = 3e-5
+    head_lr: float = 3e-3
+    weight_decay: float = 0.01
+    freeze_encoder: bool = False
+    label_sigma_voxels: float = 1.0
+    max_length: int = 48
+    seed: int = 0

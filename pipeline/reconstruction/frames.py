@@ -1,0 +1,259 @@
+"""Decoding and sampling of video frames (paper section 3.1: N frames per video).
+
+Sampling strategies: ``random`` (the paper's choice; seeded per video), ``uniform`` (evenly
+spaced in time) and ``sharpness`` (the sharpest frame of each of N equal time bins, by the
+variance of the Laplacian; avoids motion-blurred frames). A video is a file that OpenCV
+decodes or a folder of ordered images. Every frame keeps its *source name*: the zero-padded
+decoded index (``000123``) for video files, the file name for image folders.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from pipeline.common.artifacts import read_png, write_parquet, write_png
+from pipeline.common.data_root import IMAGE_EXTENSIONS, VideoSource
+
+SAMPLING_STRATEGIES = ("random", "uniform", "sharpness")
+
+
+class VideoDecodeError(RuntimeError):
+    """A video (or image folder) that cannot be read; the message names it and says why."""
+
+
+@dataclass(frozen=True)
+class FrameSamplingConfig:
+    num_frames: int = 30
+    strategy: str = "sharpness"
+    max_long_side: int = 1024
+    seed: int = 0
+    min_frames: int = 3
+
+    def __post_init__(self) -> None:
+        if self.strategy not in SAMPLING_STRATEGIES:
+            raise ValueError(f"unknown sampling strategy {self.strategy!r}; use one of {SAMPLING_STRATEGIES}")
+        if self.num_frames < 2:
+            raise ValueError("num_frames must be at least 2")
+
+
+@dataclass
+class FrameSet:
+    """Sampled frames of one video.
+
+    ``images[i]`` is (H, W, 3) uint8 RGB, possibly downscaled by ``scales[i]`` relative to the
+    source (a pixel (u, v) of the stored image is (u / s, v / s) in the source frame, with the
+    pixel-centre-at-0.5 convention).
+    """
+
+    video: str
+    names: list[str]
+    times: list[float]
+    images: list[np.ndarray]
+    scales: list[float]
+    sharpness: list[float] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def table(self) -> pd.DataFrame:
+        return pd.DataFrame(
+            {
+                "name": self.names,
+                "time": self.times,
+                "width": [im.shape[1] for im in self.images],
+                "height": [im.shape[0] for im in self.images],
+                "scale": self.scales,
+                "sharpness": self.sharpness or [float("nan")] * len(self),
+                "file": [f"{i:04d}_{_safe_file(n)}.png" for i, n in enumerate(self.names)],
+            }
+        )
+
+    def save(self, folder: Path) -> None:
+        table = self.table()
+        for image, file in zip(self.images, table["file"], strict=True):
+            write_png(folder / "images" / file, image)
+        write_parquet(folder / "frames.parquet", table)
+        (folder / "video.txt").write_text(self.video)
+
+    @classmethod
+    def load(cls, folder: Path) -> FrameSet:
+        table = pd.read_parquet(folder / "frames.parquet")
+        return cls(
+            video=(folder / "video.txt").read_text(),
+            names=[str(n) for n in table["name"]],
+            times=[float(t) for t in table["time"]],
+            images=[read_png(folder / "images" / f) for f in table["file"]],
+            scales=[float(s) for s in table["scale"]],
+            sharpness=[float(s) for s in table["sharpness"]],
+        )
+
+
+def _safe_file(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", Path(name).stem)
+
+
+def sharpness_of(image_rgb: np.ndarray, long_side: int = 320) -> float:
+    """Variance of the Laplacian of a downscaled grey copy (higher is sharper)."""
+    grey = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY) if image_rgb.ndim == 3 else image_rgb
+    s = long_side / max(grey.shape)
+    if s < 1:
+        grey = cv2.resize(grey, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+    return float(cv2.Laplacian(grey, cv2.CV_32F).var())
+
+
+def choose_indices(num_available: int, config: FrameSamplingConfig, key: str,
+                   sharpness: np.ndarray | None = None) -> list[int]:
+    """Indices (sorted) of the frames to keep out of ``num_available``.
+
+    ``key`` seeds the random strategy so each video gets its own but repeatable sample.
+    ``sharpness`` (num_available,) is required by the ``sharpness`` strategy.
+    """
+    n = min(config.num_frames, num_available)
+    if n == num_available:
+        return list(range(num_available))
+    if config.strategy == "uniform":
+        return sorted({int(round(x)) for x in np.linspace(0, num_available - 1, n)})
+    if config.strategy == "random":
+        seed = int(hashlib.sha1(f"{config.seed}:{key}".encode()).hexdigest()[:8], 16)
+        return sorted(np.random.default_rng(seed).choice(num_available, size=n, replace=False).tolist())
+    if sharpness is None:
+        raise ValueError("the sharpness strategy needs per-frame sharpness values")
+    bins = np.array_split(np.arange(num_available), n)
+    return [int(b[np.argmax(sharpness[b])]) for b in bins if len(b)]
+
+
+def _downscale(image: np.ndarray, max_long_side: int) -> tuple[np.ndarray, float]:
+    s = max_long_side / max(image.shape[:2])
+    if s >= 1:
+        return image, 1.0
+    h, w = image.shape[:2]
+    new_w, new_h = round(w * s), round(h * s)
+    small = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_AREA)
+    return small, new_w / w
+
+
+def _open_capture(source: VideoSource) -> cv2.VideoCapture:
+    path = source.path
+    if path.stat().st_size == 0:
+        raise VideoDecodeError(f"{source.label}: video file {path.name} is empty (0 bytes)")
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise VideoDecodeError(f"{source.label}: cannot open {path.name} (corrupt or unsupported container)")
+    return cap
+
+
+def _scan_video(source: VideoSource) -> tuple[list[float], list[float]]:
+    """First pass: time stamp and sharpness of every decodable frame."""
+    cap = _open_capture(source)
+    times: list[float] = []
+    sharp: list[float] = []
+    fps = cap.get(cv2.CAP_PROP_FPS) or 0.0
+    while True:
+        ok, bgr = cap.read()
+        if not ok:
+            break
+        msec = cap.get(cv2.CAP_PROP_POS_MSEC)
+        times.append(msec / 1000.0 if msec > 0 or not fps else len(times) / fps)
+        sharp.append(sharpness_of(bgr[..., ::-1]))
+    cap.release()
+    if fps > 0:  # position stamps are unreliable in some containers; the frame index is exact
+        times = [i / fps for i in range(len(times))]
+    return times, sharp
+
+
+def _read_video_frames(source: VideoSource, indices: list[int]) -> list[np.ndarray]:
+    wanted = set(indices)
+    cap = _open_capture(source)
+    frames: list[np.ndarray] = []
+    index = 0
+    while len(frames) < len(indices):
+        ok = cap.grab()
+        if not ok:
+            break
+        if index in wanted:
+            ok, bgr = cap.retrieve()
+            if not ok:
+                break
+            frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+        index += 1
+    cap.release()
+    if len(frames) != len(indices):
+        raise VideoDecodeError(f"{source.label}: decoding stopped early (truncated video?)")
+    return frames
+
+
+def _natural_key(path: Path) -> list[object]:
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", path.name)]
+
+
+def _image_files(source: VideoSource) -> list[Path]:
+    return sorted(
+        (p for p in source.path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()),
+        key=_natural_key,
+    )
+
+
+def _read_image(source: VideoSource, path: Path) -> np.ndarray:
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise VideoDecodeError(f"{source.label}: cannot read image {path.name}")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def _sample_image_folder(source: VideoSource, config: FrameSamplingConfig) -> FrameSet:
+    files = _image_files(source)
+    if len(files) < config.min_frames:
+        raise VideoDecodeError(
+            f"{source.label}: image folder holds {len(files)} image(s); at least {config.min_frames} "
+            "are needed to reconstruct it"
+        )
+    sharp = None
+    if config.strategy == "sharpness" and len(files) > config.num_frames:
+        sharp = np.array([sharpness_of(_read_image(source, f)) for f in files])
+    indices = choose_indices(len(files), config, source.video_key, sharp)
+    return _frame_set(source, [files[i].name for i in indices], [float(i) for i in indices],
+                      [_read_image(source, files[i]) for i in indices], config)
+
+
+def _sample_video_file(source: VideoSource, config: FrameSamplingConfig) -> FrameSet:
+    times, sharp = _scan_video(source)
+    if len(times) < config.min_frames:
+        raise VideoDecodeError(
+            f"{source.label}: only {len(times)} decodable frame(s) in {source.path.name} "
+            f"(corrupt, truncated or empty video; at least {config.min_frames} needed)"
+        )
+    indices = choose_indices(len(times), config, source.video_key, np.asarray(sharp))
+    images = _read_video_frames(source, indices)
+    return _frame_set(source, [f"{i:06d}" for i in indices], [times[i] for i in indices], images, config)
+
+
+def _frame_set(source: VideoSource, names: list[str], times: list[float], images: list[np.ndarray],
+               config: FrameSamplingConfig) -> FrameSet:
+    scaled = [_downscale(im, config.max_long_side) for im in images]
+    return FrameSet(
+        video=source.label,
+        names=names,
+        times=times,
+        images=[im for im, _ in scaled],
+        scales=[s for _, s in scaled],
+        sharpness=[sharpness_of(im) for im, _ in scaled],
+    )
+
+
+def sample_frames(source: VideoSource, config: FrameSamplingConfig | None = None) -> FrameSet:
+    """Decode ``source`` and keep ``config.num_frames`` frames chosen by ``config.strategy``.
+
+    Raises :class:`VideoDecodeError` (naming the video) for empty, corrupt or truncated
+    files and folders with too few images.
+    """
+    config = config or FrameSamplingConfig()
+    if source.is_image_folder:
+        return _sample_image_folder(source, config)
+    return _sample_video_file(source, config)

@@ -1,0 +1,216 @@
+"""Per-video structure from motion (paper section 3.1) with pycolmap.
+
+Our own local features and mutual-nearest-neighbour matches are written into a COLMAP
+database, verified geometrically, and passed to COLMAP's incremental mapper. Videos can
+contain edits that produce several models: the largest one is kept and the smaller ones
+are recorded as discarded (the paper's footnote).
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pycolmap
+
+from pipeline.common.artifacts import write_json, write_parquet, write_png
+from pipeline.common.pictures import draw_top_view
+from pipeline.reconstruction.local_features import Features
+
+pycolmap.logging.minloglevel = 2  # COLMAP's INFO lines would drown the pipeline's own progress
+
+
+class ReconstructionError(RuntimeError):
+    """A video that yields no usable model; the message names the video and the reason."""
+
+
+@dataclass(frozen=True)
+class SfmConfig:
+    camera_model: str = "SIMPLE_RADIAL"
+    focal_prior: float = 1.2  # initial focal length in units of the image's long side
+    min_model_size: int = 6
+    min_num_matches: int = 15
+    ransac_max_error: float = 4.0  # pixels, two-view geometric verification
+    ransac_max_trials: int = 2000
+    num_threads: int = -1
+    random_seed: int = 0
+    min_registered_fraction: float = 0.2
+
+
+@dataclass
+class SfmModel:
+    """The kept model of one video plus its statistics and the discarded small models."""
+
+    video: str
+    reconstruction: pycolmap.Reconstruction
+    frame_names: list[str]
+    stats: dict[str, float] = field(default_factory=dict)
+    discarded: list[dict[str, float]] = field(default_factory=list)
+
+    @property
+    def registered_names(self) -> list[str]:
+        return sorted(im.name for im in self.reconstruction.images.values() if im.has_pose)
+
+    def save(self, folder: Path) -> None:
+        (folder / "model").mkdir()
+        self.reconstruction.write(str(folder / "model"))
+        self.reconstruction.export_PLY(str(folder / "points.ply"))
+        write_json(folder / "stats.json", {"video": self.video, "frame_names": self.frame_names,
+                                           "stats": self.stats})
+        write_parquet(folder / "discarded_models.parquet",
+                      pd.DataFrame(self.discarded, columns=["images", "points3D"]))
+        write_png(folder / "top_view.png", draw_top_view(self.reconstruction))
+
+    @classmethod
+    def load(cls, folder: Path) -> SfmModel:
+        meta = json.loads((folder / "stats.json").read_text())
+        return cls(
+            video=meta["video"],
+            reconstruction=pycolmap.Reconstruction(str(folder / "model")),
+            frame_names=list(meta["frame_names"]),
+            stats=dict(meta["stats"]),
+            discarded=pd.read_parquet(folder / "discarded_models.parquet").to_dict("records"),
+        )
+
+
+def _write_cameras(db: pycolmap.Database, names: Sequence[str], sizes: Sequence[tuple[int, int]],
+                   config: SfmConfig) -> list[int]:
+    """One shared camera per folder of the image names and image size (a video has one camera, like
+    COLMAP's single_camera_per_folder: ``video/000123`` names give one camera per video); id per frame."""
+    by_key: dict[tuple[str, int, int], int] = {}
+    keys = [(name.rpartition("/")[0], w, h) for name, (w, h) in zip(names, sizes, strict=True)]
+    for key in keys:
+        if key not in by_key:
+            f = config.focal_prior * max(key[1], key[2])
+            cam = pycolmap.Camera.create_from_model_name(0, config.camera_model, f, key[1], key[2])
+            by_key[key] = db.write_camera(cam)
+    return [by_key[k] for k in keys]
+
+
+def build_database(path: Path, names: Sequence[str], features: Sequence[Features],
+                   matches: Mapping[tuple[int, int], np.ndarray], config: SfmConfig) -> Path:
+    """Write cameras, images, keypoints and raw matches; return the pairs file for verification."""
+    with pycolmap.Database.open(str(path)) as db:
+        camera_ids = _write_cameras(db, names, [f.image_size for f in features], config)
+        image_ids = []
+        for name, feats, cam_id in zip(names, features, camera_ids, strict=True):
+            image_id = db.write_image(pycolmap.Image(name=name, camera_id=cam_id))
+            db.write_keypoints(image_id, np.ascontiguousarray(feats.keypoints, dtype=np.float32))
+            image_ids.append(image_id)
+        for (i, j), m in matches.items():
+            if len(m) >= config.min_num_matches:
+                db.write_matches(image_ids[i], image_ids[j], np.ascontiguousarray(m, dtype=np.uint32))
+    pairs = path.parent / "pairs.txt"
+    pairs.write_text("\n".join(f"{names[i]} {names[j]}" for (i, j), m in matches.items()
+                               if len(m) >= config.min_num_matches))
+    return pairs
+
+
+def _mapper_options(config: SfmConfig, num_frames: int) -> pycolmap.IncrementalPipelineOptions:
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.min_model_size = max(3, min(config.min_model_size, num_frames // 2))
+    opts.min_num_matches = config.min_num_matches
+    opts.random_seed = config.random_seed
+    opts.num_threads = config.num_threads
+    opts.extract_colors = False  # colours come from our own frames, see colour_points()
+    return opts
+
+
+def _verification_options(config: SfmConfig) -> pycolmap.TwoViewGeometryOptions:
+    opts = pycolmap.TwoViewGeometryOptions()
+    opts.min_num_inliers = config.min_num_matches
+    opts.ransac.max_error = config.ransac_max_error
+    # Mutual-NN matches carry many outliers; COLMAP's default of 10k trials per pair made
+    # verification dominate SfM time (55 s for 120 temple pairs) for no registration gain.
+    opts.ransac.max_num_trials = config.ransac_max_trials
+    opts.ransac.random_seed = config.random_seed
+    return opts
+
+
+def colour_points(rec: pycolmap.Reconstruction, images: Mapping[str, np.ndarray]) -> None:
+    """Give each 3D point the RGB of its first observation in the sampled frames."""
+    by_id = {im.image_id: im for im in rec.images.values()}
+    for point in rec.points3D.values():
+        el = point.track.elements[0]
+        image = by_id[el.image_id]
+        pixels = images.get(image.name)
+        if pixels is None:
+            continue
+        x, y = image.points2D[el.point2D_idx].xy
+        u = int(np.clip(x, 0, pixels.shape[1] - 1))
+        v = int(np.clip(y, 0, pixels.shape[0] - 1))
+        point.color = pixels[v, u].astype(np.uint8)
+
+
+def model_stats(rec: pycolmap.Reconstruction, num_frames: int) -> dict[str, float]:
+    return {
+        "frames": num_frames,
+        "registered": rec.num_reg_images(),
+        "registered_fraction": rec.num_reg_images() / max(num_frames, 1),
+        "points3D": rec.num_points3D(),
+        "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+        "mean_track_length": float(rec.compute_mean_track_length()) if rec.num_points3D() else 0.0,
+    }
+
+
+def reconstruct_video(video: str, names: Sequence[str], features: Sequence[Features],
+                      matches: Mapping[tuple[int, int], np.ndarray], images: Mapping[str, np.ndarray] | None = None,
+                      config: SfmConfig | None = None,
+                      progress: Callable[[str], None] | None = None) -> SfmModel:
+    """Reconstruct one video from its frames' features and pairwise matches.
+
+    ``names`` (N,) are the frames' source names, ``features[i]`` their keypoints in COLMAP
+    pixel convention and ``matches[(i, j)]`` (M, 2) keypoint index pairs. Raises
+    :class:`ReconstructionError` naming ``video`` when no model is built or the largest one
+    registers too few frames.
+    """
+    config = config or SfmConfig()
+    say = progress or (lambda _msg: None)
+    usable = sum(len(m) >= config.min_num_matches for m in matches.values())
+    if usable == 0:
+        counts = [len(f) for f in features]
+        raise ReconstructionError(
+            f"{video}: no frame pair has {config.min_num_matches}+ matches "
+            f"(median {int(np.median(counts)) if counts else 0} keypoints per frame: featureless or unrelated frames)"
+        )
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="howto3d-sfm-") as tmp:
+        tmp_path = Path(tmp)
+        db_path = tmp_path / "database.db"
+        pairs = build_database(db_path, names, features, matches, config)
+        pycolmap.verify_matches(str(db_path), str(pairs), _verification_options(config))
+        say(f"{video}: verified {usable} pairs in {time.perf_counter() - t0:.1f} s, mapping")
+        (tmp_path / "images").mkdir()
+        models = pycolmap.incremental_mapping(str(db_path), str(tmp_path / "images"), str(tmp_path / "sparse"),
+                                              _mapper_options(config, len(names)))
+    return _keep_largest(video, list(models.values()), names, images, config, time.perf_counter() - t0)
+
+
+def _keep_largest(video: str, models: list[pycolmap.Reconstruction], names: Sequence[str],
+                  images: Mapping[str, np.ndarray] | None, config: SfmConfig, seconds: float) -> SfmModel:
+    if not models:
+        raise ReconstructionError(f"{video}: COLMAP could not initialise a model from {len(names)} frames "
+                                  "(too little parallax or too few verified matches)")
+    models.sort(key=lambda r: (r.num_reg_images(), r.num_points3D()), reverse=True)
+    best = models[0]
+    stats = model_stats(best, len(names))
+    stats["sfm_seconds"] = seconds
+    if stats["registered_fraction"] < config.min_registered_fraction:
+        raise ReconstructionError(
+            f"{video}: largest model registers only {best.num_reg_images()}/{len(names)} frames "
+            f"(below {config.min_registered_fraction:.0%})"
+        )
+    if images:
+        colour_points(best, images)
+    discarded = [{"images": r.num_reg_images(), "points3D": r.num_points3D()} for r in models[1:]]
+    return SfmModel(video=video, reconstruction=best, frame_names=list(names), stats=stats, discarded=discarded)
+
+
+def config_dict(config: SfmConfig) -> dict[str, object]:
+    return asdict(config)

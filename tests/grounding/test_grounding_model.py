@@ -1,0 +1,84 @@
+"""The grounding model B + C on a small seeded task: narration-like sentences about four objects,
+each object at its own voxel; held-out instruction-style queries must land on the right voxel."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.grounding.config import TrainConfig
+from pipeline.grounding.model import (
+    GroundingModel,
+    GroundingModels,
+    TextEncoder,
+    TrainedGrounding,
+    train_grounding,
+    training_set,
+)
+
+TRAIN = {
+    0: ["pull out the dipstick", "wipe the oil dipstick clean", "read the level on the dip stick",
+        "push the dipstick back in"],
+    1: ["unclip the air filter box", "pull the old air filter out", "the air cleaner lid comes off",
+        "drop the new filter in the air box"],
+    2: ["loosen the negative battery terminal", "take the negative cable off first",
+        "the ground cable goes back on last", "wiggle the negative clamp off the post"],
+    3: ["check the brake fluid reservoir", "twist the cap off the brake fluid tank",
+        "top up the brake reservoir to max", "use fresh fluid in the brake fluid bottle"],
+}
+QUERIES = {0: "remove the dipstick and check the engine oil", 1: "replace the engine air filter element",
+           2: "disconnect the negative battery cable", 3: "add brake fluid to the master cylinder reservoir"}
+
+
+@pytest.fixture(scope="module")
+def encoder() -> TextEncoder:
+    return TextEncoder()
+
+
+def _sets(centres: np.ndarray) -> list:
+    texts = [t for k, ts in TRAIN.items() for t in ts]
+    labels = [k for k, ts in TRAIN.items() for _ in ts]
+    return [training_set("car_a", texts, labels, centres, 0.1, sigma_voxels=0.0),
+            training_set("car_b", texts, [3 - k for k in labels], centres, 0.1, sigma_voxels=0.0)]
+
+
+def test_frozen_encoder_heads_ground_unseen_instructions(encoder: TextEncoder, tmp_path: Path) -> None:
+    centres = np.arange(12, dtype=float)[:, None] * np.array([[0.1, 0.0, 0.0]])
+    sets = _sets(centres)
+    model = GroundingModel(encoder, {"car_a": 12, "car_b": 12})
+    lines: list[str] = []
+    history = train_grounding(model, sets, TrainConfig(epochs=60, freeze_encoder=True, head_lr=1e-2), lines.append)
+    assert history[-1] < 0.5 * history[0] and lines  # it learns, and says so
+    for car, flip in (("car_a", False), ("car_b", True)):  # one head per car model over the shared encoder
+        best = model.scores(car, list(QUERIES.values())).argmax(axis=1)
+        expected = [3 - k if flip else k for k in QUERIES]
+        assert (best == expected).sum() >= 3, (car, best)
+    trained = GroundingModels({"centre": TrainedGrounding("centre", model, {
+        "backend": "centre", "config": {"max_length": 48}, "num_classes": {"car_a": 12, "car_b": 12}})})
+    trained.save(tmp_path)
+    again = GroundingModels.load(tmp_path).models["centre"].model
+    np.testing.assert_allclose(again.scores("car_a", ["remove the dipstick"]),
+                               model.scores("car_a", ["remove the dipstick"]), atol=1e-5)
+    with pytest.raises(KeyError, match="no grounding head"):
+        model.scores("car_c", ["x"])
+
+
+def test_fine_tuning_updates_the_shared_encoder(encoder: TextEncoder) -> None:
+    centres = np.arange(4, dtype=float)[:, None] * np.ones((1, 3))
+    model = GroundingModel(TextEncoder(), {"car_a": 4, "car_b": 4})
+    before = model.encoder.bert.embeddings.word_embeddings.weight.detach().clone()
+    history = train_grounding(model, _sets(centres), TrainConfig(epochs=3, batch_size=8))
+    after = model.encoder.bert.embeddings.word_embeddings.weight.detach()
+    assert len(history) == 3 and not np.allclose(before.numpy(), after.numpy())
+
+
+def test_soft_targets_group_pairs_by_text() -> None:
+    centres = np.array([[0.0, 0, 0], [0.1, 0, 0], [1.0, 0, 0]])
+    s = training_set("c", ["a", "a", "b", "c"], [0, 2, 1, -1], centres, 0.1, sigma_voxels=0.0)
+    assert s.texts == ["a", "b"]  # unlabelled pairs dropped
+    np.testing.assert_allclose(s.targets, [[0.5, 0, 0.5], [0, 1, 0]])
+    np.testing.assert_allclose(s.weights, [2, 1])
+    spread = training_set("c", ["b"], [1], centres, 0.1, sigma_voxels=1.0)
+    assert spread.targets[0, 1] > spread.targets[0, 0] > spread.targets[0, 2]

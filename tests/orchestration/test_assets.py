@@ -1,0 +1,291 @@
+"""Asset-level tests on the tiny synthetic preset: in-memory IO manager, incremental
+materialisation when a video is added, the sensor's requests, and per-partition failure."""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from dagster import AssetKey, DagsterInstance, SensorResult, build_sensor_context, materialize
+
+from assets.definitions import build_definitions
+from assets.partitions import GROUNDING_JOB, car_job_name, pair_partitions_name, video_partitions_name
+from assets.versions import VERSIONS
+from howto3d.runner import run_pipeline, store_instance
+from pipeline.common.data_root import scan_data_root
+from pipeline.common.store import SIMILARITY_EDGE
+from pipeline.evaluation.align import sim_error_to_reference, video_truth
+from pipeline.evaluation.groundtruth import load_ground_truth
+from pipeline.evaluation.sfm import score_model
+from pipeline.settings import Settings
+from resources.io_managers import InMemoryIOManager
+from tests.conftest import textured_frames, write_video
+
+NUM_FRAMES = 16
+
+
+def _config(data: Path, store: Path) -> Settings:
+    return Settings(data_root=str(data), store_root=str(store), features="xfeat", max_keypoints=2048,
+                         num_frames=NUM_FRAMES, num_frame_pairs=6, grounding_epochs=3, freeze_encoder=True)
+
+
+def _copy_video(src_root: Path, dst_root: Path, stem: str, new_stem: str | None = None) -> None:
+    (src,) = [v for v in scan_data_root(src_root) if v.video_id == stem]
+    car_dir = dst_root / src.car_model
+    car_dir.mkdir(parents=True, exist_ok=True)
+    new_stem = new_stem or stem
+    for f in src.path.parent.glob(f"{stem}.*"):
+        shutil.copy(f, car_dir / (new_stem + f.name[len(stem):]))
+
+
+def _materialisations(instance: DagsterInstance, car: str, asset: str, partition: str) -> int:
+    from dagster import AssetRecordsFilter
+
+    records = instance.fetch_materializations(
+        AssetRecordsFilter(asset_key=AssetKey([car, asset]), asset_partitions=[partition]), limit=100)
+    return len(records.records)
+
+
+@pytest.fixture(scope="module")
+def tiny_videos(tiny_data: Path) -> list:
+    videos = scan_data_root(tiny_data)
+    assert len(videos) >= 2
+    return videos
+
+
+VIDEO_ASSETS = ("frames", "narration", "local_features", "feature_matches", "sfm_model", "global_descriptors",
+                "training_points")
+
+
+def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos: list, tmp_path: Path) -> None:
+    first, second = tiny_videos[0], tiny_videos[1]
+    car = first.car_key
+    memory = InMemoryIOManager()
+    defs = build_definitions(_config(tiny_data, tmp_path), [car], io_manager=memory)
+    instance = DagsterInstance.ephemeral()
+    instance.add_dynamic_partitions(video_partitions_name(car), [first.video_key])
+    all_assets = list(defs.assets)
+    video_keys = [AssetKey([car, n]) for n in VIDEO_ASSETS]
+    result = materialize(all_assets, selection=video_keys, partition_key=first.video_key, instance=instance,
+                         resources=defs.resources)
+    assert result.success
+    frames = memory.values[(car, "frames", first.video_key)]
+    feats = memory.values[(car, "local_features", first.video_key)]
+    matches = memory.values[(car, "feature_matches", first.video_key)]
+    model = memory.values[(car, "sfm_model", first.video_key)]
+    narration = memory.values[(car, "narration", first.video_key)]
+    descriptors = memory.values[(car, "global_descriptors", first.video_key)]
+    assert len(frames) == NUM_FRAMES and feats.names == frames.names
+    assert min(feats.keypoint_counts()) > 300
+    assert len(matches.pairs) == NUM_FRAMES * (NUM_FRAMES - 1) // 2
+    assert len(narration.segments) > 0
+    assert descriptors.descriptors.shape[0] == NUM_FRAMES
+    np.testing.assert_allclose(np.linalg.norm(descriptors.descriptors, axis=1), 1.0, atol=1e-4)
+    row = score_model(first.label, model.reconstruction, model.frame_names, load_ground_truth(first.ground_truth))
+    assert row["registered_fraction"] >= 0.95
+    assert row["median_centre_error_cm"] < 1.0
+    assert row["median_rotation_error_deg"] < 0.5
+    mat = result.asset_materializations_for_node(f"{car}__sfm_model")[0]
+    assert mat.metadata["frames_registered"].value == row["registered"]
+    assert "data:image/png;base64" in mat.metadata["top_view"].value
+
+    # The per-car fan-in sees exactly this car's partitions and reports the one not yet built.
+    instance.add_dynamic_partitions(video_partitions_name(car), [second.video_key])
+    result = materialize(all_assets, selection=[AssetKey([car, "sfm_report"])], instance=instance,
+                         resources=defs.resources)
+    assert result.success
+    table = memory.values[(car, "sfm_report", "_")].table
+    assert dict(zip(table["video"], table["status"], strict=True)) == {
+        first.video_key: "ok", second.video_key: "missing"}
+
+    # Second video, then its pair with the first, then the per-car graph and merged model.
+    assert materialize(all_assets, selection=video_keys, partition_key=second.video_key, instance=instance,
+                       resources=defs.resources).success
+    pair = "~".join(sorted([first.video_key, second.video_key]))
+    instance.add_dynamic_partitions(pair_partitions_name(car), [pair])
+    assert materialize(all_assets, selection=[AssetKey([car, "matches_3d"]), AssetKey([car, "similarity_edge"])],
+                       partition_key=pair, instance=instance, resources=defs.resources).success
+    edge = memory.values[(car, "similarity_edge", pair)]
+    assert edge.reason and (edge.accepted == (edge.sim is not None))
+    assert materialize(all_assets, selection=[AssetKey([car, "alignment_graph"]), AssetKey([car, "merged_model"])],
+                       instance=instance, resources=defs.resources).success
+    graph = memory.values[(car, "alignment_graph", "_")].graph
+    merged = memory.values[(car, "merged_model", "_")]
+    assert graph.reference in (first.video_key, second.video_key)
+    connected = sorted(graph.to_reference)
+    assert sorted(graph.disconnected + connected) == sorted([first.video_key, second.video_key])
+    assert (len(connected) == 2) == edge.accepted  # a rejected edge is reported, not hidden
+    registered = sum(memory.values[(car, "sfm_model", k)].reconstruction.num_reg_images() for k in connected)
+    assert merged.reconstruction.num_reg_images() == registered
+    if edge.accepted:  # then it must be right: compare with the similarity implied by ground truth
+        truths = {v.video_key: video_truth(v.video_key, memory.values[(car, "sfm_model", v.video_key)].reconstruction,
+                                           load_ground_truth(v.ground_truth)) for v in (first, second)}
+        err = sim_error_to_reference(truths[edge.source], truths[edge.target], edge.sim)
+        assert err["rotation_deg"] < 2.0 and err["scale_error_pct"] < 5.0, err
+    _check_grounding_assets(all_assets, defs, instance, memory, car, [first, second])
+
+
+def _check_grounding_assets(all_assets: list, defs, instance: DagsterInstance, memory: InMemoryIOManager,  # noqa: ANN001
+                            car: str, videos: list) -> None:
+    """training_points per video -> grounding_data per car -> the shared grounding model."""
+    errors = []
+    for video in videos:
+        assert materialize(all_assets, selection=[AssetKey([car, "training_points"])], partition_key=video.video_key,
+                           instance=instance, resources=defs.resources).success
+        table = memory.values[(car, "training_points", video.video_key)].table
+        assert len(table) and set(table["backend"]) >= {"centre"}
+        gt = load_ground_truth(video.ground_truth)
+        truth = video_truth(video.video_key, memory.values[(car, "sfm_model", video.video_key)].reconstruction, gt)
+        for row in table[(table["backend"] == "centre") & (table["status"] == "ok")].itertuples():
+            mentioned = [c["object"] for c in gt.extra["narration"]
+                         if c["object"] and c["start"] < row.end and c["end"] > row.start]
+            if mentioned:  # the frame centre back-projects near the narrated object (photographer bias)
+                p = truth.model_to_world.apply(np.array([[row.X, row.Y, row.Z]]))[0]
+                errors.append(min(np.linalg.norm(p - gt.objects[o]) for o in mentioned) * 100)
+    assert errors and np.median(errors) < 30.0, errors
+    selection = [AssetKey(["grounding", "phrase_locations"]), AssetKey([car, "grounding_data"]),
+                 AssetKey(["grounding", "grounding_model"])]
+    assert materialize(all_assets, selection=selection, instance=instance, resources=defs.resources).success
+    located = memory.values[("grounding", "phrase_locations", "_")].table
+    assert len(located) and set(located["status"]) <= {"ok", "not_located"}
+    data = memory.values[(car, "grounding_data", "_")]
+    assert 0 < data.grid.num_classes <= 500
+    usable = data.usable("centre")
+    assert len(usable) and usable["voxel"].between(0, data.grid.num_classes - 1).all()
+    models = memory.values[("grounding", "grounding_model", "_")].models
+    assert "centre" in models and models["centre"].manifest["videos"][car]
+    scores = models["centre"].model.scores(car, ["remove the air filter"])
+    assert scores.shape == (1, data.grid.num_classes) and abs(scores.sum() - 1) < 1e-4
+
+
+def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_videos: list, tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture,
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    data, store = tmp_path / "data", tmp_path / "store"
+    first, second = tiny_videos[0], tiny_videos[1]
+    _copy_video(tiny_data, data, first.video_id)
+    config = _config(data, store)
+    outcomes = run_pipeline(config, out=lambda _s: None)
+    assert all(o.success for o in outcomes)
+    car = first.car_key
+
+    _copy_video(tiny_data, data, second.video_id)
+    # The sensor sees the new video only: one partition to add, one run to request.
+    defs = build_definitions(config, [car])
+    instance = store_instance(store)
+    sensor = defs.get_sensor_def("new_video_sensor")
+    tick = sensor(build_sensor_context(instance=instance))
+    assert isinstance(tick, SensorResult)
+    assert [r.partition_key for r in tick.run_requests] == [second.video_key]
+    assert [req.partition_keys for req in tick.dynamic_partitions_requests] == [[second.video_key]]
+
+    outcomes = run_pipeline(config, out=lambda _s: None)
+    pair = "~".join(sorted([first.video_key, second.video_key]))
+    assert [o.label for o in outcomes] == [second.label, f"{first.car_model}/{pair}", "phrase_mil", car, "grounding"]
+    assert all(o.success for o in outcomes)
+    for asset in VIDEO_ASSETS:
+        assert _materialisations(instance, car, asset, first.video_key) == 1
+        assert _materialisations(instance, car, asset, second.video_key) == 1
+    # Nothing changed: a third run does no work at all (no re-training either).
+    outcomes = run_pipeline(config, out=lambda _s: None)
+    assert outcomes == []
+    # A new similarity-fit rule (its version bumped) re-fits the edge from the stored 3D matches, nothing upstream.
+    monkeypatch.setitem(VERSIONS, SIMILARITY_EDGE, "test")
+    outcomes = run_pipeline(config, out=lambda _s: None, stages=("pairs",))
+    assert [o.label for o in outcomes] == [f"{first.car_model}/{pair}"] and outcomes[0].success
+    assert _materialisations(instance, car, "similarity_edge", pair) == 2
+    assert _materialisations(instance, car, "matches_3d", pair) == 1
+    assert run_pipeline(config, out=lambda _s: None, stages=("pairs",)) == []
+    # The sensor then re-derives what fans in over the new edge: the car's graph, then the grounding model.
+    defs = build_definitions(config, [car])
+    sensor = defs.get_sensor_def("new_video_sensor")
+    for expected in (car_job_name(car), GROUNDING_JOB):
+        tick = sensor(build_sensor_context(instance=instance))
+        assert isinstance(tick, SensorResult) and [r.job_name for r in tick.run_requests] == [expected]
+        assert defs.resolve_job_def(expected).execute_in_process(instance=instance).success
+    assert not isinstance(sensor(build_sensor_context(instance=instance)), SensorResult)  # all current
+    # Other matching settings re-match the pair (and re-fit its edge); the videos are left alone.
+    local = dataclasses.replace(config, match_mode="local")
+    outcomes = run_pipeline(local, out=lambda _s: None, stages=("videos", "pairs"))
+    assert [o.label for o in outcomes] == [f"{first.car_model}/{pair}"] and outcomes[0].success
+    assert _materialisations(instance, car, "matches_3d", pair) == 2
+    assert _materialisations(instance, car, "sfm_model", first.video_key) == 1
+    assert run_pipeline(local, out=lambda _s: None, stages=("videos", "pairs")) == []
+    _check_grounding_cli(data, store, first.car_model, capsys)
+
+
+def _check_grounding_cli(data: Path, store: Path, car: str, capsys: pytest.CaptureFixture) -> None:
+    """`howto3d ground`, `guide` and `eval ground --json` on the store the runs above made."""
+    import json
+
+    from howto3d.cli import main
+
+    capsys.readouterr()
+    assert main(["ground", "--store", str(store), "--car", car, "--data", str(data), "--json",
+                 "remove the air filter", "--overlay", str(store / "ov")]) == 0
+    answer = json.loads(capsys.readouterr().out)
+    assert len(answer["point"]) == 3 and len(answer["point_m"]) == 3 and 0 < answer["confidence"] <= 1
+    assert answer["overlays"] and all(Path(p).is_file() for p in answer["overlays"])
+    steps = store / "steps.txt"
+    steps.write_text("remove the dipstick\n???\n")
+    assert main(["guide", "--store", str(store), "--car", car, "--steps", str(steps), "--out", str(store / "g")]) == 0
+    guide = json.loads((store / "g" / "guide.json").read_text())
+    assert guide["steps"][0]["point"] and "no words" in guide["steps"][1]["error"]
+    capsys.readouterr()
+    assert main(["eval", "ground", "--data", str(data), "--store", str(store), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)["summary"]
+    assert {"best_backend", "pck_30cm", "chance_pck_30cm", "majority_pck_30cm", "per_object_pck_30cm"} <= set(summary)
+    assert 0 <= summary["chance_pck_30cm"] <= 1 and summary["queries"] > 0
+
+
+def _write_bad_inputs(car_dir: Path) -> None:
+    car_dir.mkdir(parents=True, exist_ok=True)
+    (car_dir / "empty.mp4").write_bytes(b"")
+    (car_dir / "corrupt.mp4").write_bytes(np.random.default_rng(0).bytes(40_000))
+    single = car_dir / "single_image"
+    single.mkdir()
+    import cv2
+
+    cv2.imwrite(str(single / "0001.png"), textured_frames(1)[0])
+    blank = [np.full((240, 320, 3), 128, np.uint8) for _ in range(30)]
+    write_video(car_dir / "blank.avi", blank)
+
+
+def test_bad_inputs_fail_only_their_partition_and_recover(tiny_data: Path, tiny_videos: list,
+                                                          tmp_path: Path) -> None:
+    data, store = tmp_path / "data", tmp_path / "store"
+    good = tiny_videos[0]
+    _copy_video(tiny_data, data, good.video_id)
+    _copy_video(tiny_data, data, good.video_id, "bad_subtitles")
+    car_dir = data / good.car_model
+    (car_dir / "bad_subtitles.srt").write_bytes(b"\x00\xff\x00 not subtitles" * 20)
+    _write_bad_inputs(car_dir)
+    lines: list[str] = []
+    outcomes = {o.label: o for o in run_pipeline(_config(data, store), out=lines.append)}
+    car = good.car_model
+    assert outcomes[good.label].success
+    expected = {"empty": ("frames", "empty"), "corrupt": ("frames", "corrupt"),
+                "single_image": ("frames", "1 image"), "blank": ("sfm_model", "featureless")}
+    for stem, (step, words) in expected.items():
+        outcome = outcomes[f"{car}/{stem}"]
+        assert not outcome.success
+        (failed_step, reason), = outcome.failures.items()
+        assert failed_step == step and f"{car}/{stem}" in reason and words in reason, reason
+    subs = outcomes[f"{car}/bad_subtitles"]
+    assert list(subs.failures) == ["narration"] and "bad_subtitles" in subs.failures["narration"]
+    model_dir = store / "artifacts" / good.car_key / "sfm_model"
+    assert (model_dir / "bad_subtitles" / "_artifact.json").is_file()  # reconstruction went on
+    assert outcomes[good.car_key].success  # the per-car report still materialises
+    assert any("FAILED" in line and "empty" in line for line in lines)
+
+    # Fix the inputs: replace the empty video by a good one, the subtitles by valid ones.
+    (car_dir / "empty.mp4").unlink()
+    _copy_video(tiny_data, data, good.video_id, "empty")
+    (car_dir / "bad_subtitles.srt").write_text("1\n00:00:01,000 --> 00:00:02,000\ncheck the dipstick\n")
+    outcomes = {o.label: o for o in run_pipeline(_config(data, store), out=lambda _s: None)}
+    assert outcomes[f"{car}/empty"].success and outcomes[f"{car}/bad_subtitles"].success
+    assert list(outcomes[f"{car}/bad_subtitles"].failures) == []
+    assert good.label not in outcomes  # untouched
