@@ -1,12 +1,14 @@
 """Text grounding assets (paper section 4).
 
-training_points [video] -> grounding_data [car] -> grounding_model [all cars].
+training_points [video] -> grounding/phrase_locations [all cars] -> grounding_data [car] ->
+grounding/grounding_model [all cars].
 
 ``training_points`` needs only its own video (narration, frames, model), so a new video adds its
-rows without touching the others. ``grounding_data`` maps every video's points into the car's
-reference frame through the alignment graph, runs the cross-video ``phrase_mil`` backend, builds the
-voxel grid and labels the pairs. ``grounding_model`` trains one shared text encoder with a head per
-car model, for each supervision backend (see docs/orchestration.md for why it is not partitioned).
+rows without touching the others. ``phrase_locations`` runs the cross-video ``phrase_mil`` backend
+over every narrated frame of every car model. ``grounding_data`` maps every video's points (and its
+car's phrase locations) into the car's reference frame through the alignment graph, builds the voxel
+grid and labels the pairs. ``grounding_model`` trains one shared text encoder with a head per car
+model, for each supervision backend (see docs/orchestration.md for why it is not partitioned).
 """
 
 import time

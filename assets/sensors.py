@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 from dagster import (
     AddDynamicPartitionsRequest,
@@ -107,7 +107,7 @@ def build_rescan_schedule(data_root: str, car_key: str, job: JobDefinition,
 
     @schedule(name=f"{car_key}__rescan", cron_schedule=cron, job=job,
               description=f"Re-scans {car_key} in the data root and re-ingests new or changed videos.")
-    def rescan(context: ScheduleEvaluationContext):  # noqa: ANN202 - generator of RunRequests
+    def rescan(context: ScheduleEvaluationContext) -> Iterator[RunRequest]:
         plan = plan_registration(context.instance, scan_data_root(data_root, car=car_key), known_cars={car_key})
         plan.runs = [r for r in plan.runs if r.kind == "video"]  # pairs follow through the sensor
         plan.apply_partitions(context.instance)  # schedules cannot return partition requests

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pycolmap
 
 from howto3d.evaluate import evaluate_alignment
 from howto3d.runner import run_pipeline
@@ -89,7 +90,7 @@ def joint_baseline(data: Path, car: str, store: Path, config: Settings) -> tuple
     return seconds, result
 
 
-def score_joint(rec, truths: dict[str, GroundTruth]) -> dict[str, object]:  # noqa: ANN001 - pycolmap model
+def score_joint(rec: pycolmap.Reconstruction, truths: dict[str, GroundTruth]) -> dict[str, object]:
     """Keypoint-transfer PCK inside one joint model, scored as the divide-and-conquer side is: the
     target's true keypoints enter through a Sim(3) fitted on the target video's own cameras (inside
     the joint model), the transfer itself is the identity. A video missing from the model scores misses."""

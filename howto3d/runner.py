@@ -14,12 +14,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
-from dagster import AssetKey, DagsterEvent, DagsterInstance, Definitions, logger
+from dagster import AssetKey, DagsterEvent, DagsterInstance, Definitions, InitLoggerContext, LoggerDefinition, logger
 
 from assets.definitions import build_definitions
 from assets.partitions import GROUNDING_JOB, GROUNDING_KEY, PHRASE_JOB, car_job_name, pair_job_name, video_job_name
 from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
-from pipeline.common.data_root import car_models, scan_data_root
+from pipeline.common.data_root import VideoSource, car_models, scan_data_root
 from pipeline.common.store import GROUNDING_DATA, NARRATION, SFM_MODEL, Store
 from pipeline.settings import STAGES, Settings
 from resources.models import alignment_tags
@@ -71,9 +71,9 @@ class _ProgressHandler(logging.Handler):
             self.out(f"  [{self.label}] {step} skipped (an upstream step failed)")
 
 
-def _progress_logger(label: str, out: Printer):  # noqa: ANN202 - a Dagster LoggerDefinition
+def _progress_logger(label: str, out: Printer) -> LoggerDefinition:
     @logger
-    def progress(_init_context) -> logging.Logger:  # noqa: ANN001
+    def progress(_init_context: InitLoggerContext) -> logging.Logger:
         lg = logging.Logger(f"howto3d.{label}")
         lg.addHandler(_ProgressHandler(label, out))
         lg.setLevel(logging.DEBUG)
@@ -107,7 +107,7 @@ def _execute(defs: Definitions, instance: DagsterInstance, job_name: str, label:
     return RunOutcome(label, job_name, result.success, time.perf_counter() - t0, failures)
 
 
-def _force_runs(videos: list) -> list[PlannedRun]:  # noqa: ANN001 - VideoSource list
+def _force_runs(videos: list[VideoSource]) -> list[PlannedRun]:
     return [PlannedRun(v.car_key, v.video_key, v.label, (NARRATION, *RECONSTRUCTION_CHAIN), "forced", "")
             for v in videos]
 

@@ -17,7 +17,6 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 import pandas as pd
-from scipy.spatial.transform import Rotation
 
 from pipeline.alignment.similarity import Sim3, rotation_angle_deg
 from pipeline.common.artifacts import write_parquet
@@ -192,17 +191,6 @@ def build_alignment_graph(nodes: Sequence[str], edges: Sequence[AlignmentEdge], 
     return result
 
 
-def _sim_row(sim: Sim3) -> dict[str, float]:
-    qw, qx, qy, qz = sim.quaternion_wxyz()
-    tx, ty, tz = sim.translation
-    return {"scale": sim.scale, "qw": qw, "qx": qx, "qy": qy, "qz": qz, "tx": tx, "ty": ty, "tz": tz}
-
-
-def sim_from_row(row: Mapping[str, float]) -> Sim3:
-    rot = Rotation.from_quat([row["qx"], row["qy"], row["qz"], row["qw"]]).as_matrix()
-    return Sim3(float(row["scale"]), rot, np.array([row["tx"], row["ty"], row["tz"]], float))
-
-
 def graph_tables(graph: AlignmentGraph) -> dict[str, pd.DataFrame]:
     """The graph as tables: nodes (with Sim(3) to the reference), edges, cycle checks."""
     nodes = pd.DataFrame([{"video": n, "reference": graph.reference or "", "connected": n in graph.to_reference,
@@ -211,10 +199,10 @@ def graph_tables(graph: AlignmentGraph) -> dict[str, pd.DataFrame]:
                                       strict=True)),
                            "path": "/".join(graph.paths.get(n, [])),
                            "path_length": max(len(graph.paths.get(n, [])) - 1, 0),
-                           **(_sim_row(graph.to_reference[n]) if n in graph.to_reference else {})}
+                           **(graph.to_reference[n].to_row() if n in graph.to_reference else {})}
                           for n in graph.nodes])
     edges = pd.DataFrame([{"source": e.source, "target": e.target, "num_inliers": e.num_inliers,
-                           "inlier_ratio": e.inlier_ratio, "median_residual": e.median_residual, **_sim_row(e.sim)}
+                           "inlier_ratio": e.inlier_ratio, "median_residual": e.median_residual, **e.sim.to_row()}
                           for e in graph.edges])
     checks = pd.DataFrame([{**c.__dict__, "dropped": c in graph.dropped} for c in graph.checks + graph.dropped])
     return {"nodes": nodes, "edges": edges, "checks": checks}
@@ -223,7 +211,7 @@ def graph_tables(graph: AlignmentGraph) -> dict[str, pd.DataFrame]:
 def graph_from_tables(nodes: pd.DataFrame, edges: pd.DataFrame, checks: pd.DataFrame | None = None) -> AlignmentGraph:
     """Rebuild the derived graph (reference, Sim(3)s, paths, cycle checks) from stored tables."""
     graph = AlignmentGraph(nodes=[str(v) for v in nodes["video"]] if len(nodes) else [],
-                           edges=[AlignmentEdge(str(r["source"]), str(r["target"]), sim_from_row(r),
+                           edges=[AlignmentEdge(str(r["source"]), str(r["target"]), Sim3.from_row(r),
                                                 int(r["num_inliers"]), float(r["inlier_ratio"]),
                                                 float(r["median_residual"])) for r in edges.to_dict("records")])
     for r in nodes.to_dict("records"):
@@ -233,7 +221,7 @@ def graph_from_tables(nodes: pd.DataFrame, edges: pd.DataFrame, checks: pd.DataF
             graph.centres[str(r["video"])] = centre
         graph.reference = str(r["reference"]) or None
         if r["connected"]:
-            graph.to_reference[str(r["video"])] = sim_from_row(r)
+            graph.to_reference[str(r["video"])] = Sim3.from_row(r)
             graph.paths[str(r["video"])] = str(r["path"]).split("/")
     for r in ([] if checks is None else checks.to_dict("records")):
         check = CycleCheck(str(r["source"]), str(r["target"]), float(r["rotation_deg"]), float(r["scale_ratio"]),

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.alignment.dense_flow import DenseField
+from pipeline.common.geometry import magsac_fundamental
 from pipeline.reconstruction.local_features import Features
 from pipeline.reconstruction.matching import mutual_nearest_neighbours
 
@@ -154,11 +155,4 @@ def match_frames(
 def epipolar_inliers(matches: CrossMatches, threshold_px: float = 4.0) -> np.ndarray:
     """``(M,)`` bool: the matches consistent with one fundamental matrix (OpenCV MAGSAC); all False for fewer
     than 8 matches or when no matrix is found."""
-    import cv2
-
-    keep = np.zeros(len(matches), bool)
-    if len(matches) < 8:
-        return keep
-    _, mask = cv2.findFundamentalMat(matches.xy_a.astype(np.float64), matches.xy_b.astype(np.float64),
-                                     cv2.USAC_MAGSAC, threshold_px, 0.999, 2000)
-    return keep if mask is None else mask.ravel().astype(bool)
+    return magsac_fundamental(matches.xy_a, matches.xy_b, threshold_px, 0.999, 2000)

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.common.geometry import l2_normalise
+
 __all__ = [
     "capped_pairs",
     "centre_descriptors",
@@ -56,8 +58,7 @@ def similarity_matrix(desc_a: np.ndarray, desc_b: np.ndarray) -> np.ndarray:
         return np.zeros((len(a), len(b)), np.float32)
     if a.shape[1] != b.shape[1]:
         raise ValueError(f"descriptor dimensions differ: {a.shape[1]} vs {b.shape[1]}")
-    a = a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
-    b = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-12)
+    a, b = l2_normalise(a), l2_normalise(b)
     return (a @ b.T).astype(np.float32)
 
 
@@ -211,8 +212,7 @@ def temporal_smoothing(desc: np.ndarray, radius: int = 1, weight: float = 0.5) -
     for k in range(1, radius + 1):
         out[k:] += weight * desc[:-k]
         out[:-k] += weight * desc[k:]
-    norms = np.linalg.norm(out, axis=1, keepdims=True)
-    return (out / np.maximum(norms, 1e-12)).astype(np.float32)
+    return l2_normalise(out)
 
 
 # --------------------------------------------------------------------------------------------------------------

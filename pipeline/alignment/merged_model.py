@@ -68,11 +68,8 @@ def sim3_table(reference: str, to_reference: Mapping[str, Sim3], paths: Mapping[
     """video, reference, scale, qw qx qy qz, tx ty tz, path length (edges) per aligned video."""
     rows = []
     for video in sorted(to_reference):
-        sim = to_reference[video]
-        qw, qx, qy, qz = sim.quaternion_wxyz()
-        tx, ty, tz = sim.translation
-        rows.append({"video": video, "reference": reference, "scale": sim.scale, "qw": qw, "qx": qx, "qy": qy,
-                     "qz": qz, "tx": tx, "ty": ty, "tz": tz, "path_length": len(paths.get(video, [video])) - 1})
+        rows.append({"video": video, "reference": reference, **to_reference[video].to_row(),
+                     "path_length": len(paths.get(video, [video])) - 1})
     return pd.DataFrame(rows)
 
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -53,6 +53,17 @@ class Sim3:
     def quaternion_wxyz(self) -> np.ndarray:
         x, y, z, w = Rotation.from_matrix(self.rotation).as_quat()
         return np.array([w, x, y, z])
+
+    def to_row(self) -> dict[str, float]:
+        """``scale, qw, qx, qy, qz, tx, ty, tz``: one table row (sim3.parquet, the graph's tables)."""
+        qw, qx, qy, qz = self.quaternion_wxyz()
+        tx, ty, tz = self.translation
+        return {"scale": float(self.scale), "qw": qw, "qx": qx, "qy": qy, "qz": qz, "tx": tx, "ty": ty, "tz": tz}
+
+    @staticmethod
+    def from_row(row: Mapping[str, float]) -> Sim3:
+        rot = Rotation.from_quat([row["qx"], row["qy"], row["qz"], row["qw"]]).as_matrix()
+        return Sim3(float(row["scale"]), rot, np.array([row["tx"], row["ty"], row["tz"]], float))
 
 
 def umeyama(src: np.ndarray, dst: np.ndarray) -> Sim3:

@@ -6,8 +6,27 @@ size and scene position, and ``magsac_fundamental`` for an epipolar inlier mask.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pycolmap
+
+
+def l2_normalise(x: np.ndarray) -> np.ndarray:
+    """Row-wise L2 normalisation of an ``(N, D)`` array as float32 (zero rows stay zero)."""
+    x = np.asarray(x, np.float32)
+    return (x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+
+
+def magsac_fundamental(xy_a: np.ndarray, xy_b: np.ndarray, threshold_px: float, confidence: float,
+                       max_iters: int) -> np.ndarray:
+    """``(M,)`` bool inliers of a MAGSAC++ fundamental matrix between ``(M, 2)`` point sets (OpenCV); all
+    False for fewer than 8 points or when no matrix is found."""
+    keep = np.zeros(len(xy_a), bool)
+    if len(xy_a) < 8:
+        return keep
+    _, mask = cv2.findFundamentalMat(np.asarray(xy_a, np.float64), np.asarray(xy_b, np.float64), cv2.USAC_MAGSAC,
+                                     threshold_px, confidence, max_iters)
+    return keep if mask is None else mask.ravel().astype(bool)
 
 
 def model_extent(rec: pycolmap.Reconstruction) -> float:

@@ -28,6 +28,7 @@ import torch
 from torch import nn
 
 from pipeline.common.artifacts import write_json
+from pipeline.common.geometry import l2_normalise
 from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.training_pairs import GroundingData
 
@@ -80,7 +81,7 @@ class TextEncoder(nn.Module):
         self.eval()
         chunks = [self(list(texts[i:i + batch_size])) for i in range(0, len(texts), batch_size)]
         emb = torch.cat(chunks).numpy()
-        return emb / (np.linalg.norm(emb, axis=1, keepdims=True) + 1e-9)
+        return l2_normalise(emb)
 
 
 class GroundingModel(nn.Module):

@@ -27,6 +27,7 @@ from typing import Protocol
 
 import numpy as np
 
+from pipeline.common.geometry import l2_normalise
 from pipeline.reconstruction.local_features import Features
 
 SUPERVISION_BACKENDS = ("centre", "hands", "phrase_mil")
@@ -159,8 +160,7 @@ class MilFrame:
 
 def _bag(features: Features, limit: int) -> tuple[np.ndarray, np.ndarray]:
     order = np.argsort(-features.scores)[:limit] if len(features.scores) else np.arange(0)
-    desc = features.descriptors[order].astype(np.float32)
-    desc /= np.linalg.norm(desc, axis=1, keepdims=True) + 1e-9
+    desc = l2_normalise(features.descriptors[order])
     return features.keypoints[order] - 0.5, desc  # COLMAP pixel convention -> OpenCV
 
 

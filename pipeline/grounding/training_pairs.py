@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pycolmap
 
 from pipeline.alignment.similarity import Sim3
 from pipeline.common.artifacts import write_json, write_parquet
@@ -48,7 +49,8 @@ def looks_english(text: str) -> bool:
     return english >= foreign and (english > 0 or len(words) <= 3)
 
 
-def _row(i: int, seg, frame: str, backend: str, status: str, xy=None, xyz=None) -> dict:  # noqa: ANN001
+def _row(i: int, seg: Cue, frame: str, backend: str, status: str, xy: Sequence[float] | None = None,
+         xyz: Sequence[float] | None = None) -> dict:
     xy = (np.nan, np.nan) if xy is None else xy
     xyz = (np.nan, np.nan, np.nan) if xyz is None else xyz
     return {"segment": i, "start": seg.start, "end": seg.end, "text": seg.text, "frame": frame, "backend": backend,
@@ -78,7 +80,8 @@ class TrainingPoints:
                    pd.read_parquet(bags) if bags.is_file() else pd.DataFrame(columns=BAG_COLUMNS))
 
 
-def video_training_points(narration: Narration, frames: FrameSet, rec, locators: Sequence[FrameLocator],  # noqa: ANN001
+def video_training_points(narration: Narration, frames: FrameSet, rec: pycolmap.Reconstruction,
+                          locators: Sequence[FrameLocator],
                           per_segment: int = 3, config: BackProjectionConfig | None = None,
                           features: Mapping[str, Features] | None = None) -> TrainingPoints:
     """Rows for every (segment, registered frame, backend); ``rec`` is the video's pycolmap model.

@@ -12,7 +12,7 @@ import json
 import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -212,5 +212,3 @@ def _keep_largest(video: str, models: list[pycolmap.Reconstruction], names: Sequ
     return SfmModel(video=video, reconstruction=best, frame_names=list(names), stats=stats, discarded=discarded)
 
 
-def config_dict(config: SfmConfig) -> dict[str, object]:
-    return asdict(config)

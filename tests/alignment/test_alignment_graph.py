@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -57,7 +59,7 @@ def test_single_video_is_its_own_reference_and_empty_graph_has_none() -> None:
     assert build_alignment_graph([], []).reference is None
 
 
-def test_graph_artifact_round_trip(tmp_path) -> None:  # noqa: ANN001
+def test_graph_artifact_round_trip(tmp_path: Path) -> None:
     import pandas as pd
 
     from pipeline.alignment.alignment_graph import AlignmentGraphArtifact

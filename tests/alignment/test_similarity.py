@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from pipeline.alignment.matches_3d import Matches3D
 from pipeline.alignment.similarity import Sim3, ransac_umeyama, rotation_angle_deg, umeyama
 
 
@@ -65,7 +66,7 @@ def test_sampling_within_frame_pairs_finds_a_rare_clean_pair() -> None:
         ransac_umeyama(src, dst, threshold=0.01, groups=groups[:10])
 
 
-def _matches(src: np.ndarray, dst: np.ndarray, frames: np.ndarray | None = None):  # noqa: ANN202
+def _matches(src: np.ndarray, dst: np.ndarray, frames: np.ndarray | None = None) -> Matches3D:
     import pandas as pd
 
     from pipeline.alignment.matches_3d import Matches3D

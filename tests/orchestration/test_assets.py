@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from dagster import AssetKey, DagsterInstance, SensorResult, build_sensor_context, materialize
+from dagster import AssetKey, DagsterInstance, Definitions, SensorResult, build_sensor_context, materialize
 
 from assets.definitions import build_definitions
 from assets.partitions import GROUNDING_JOB, car_job_name, pair_partitions_name, video_partitions_name
@@ -128,7 +128,8 @@ def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos:
     _check_grounding_assets(all_assets, defs, instance, memory, car, [first, second])
 
 
-def _check_grounding_assets(all_assets: list, defs, instance: DagsterInstance, memory: InMemoryIOManager,  # noqa: ANN001
+def _check_grounding_assets(all_assets: list, defs: Definitions, instance: DagsterInstance,
+                            memory: InMemoryIOManager,
                             car: str, videos: list) -> None:
     """training_points per video -> grounding_data per car -> the shared grounding model."""
     errors = []
