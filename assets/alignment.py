@@ -29,6 +29,7 @@ from pipeline.alignment.global_descriptors import GlobalDescriptors, describe_im
 from pipeline.alignment.matches_3d import Matches3D, VideoView, match_pair_3d, select_frame_pairs
 from pipeline.alignment.merged_model import MergedModel, merge_models, sim3_table, top_view_by_video
 from pipeline.alignment.similarity import SimilarityEdge, estimate_similarity
+from pipeline.alignment.verification import apply_verification
 from pipeline.common.geometry import model_centre, model_extent
 from pipeline.common.pictures import png_markdown
 from pipeline.common.store import (
@@ -114,10 +115,13 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
                                  alignment.match_tag(flow.backend), alignment.edge_tag())
         edge = estimate_similarity(matches_3d, source, target, model_extent(sfm_model[target].reconstruction),
                                    alignment.config())
+        edge = apply_verification(edge, matches_3d, sfm_model[source].reconstruction,
+                                  sfm_model[target].reconstruction)
         context.log.info(f"{context.partition_key}: {edge.reason} ({edge.num_inliers}/{edge.num_matches} inliers)")
         return Output(edge, metadata={"accepted": edge.accepted, "reason": edge.reason,
                                       "inliers": edge.num_inliers, "matches": edge.num_matches,
-                                      "inlier_ratio": edge.inlier_ratio, FINGERPRINT: stamp})
+                                      "inlier_ratio": edge.inlier_ratio, FINGERPRINT: stamp,
+                                      **{k: v for k, v in edge.stats.items() if k.startswith("verify_")}})
 
     return [global_descriptors, matches_3d, similarity_edge]
 
@@ -145,7 +149,8 @@ def build_car_alignment_assets(car_key: str) -> list[AssetsDefinition]:
             "edges": len(edges), "disconnected": ", ".join(graph.disconnected) or "(none)",
             "rejected_edges": MetadataValue.md("\n".join(f"- {p}: {r}" for p, r in zip(
                 rejected.get("pair", []), rejected.get("reason", []), strict=True)) or "(none)"),
-            "dropped_by_cycle_check": ", ".join(dropped) or "(none)"})
+            "dropped_by_cycle_check": ", ".join(dropped) or "(none)",
+            "edge_verification": MetadataValue.md(_edges_markdown(similarity_edge))})
 
     @asset(name=MERGED_MODEL, code_version=VERSIONS[MERGED_MODEL], **common,
            ins={"alignment_graph": AssetIn(key=AssetKey([car_key, ALIGNMENT_GRAPH])),
@@ -164,6 +169,18 @@ def build_car_alignment_assets(car_key: str) -> list[AssetsDefinition]:
 
 
 def edges_table(edges: dict[str, SimilarityEdge]) -> pd.DataFrame:
+    """One row per edge: outcome, RANSAC figures and the verification figures (pipeline.alignment.verification)."""
     return pd.DataFrame([{"pair": k, "accepted": e.accepted, "reason": e.reason, "matches": e.num_matches,
                           "inliers": e.num_inliers, "inlier_ratio": e.inlier_ratio,
-                          "scale": e.sim.scale if e.sim else np.nan} for k, e in sorted(edges.items())])
+                          "scale": e.sim.scale if e.sim else np.nan,
+                          "confirmed": e.stats.get("verify_confirmed_matches", np.nan),
+                          "frame_pairs_confirmed": e.stats.get("verify_frame_pairs_confirmed", np.nan)}
+                         for k, e in sorted(edges.items())])
+
+
+def _edges_markdown(edges: dict[str, SimilarityEdge]) -> str:
+    table = edges_table(edges)
+    if table.empty:
+        return "(no pairs)"
+    columns = ["pair", "accepted", "inliers", "confirmed", "frame_pairs_confirmed", "reason"]
+    return table[columns].to_markdown(index=False, floatfmt=".3g")

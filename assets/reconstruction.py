@@ -35,7 +35,7 @@ from pipeline.reconstruction.sfm import ReconstructionError, SfmModel, reconstru
 from resources.models import DataRootResource, LocalFeaturesResource, MatcherResource, ReconstructionSettings
 
 from .partitions import video_partitions, video_partitions_name
-from .registration import FINGERPRINT, narration_fingerprint
+from .registration import FINGERPRINT, model_fingerprint, narration_fingerprint
 from .versions import VERSIONS
 
 
@@ -136,7 +136,13 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
             "frames_registered": int(s["registered"]), "frames_sampled": int(s["frames"]),
             "points3D": int(s["points3D"]), "mean_reprojection_error_px": float(s["mean_reprojection_error_px"]),
             "mean_track_length": float(s["mean_track_length"]), "seconds": float(s["sfm_seconds"]),
-            "discarded_models": len(model.discarded), FINGERPRINT: source.fingerprint("video"),
+            "discarded_models": len(model.discarded), FINGERPRINT: model_fingerprint(source),
+            "sanity_removed_frames": len(model.removed),
+            "sanity_agreeing_pairs": f"{int(s.get('sanity_agreeing_pairs', 0))}/"
+                                     f"{int(s.get('sanity_checked_pairs', 0))}",
+            "sanity_removed": MetadataValue.md("\n".join(f"- {n}: {why}" for n, why in sorted(model.removed.items()))
+                                               or "(none: every registered camera agrees with its two-view "
+                                                  "geometries)"),
             "top_view": MetadataValue.md(png_markdown(draw_top_view(model.reconstruction), "top view")),
         })
 

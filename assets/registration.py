@@ -86,9 +86,9 @@ def _needs(instance: DagsterInstance, video: VideoSource) -> tuple[tuple[str, ..
     names: tuple[str, ...] = ()
     reasons = []
     recorded = latest_fingerprint(instance, AssetKey([video.car_key, SFM_MODEL]), video.video_key)
-    if recorded != video.fingerprint("video"):
+    if recorded != model_fingerprint(video):
         names += RECONSTRUCTION_CHAIN
-        reasons.append("new video" if recorded is None else "video changed")
+        reasons.append("new video" if recorded is None else "video or model step changed")
     elif latest_fingerprint(instance, AssetKey([video.car_key, GLOBAL_DESCRIPTORS]),
                             video.video_key) != video.fingerprint("video"):
         names += (GLOBAL_DESCRIPTORS,)  # e.g. a store made before cross-video alignment existed
@@ -106,13 +106,19 @@ def _needs(instance: DagsterInstance, video: VideoSource) -> tuple[tuple[str, ..
     return names, ", ".join(reasons)
 
 
+def model_fingerprint(video: VideoSource) -> str:
+    """What a video's model was computed from: the video file and the model step's version (recorded on
+    ``sfm_model``; pairs and training points build on it)."""
+    return f"r{VERSIONS[SFM_MODEL]}-{video.fingerprint('video')}"
+
+
 def narration_fingerprint(video: VideoSource) -> str:
     return f"n{VERSIONS[NARRATION]}-{video.fingerprint('narration')}"
 
 
 def training_fingerprint(video: VideoSource) -> str:
     """Grounding training points depend on the video (its model) and on its narration."""
-    return f"t{VERSIONS[TRAINING_POINTS]}-{video.fingerprint('video')}-{narration_fingerprint(video)}"
+    return f"t{VERSIONS[TRAINING_POINTS]}-{model_fingerprint(video)}-{narration_fingerprint(video)}"
 
 
 def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
@@ -155,7 +161,7 @@ def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], known_c
             by_car.setdefault(video.car_key, []).append(video)
     for car, car_videos in by_car.items():
         ready = [v for v in car_videos if latest_fingerprint(
-            instance, AssetKey([car, SFM_MODEL]), v.video_key) == v.fingerprint("video")]
+            instance, AssetKey([car, SFM_MODEL]), v.video_key) == model_fingerprint(v)]
         name = pair_partitions_name(car)
         existing = set(instance.get_dynamic_partitions(name))
         ready.sort(key=lambda v: v.video_key)
@@ -199,7 +205,7 @@ def edge_fingerprint(a: VideoSource, b: VideoSource, match_tag: str = "", edge_t
 def pair_fingerprint(a: VideoSource, b: VideoSource) -> str:
     """The two videos a pair's artifacts are computed from."""
     first, second = sorted((a, b), key=lambda v: v.video_key)
-    return f"{first.fingerprint('video')}-{second.fingerprint('video')}"
+    return f"{model_fingerprint(first)}-{model_fingerprint(second)}"
 
 
 # --------------------------------------------------------------------------------------------------------------

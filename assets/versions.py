@@ -15,11 +15,11 @@ VERSIONS: dict[str, str] = {
     names.NARRATION: "2",
     names.LOCAL_FEATURES: "1",
     names.FEATURE_MATCHES: "1",
-    names.SFM_MODEL: "1",
+    names.SFM_MODEL: "2",  # 2: the model sanity check
     names.GLOBAL_DESCRIPTORS: "1",
     names.TRAINING_POINTS: "3",
     names.MATCHES_3D: "1",
-    names.SIMILARITY_EDGE: "2",
+    names.SIMILARITY_EDGE: "3",  # 3: edge verification
     names.SFM_REPORT: "1",
     names.ALIGNMENT_GRAPH: "2",
     names.MERGED_MODEL: "1",

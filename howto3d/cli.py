@@ -91,6 +91,8 @@ def cmd_eval_align(args: argparse.Namespace) -> int:
               + (f", disconnected {car['disconnected']}" if car["disconnected"] else ""))
         if car["sim3_errors"]:
             print(format_table(pd.DataFrame(car["sim3_errors"]), ".3g"))
+        if car.get("edges"):
+            print(format_table(pd.DataFrame(car["edges"]), ".3g"))
     print("\nsummary: " + ", ".join(f"{k}={v:.3g}" for k, v in result["summary"].items()))
     return 0
 

@@ -46,7 +46,11 @@ def evaluate_sfm(data_root: Path | str, store_root: Path | str,
         gt = load_ground_truth(video.ground_truth)
         model = store.load_if_present(video.car_key, SFM_MODEL, video.video_key)
         if model is not None:
-            rows.append(sfm.score_model(video.label, model.reconstruction, model.frame_names, gt))
+            row = sfm.score_model(video.label, model.reconstruction, model.frame_names, gt)
+            row["removed_by_sanity"] = len(model.removed)
+            if model.removed:
+                row["removed_frames"] = ", ".join(sorted(model.removed))
+            rows.append(row)
             continue
         rows.append({"video": video.label, "frames": len(sampled_frame_names(store, video.car_key, video.video_key)),
                      "registered": 0, "registered_fraction": 0.0, "median_centre_error_cm": float("nan"),
@@ -87,8 +91,24 @@ def evaluate_alignment(data_root: Path | str, store_root: Path | str, car: str |
             continue
         truths = _video_truths(store, car_key, videos)
         direct = stored_direct_edges(store, car_key, sorted(truths))
-        per_car.append(align.evaluate_car(car_key, len(videos), truths, graph.graph, direct))
+        result = align.evaluate_car(car_key, len(videos), truths, graph.graph, direct)
+        result["edges"] = stored_edges(store, car_key, [v.video_key for v in videos])
+        per_car.append(result)
     return align.summarise(per_car)
+
+
+def stored_edges(store: Store, car_key: str, videos: list[str]) -> list[dict[str, object]]:
+    """Every stored pairwise edge of the car: outcome, reason, RANSAC and verification figures."""
+    rows = []
+    for i, a in enumerate(sorted(videos)):
+        for b in sorted(videos)[i + 1:]:
+            edge = store.load_if_present(car_key, SIMILARITY_EDGE, pair_key(a, b))
+            if edge is not None:
+                rows.append({"pair": pair_key(a, b), "accepted": edge.accepted, "inliers": edge.num_inliers,
+                             "confirmed": edge.stats.get("verify_confirmed_matches"),
+                             "frame_pairs_confirmed": edge.stats.get("verify_frame_pairs_confirmed"),
+                             "reason": edge.reason})
+    return rows
 
 
 def reference_to_world(data_root: Path | str, store: Store, car: str, reference: str) -> tuple[Sim3, dict]:

@@ -126,7 +126,7 @@ class DenseFlowResource(_ModelResource):
 
 
 class AlignmentSettings(ConfigurableResource):
-    """Cross-video alignment options (see pipeline.alignment.matches_3d.AlignmentConfig)."""
+    """Cross-video alignment options (see pipeline.alignment.config.AlignmentConfig)."""
 
     num_frame_pairs: int = AlignmentConfig.num_frame_pairs
     match_mode: str = AlignmentConfig.match_mode

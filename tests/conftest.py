@@ -10,6 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
+from pipeline.reconstruction.local_features import Features
+
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 PROJECT = Path(__file__).resolve().parent.parent
@@ -61,3 +63,48 @@ def fountain_image(index: int, size: tuple[int, int] = FOUNTAIN_TEST_SIZE) -> np
         pytest.skip(f"real data not available: {path}")
     image = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
     return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+
+
+ARC_SIZE = (640, 480)
+ARC_FOCAL = 520.0
+
+
+def look_at(centre: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    z = (target - centre) / np.linalg.norm(target - centre)
+    x = np.cross([0.0, -1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    r = np.stack([x, np.cross(z, x), z])  # rows: camera axes in world coordinates
+    return r, -r @ centre
+
+
+def synthetic_arc_video(n: int = 10, points: int = 1500, seed: int = 0, mirror: bool = False, noise_seed: int = 1,
+                        arc_start_deg: float = -40.0) -> tuple[list[str], list[Features], dict, list[np.ndarray]]:
+    """Keypoints of ``n`` frames on an arc around random points in a box (x mirrored with ``mirror``), their
+    descriptors zero; matches are the true correspondences plus 20 % outliers. Point ``k`` of the box is
+    keypoint ``i`` of frame ``f`` where ``visible[f][i] == k`` (the fourth value), so two such videos
+    share their points' identities."""
+    world = np.random.default_rng(seed).uniform([-1.5, -1.0, -0.5], [1.5, 1.0, 0.5], (points, 3))
+    rng = np.random.default_rng(noise_seed)
+    if mirror:
+        world[:, 0] *= -1
+    names, feats, visible = [], [], []
+    for k in range(n):
+        angle = np.deg2rad(arc_start_deg + 80 * k / (n - 1))
+        r, t = look_at(np.array([5 * np.sin(angle), -0.5, -5 * np.cos(angle)]), np.zeros(3))
+        cam = world @ r.T + t
+        xy = ARC_FOCAL * cam[:, :2] / cam[:, 2:] + np.array(ARC_SIZE) / 2
+        ok = (cam[:, 2] > 0) & (xy[:, 0] > 0) & (xy[:, 0] < ARC_SIZE[0]) & (xy[:, 1] > 0) & (xy[:, 1] < ARC_SIZE[1])
+        ids = np.flatnonzero(ok)
+        kp = (xy[ids] + rng.normal(0, 0.3, (len(ids), 2))).astype(np.float32)
+        names.append(f"{k:06d}")
+        feats.append(Features(kp, np.zeros((len(ids), 8), np.float32), np.ones(len(ids), np.float32), ARC_SIZE, "test"))
+        visible.append(ids)
+    matches = {}
+    for i in range(n):
+        for j in range(i + 1, n):
+            common, ia, ja = np.intersect1d(visible[i], visible[j], return_indices=True)
+            m = np.stack([ia, ja], 1)
+            bad = rng.choice(len(m), len(m) // 5, replace=False)
+            m[bad, 1] = rng.integers(0, len(visible[j]), len(bad))
+            matches[(i, j)] = m.astype(np.int64)
+    return names, feats, matches, visible

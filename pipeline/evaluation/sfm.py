@@ -16,6 +16,7 @@ from pipeline.alignment.similarity import Sim3, ransac_umeyama, rotation_angle_d
 from pipeline.evaluation.groundtruth import GroundTruth
 
 UNIT_TO_CM = {"m": 100.0, "cm": 1.0, "mm": 0.1}
+GROSS_FACTOR = 10.0  # a camera this many times the median centre error off is grossly misplaced
 
 
 def registered_poses(rec: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -94,7 +95,12 @@ def score_model(video: str, rec: pycolmap.Reconstruction, sampled: Sequence[str]
     r_align = mean_rotation(relative)
     rot_err = [rotation_angle_deg(r_align.T @ r) for r in relative]
     row["median_centre_error_cm"] = float(np.median(centre_err))
+    row["max_centre_error_cm"] = float(np.max(centre_err))
     row["median_rotation_error_deg"] = float(np.median(rot_err))
+    gross = [n for n, e in zip(names, centre_err, strict=True) if e > GROSS_FACTOR * max(np.median(centre_err), 1e-9)]
+    row["misplaced"] = len(gross)  # cameras more than GROSS_FACTOR x the median centre error off
+    if gross:
+        row["misplaced_frames"] = ", ".join(gross[:8])
     return row
 
 
@@ -111,4 +117,6 @@ def summarise(rows: Sequence[dict[str, object]]) -> dict[str, float]:
         "registered_fraction": registered / max(frames, 1),
         "median_centre_error_cm": float(np.median(centre)) if centre else float("nan"),
         "median_rotation_error_deg": float(np.median(rot)) if rot else float("nan"),
+        "misplaced": int(sum(int(r.get("misplaced", 0)) for r in rows)),
+        "removed_by_sanity": int(sum(int(r.get("removed_by_sanity", 0)) for r in rows)),
     }

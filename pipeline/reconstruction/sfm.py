@@ -22,6 +22,7 @@ import pycolmap
 from pipeline.common.artifacts import write_json, write_parquet, write_png
 from pipeline.common.pictures import draw_top_view
 from pipeline.reconstruction.local_features import Features
+from pipeline.reconstruction.sanity import apply_check, check_model
 
 pycolmap.logging.minloglevel = 2  # COLMAP's INFO lines would drown the pipeline's own progress
 
@@ -41,6 +42,7 @@ class SfmConfig:
     num_threads: int = -1
     random_seed: int = 0
     min_registered_fraction: float = 0.2
+    sanity_check: bool = True  # de-register cameras the model sanity check rejects (pipeline.reconstruction.sanity)
 
 
 @dataclass
@@ -52,6 +54,7 @@ class SfmModel:
     frame_names: list[str]
     stats: dict[str, float] = field(default_factory=dict)
     discarded: list[dict[str, float]] = field(default_factory=list)
+    removed: dict[str, str] = field(default_factory=dict)  # frame -> why the sanity check de-registered it
 
     @property
     def registered_names(self) -> list[str]:
@@ -62,7 +65,7 @@ class SfmModel:
         self.reconstruction.write(str(folder / "model"))
         self.reconstruction.export_PLY(str(folder / "points.ply"))
         write_json(folder / "stats.json", {"video": self.video, "frame_names": self.frame_names,
-                                           "stats": self.stats})
+                                           "stats": self.stats, "removed": self.removed})
         write_parquet(folder / "discarded_models.parquet",
                       pd.DataFrame(self.discarded, columns=["images", "points3D"]))
         write_png(folder / "top_view.png", draw_top_view(self.reconstruction))
@@ -76,6 +79,7 @@ class SfmModel:
             frame_names=list(meta["frame_names"]),
             stats=dict(meta["stats"]),
             discarded=pd.read_parquet(folder / "discarded_models.parquet").to_dict("records"),
+            removed=dict(meta.get("removed", {})),  # stores written before the sanity check have none
         )
 
 
@@ -189,7 +193,29 @@ def reconstruct_video(video: str, names: Sequence[str], features: Sequence[Featu
         (tmp_path / "images").mkdir()
         models = pycolmap.incremental_mapping(str(db_path), str(tmp_path / "images"), str(tmp_path / "sparse"),
                                               _mapper_options(config, len(names)))
-    return _keep_largest(video, list(models.values()), names, images, config, time.perf_counter() - t0)
+    model = _keep_largest(video, list(models.values()), names, images, config, time.perf_counter() - t0)
+    if config.sanity_check:
+        model = _sane(model, features, matches, config, say)
+    model.stats["sfm_seconds"] = time.perf_counter() - t0
+    return model
+
+
+def _sane(model: SfmModel, features: Sequence[Features], matches: Mapping[tuple[int, int], np.ndarray],
+          config: SfmConfig, say: Callable[[str], None]) -> SfmModel:
+    """Run the model sanity check, de-register what it rejects, and record its figures in the stats."""
+    check = check_model(model.reconstruction, model.frame_names, features, matches)
+    apply_check(model.reconstruction, check)
+    removed = {**check.suspects, **{name: f"split off: its block shares only {check.weakest_cut_ratio:.1%} of "
+                                          "its co-visibility with the rest of the model" for name in check.split_off}}
+    stats = {**model_stats(model.reconstruction, len(model.frame_names)),
+             **{f"sanity_{k}": v for k, v in check.summary().items()}}
+    if removed:
+        say(f"{model.video}: sanity check de-registered {len(removed)} frame(s): {', '.join(sorted(removed))}")
+    if stats["registered_fraction"] < config.min_registered_fraction:
+        raise ReconstructionError(
+            f"{model.video}: after the sanity check only {stats['registered']}/{stats['frames']} frames remain "
+            f"registered (below {config.min_registered_fraction:.0%}; {len(removed)} rejected)")
+    return SfmModel(model.video, model.reconstruction, model.frame_names, stats, model.discarded, removed)
 
 
 def _keep_largest(video: str, models: list[pycolmap.Reconstruction], names: Sequence[str],
