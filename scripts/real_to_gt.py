@@ -16,7 +16,8 @@ index ``000000``, ``000001``, ... as the pipeline names them):
 ``--video`` writes ``real/fountain_p11.mp4`` (1 fps) instead of linking the image folder;
 ``--fox`` adds ``real/fox_phone.mp4`` (67 frames, 10 fps, units ``arbitrary``: the poses are
 COLMAP's at an arbitrary scale); each ``--fox-split A-B,C-D:CAR`` writes ``OUT/CAR/part_a.mp4``
-(fox frames A..B, inclusive) and ``part_b.mp4`` (C..D).
+(fox frames A..B, inclusive) and ``part_b.mp4`` (C..D); ``--fox-stride n`` keeps every n-th
+fox frame (videos at 10/n fps).
 
 Conventions of the sources (see their READMEs): fountain-P11 ``.camera`` files hold K, a
 distortion line, R camera->world (x_world = R x_cam + C) and the centre C; templeSR_par.txt
@@ -103,7 +104,7 @@ def encode_video(images: list[Path], path: Path, fps: float, crf: int = 23) -> N
     with av.open(str(path), "w") as container:
         stream = container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1001))
         stream.pix_fmt = "yuv420p"
-        stream.options = {"crf": str(crf), "preset": "medium"}
+        stream.options = {"crf": str(crf), "preset": "veryfast"}
         for i, image in enumerate(images):
             rgb = cv2.cvtColor(cv2.imread(str(image), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
             if i == 0:
@@ -119,22 +120,26 @@ def write_video(car: Path, video_id: str, images: list[Path], frames: list[dict]
     _write_gt(car / f"{video_id}.gt.json", as_video_frames(frames, fps), source, units)
 
 
-def write_fox_split(src: Path, out: Path, spec: str) -> None:
-    """``A-B,C-D:CAR``: two fox-phone videos ``part_a`` (frames A..B) and ``part_b`` (C..D) in ``OUT/CAR``."""
+def write_fox_split(src: Path, out: Path, spec: str, stride: int = 1) -> None:
+    """``A-B,C-D:CAR``: two fox-phone videos ``part_a`` (frames A..B) and ``part_b`` (C..D) in ``OUT/CAR``.
+
+    ``stride`` keeps every stride-th frame of each range (from its first), at FOX_FPS / stride.
+    """
     ranges, car = spec.split(":")
     frames = fox_frames(src / "fox-phone")
     for part, span in zip(("part_a", "part_b"), ranges.split(","), strict=True):
         first, last = (int(x) for x in span.split("-"))
-        sel = frames[first:last + 1]
+        sel = frames[first:last + 1:stride]
         images = [src / "fox-phone" / "images" / f["name"] for f in sel]
-        write_video(out / car, part, images, sel, FOX_FPS, f"{FOX_SOURCE}, frames {first}-{last}", "arbitrary")
+        write_video(out / car, part, images, sel, FOX_FPS / stride,
+                    f"{FOX_SOURCE}, frames {first}-{last} every {stride}", "arbitrary")
 
 
-def write_fox(src: Path, car: Path) -> None:
-    """``car/fox_phone.mp4`` (all 67 frames) with its ground truth."""
-    frames = fox_frames(src / "fox-phone")
+def write_fox(src: Path, car: Path, stride: int = 1) -> None:
+    """``car/fox_phone.mp4`` (every stride-th of the 67 frames, at FOX_FPS / stride) with its ground truth."""
+    frames = fox_frames(src / "fox-phone")[::stride]
     images = [src / "fox-phone" / "images" / f["name"] for f in frames]
-    write_video(car, "fox_phone", images, frames, FOX_FPS, FOX_SOURCE, "arbitrary")
+    write_video(car, "fox_phone", images, frames, FOX_FPS / stride, f"{FOX_SOURCE}, every {stride}", "arbitrary")
 
 
 def write_fountain_video(src: Path, car: Path) -> None:
@@ -186,6 +191,7 @@ def main() -> None:
     ap.add_argument("--fox", action="store_true", help="also write real/fox_phone.mp4")
     ap.add_argument("--fox-split", action="append", default=[], metavar="A-B,C-D:CAR",
                     help="write OUT/CAR/part_a.mp4 (fox frames A..B) and part_b.mp4 (C..D); repeatable")
+    ap.add_argument("--fox-stride", type=int, default=1, help="keep every n-th fox frame (videos at 10/n fps)")
     args = ap.parse_args()
     src, out = Path(args.src), Path(args.out)
     car = out / "real"
@@ -199,9 +205,9 @@ def main() -> None:
     if args.split:
         write_split(src, out, args.split)
     if args.fox:
-        write_fox(src, car)
+        write_fox(src, car, args.fox_stride)
     for spec in args.fox_split:
-        write_fox_split(src, out, spec)
+        write_fox_split(src, out, spec, args.fox_stride)
     print(f"wrote data root {out}")
 
 
