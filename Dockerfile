@@ -14,6 +14,7 @@ COPY pipeline pipeline
 COPY assets assets
 COPY resources resources
 COPY howto3d howto3d
+COPY synthetic synthetic
 COPY workspace.yaml ./
 # The CPU wheel of torch first (PyPI's default torch wheel is a CUDA build).
 RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu \
