@@ -197,9 +197,13 @@ def covisibility_graph(rec: pycolmap.Reconstruction, exclude: set[str] = frozens
 def weak_block(graph: nx.Graph, config: SanityConfig) -> tuple[list[str], float]:
     """The smaller side of the thinnest cut when it is a block held by a few points, else ``[]``; and the
     cut's ratio (cut weight / the smaller side's internal co-visibility)."""
-    if graph.number_of_nodes() < 2 * config.min_block or not nx.is_connected(graph):
-        parts = sorted(nx.connected_components(graph), key=len) if graph.number_of_nodes() else []
-        return (sorted(set().union(*parts[:-1])) if len(parts) > 1 else [], 0.0 if len(parts) > 1 else float("nan"))
+    if graph.number_of_nodes() == 0:
+        return [], float("nan")
+    parts = sorted(nx.connected_components(graph), key=len)
+    if len(parts) > 1:  # no shared point at all: everything but the largest part is split off
+        return sorted(set().union(*parts[:-1])), 0.0
+    if graph.number_of_nodes() < 2 * config.min_block:
+        return [], float("nan")
     cut, (side_a, side_b) = nx.stoer_wagner(graph)
     small = min(side_a, side_b, key=len)
     internal = graph.subgraph(small).size(weight="weight")
