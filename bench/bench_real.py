@@ -46,6 +46,12 @@ from pathlib import Path
 from types import ModuleType
 
 import numpy as np
+import pandas as pd
+
+from howto3d.tables import format_table
+from pipeline.alignment.similarity import rotation_angle_deg
+from pipeline.common.store import UNPARTITIONED, Store
+from pipeline.evaluation.sfm import fit_model_to_truth, mean_rotation
 
 ROOT = Path(__file__).resolve().parents[1]
 SINGLE = ("fountain_p11", "temple_sparse_ring", "fox_phone")
@@ -128,58 +134,11 @@ def path_extent(videos: list[Video]) -> float:
 
 # ----------------------------------------------------------------------------- scoring
 
-def umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Least-squares similarity (s, R, t) with dst ~ s R src + t; src, dst (N, 3)."""
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    a, b = src - mu_s, dst - mu_d
-    u, sig, vt = np.linalg.svd(b.T @ a / len(src))
-    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    rot = u @ d @ vt
-    var = np.sum(a * a) / len(src)
-    scale = float(np.trace(np.diag(sig) @ d) / max(var, 1e-18))
-    return scale, rot, mu_d - scale * rot @ mu_s
-
-
-def robust_umeyama(src: np.ndarray, dst: np.ndarray, threshold: float, iterations: int = 500,
-                   seed: int = 0) -> tuple[float, np.ndarray, np.ndarray]:
-    """RANSAC over 3-point samples (inliers within ``threshold``), then Umeyama on the best inlier set."""
-    if len(src) <= 3:
-        return umeyama(src, dst)
-    rng = np.random.default_rng(seed)
-    best = np.ones(len(src), bool)
-    best_count = 0
-    for _ in range(iterations):
-        pick = rng.choice(len(src), 3, replace=False)
-        s, r, t = umeyama(src[pick], dst[pick])
-        inliers = np.linalg.norm(src @ r.T * s + t - dst, axis=1) < threshold
-        if inliers.sum() > best_count:
-            best, best_count = inliers, int(inliers.sum())
-    return umeyama(src[best], dst[best]) if best_count >= 3 else umeyama(src, dst)
-
-
-def rotation_angle_deg(r: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))))
-
-
-def mean_rotation(rotations: list[np.ndarray]) -> np.ndarray:
-    u, _, vt = np.linalg.svd(np.sum(rotations, axis=0))
-    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
-
-
 def rotation_errors(est: Poses, gt: Poses, names: list[str]) -> np.ndarray:
+    """Per camera, deg, after aligning the orientations by their mean relative rotation (as ``eval sfm``)."""
     relative = [gt[n][0].T @ est[n][0] for n in names]  # model -> world rotation when exact
     r_align = mean_rotation(relative)
     return np.array([rotation_angle_deg(r_align.T @ r) for r in relative])
-
-
-def pose_aware_fit(est: Poses, gt: Poses, names: list[str]) -> tuple[float, np.ndarray, np.ndarray]:
-    """Model -> world Sim(3): rotation from the orientations, scale and shift from the centres."""
-    rot = mean_rotation([gt[n][0].T @ est[n][0] for n in names])
-    rotated = np.array([est[n][1] for n in names]) @ rot.T
-    true_c = np.array([gt[n][1] for n in names])
-    a, b = rotated - rotated.mean(0), true_c - true_c.mean(0)
-    scale = float(np.sum(a * b) / max(np.sum(a * a), 1e-18))
-    return scale, rot, true_c.mean(0) - scale * rotated.mean(0)
 
 
 @dataclass
@@ -212,9 +171,8 @@ def score_single(est: Poses, gt: Poses, units: Units) -> dict[str, object]:
     if len(names) < 3:
         return row
     est_c, true_c = np.array([est[n][1] for n in names]), np.array([gt[n][1] for n in names])
-    spread = float(np.median(np.linalg.norm(true_c - true_c.mean(0), axis=1)))
-    s, r, t = robust_umeyama(est_c, true_c, threshold=0.05 * spread)
-    err = [units.show(e) for e in np.linalg.norm(est_c @ r.T * s + t - true_c, axis=1)]
+    sim = fit_model_to_truth(est_c, true_c)  # robust Umeyama on the centres, as `eval sfm`
+    err = [units.show(e) for e in np.linalg.norm(sim.apply(est_c) - true_c, axis=1)]
     row.update(median_err=float(np.median(err)), max_err=float(np.max(err)),
                median_rot_deg=float(np.median(rotation_errors(est, gt, names))),
                per_camera=dict(zip(names, err, strict=True)))
@@ -232,8 +190,10 @@ def score_split(est: dict[str, Poses], videos: list[Video], reference: str, unit
                               "scored_frames": len(other.gt), "median_err": nan(), "max_err": nan(), "per_camera": {}}
     if len(ref_names) < 3 or not names:
         return row
-    s, r, t = pose_aware_fit(est[ref.name], ref.gt, ref_names)
-    mapped = np.array([est[other.name][n][1] for n in names]) @ r.T * s + t
+    sim = fit_model_to_truth(np.array([est[ref.name][n][1] for n in ref_names]),  # rotation from orientations
+                             np.array([ref.gt[n][1] for n in ref_names]),
+                             [ref.gt[n][0].T @ est[ref.name][n][0] for n in ref_names])
+    mapped = sim.apply(np.array([est[other.name][n][1] for n in names]))
     err = [units.show(e) for e in np.linalg.norm(mapped - np.array([other.gt[n][1] for n in names]), axis=1)]
     row.update(median_err=float(np.median(err)), max_err=float(np.max(err)),
                per_camera=dict(zip(names, err, strict=True)))
@@ -288,14 +248,10 @@ def eval_json(kind: str, data: Path, store: Path) -> dict[str, object]:
     return json.loads(proc.stdout[proc.stdout.index("{"):])
 
 
-def load_model(folder: Path) -> object | None:
-    import pycolmap
-
-    return pycolmap.Reconstruction(str(folder)) if (folder / "images.bin").is_file() else None
-
-
-def ours_model(store: Path, car: str, kind: str, video: str = "_") -> object | None:
-    return load_model(store / "artifacts" / car / kind / video / "model")
+def ours_model(store: Path, car: str, kind: str, video: str = UNPARTITIONED) -> object | None:
+    """The COLMAP model of a stored ``sfm_model`` or ``merged_model`` artifact (None when missing)."""
+    artifact = Store(store).load_if_present(car, kind, video)
+    return None if artifact is None else artifact.reconstruction
 
 
 # ----------------------------------------------------------------------------- anchor (pycolmap)
@@ -432,18 +388,8 @@ def bench_sequence(name: str, data: Path, store: Path, sides: list[str],
 
 # ----------------------------------------------------------------------------- report
 
-def fmt(value: object) -> str:
-    if isinstance(value, float):
-        return "-" if not np.isfinite(value) else f"{value:.3g}"
-    return "-" if value is None else str(value)
-
-
 def table(header: list[str], rows: list[list[object]]) -> str:
-    cells = [header, *[[fmt(c) for c in r] for r in rows]]
-    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in cells]
-    lines.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(lines)
+    return format_table(pd.DataFrame([[None if v is None else v for v in r] for r in rows], columns=header))
 
 
 def ratio(a: object, b: object) -> float:
