@@ -184,6 +184,7 @@ def centre_descriptors(*sets: np.ndarray) -> list[np.ndarray]:
     out = []
     for a in arrays:
         c = a - mean if len(a) else a
+        # not l2_normalise: a frame (almost) equal to the mean carries no information and becomes zero
         norms = np.linalg.norm(c, axis=1, keepdims=True)
         out.append(np.where(norms > 1e-6, c / np.maximum(norms, 1e-12), 0.0).astype(np.float32))
     return out
