@@ -11,8 +11,6 @@ adds only its pairs; the per-car graph is then re-derived from all edges.
 
 import time
 
-import numpy as np
-import pandas as pd
 from dagster import (
     AllPartitionMapping,
     AssetExecutionContext,
@@ -28,7 +26,7 @@ from pipeline.alignment.alignment_graph import AlignmentEdge, AlignmentGraphArti
 from pipeline.alignment.global_descriptors import GlobalDescriptors, describe_images
 from pipeline.alignment.matches_3d import Matches3D, VideoView, match_pair_3d, select_frame_pairs
 from pipeline.alignment.merged_model import MergedModel, merge_models, sim3_table, top_view_by_video
-from pipeline.alignment.similarity import SimilarityEdge, estimate_similarity
+from pipeline.alignment.similarity import EDGE_SUMMARY_COLUMNS, SimilarityEdge, edges_table, estimate_similarity
 from pipeline.alignment.verification import apply_verification
 from pipeline.common.geometry import model_centre, model_extent
 from pipeline.common.pictures import png_markdown
@@ -168,19 +166,8 @@ def build_car_alignment_assets(car_key: str) -> list[AssetsDefinition]:
     return [alignment_graph, merged_model]
 
 
-def edges_table(edges: dict[str, SimilarityEdge]) -> pd.DataFrame:
-    """One row per edge: outcome, RANSAC figures and the verification figures (pipeline.alignment.verification)."""
-    return pd.DataFrame([{"pair": k, "accepted": e.accepted, "reason": e.reason, "matches": e.num_matches,
-                          "inliers": e.num_inliers, "inlier_ratio": e.inlier_ratio,
-                          "scale": e.sim.scale if e.sim else np.nan,
-                          "confirmed": e.stats.get("verify_confirmed_matches", np.nan),
-                          "frame_pairs_confirmed": e.stats.get("verify_frame_pairs_confirmed", np.nan)}
-                         for k, e in sorted(edges.items())])
-
-
 def _edges_markdown(edges: dict[str, SimilarityEdge]) -> str:
     table = edges_table(edges)
     if table.empty:
         return "(no pairs)"
-    columns = ["pair", "accepted", "inliers", "confirmed", "frame_pairs_confirmed", "reason"]
-    return table[columns].to_markdown(index=False, floatfmt=".3g")
+    return table[list(EDGE_SUMMARY_COLUMNS)].to_markdown(index=False, floatfmt=".3g")

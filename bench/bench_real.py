@@ -49,9 +49,10 @@ import numpy as np
 import pandas as pd
 
 from howto3d.tables import format_table
-from pipeline.alignment.similarity import rotation_angle_deg
+from pipeline.common.geometry import rotation_angle_deg
 from pipeline.common.store import UNPARTITIONED, Store
-from pipeline.evaluation.sfm import fit_model_to_truth, mean_rotation
+from pipeline.evaluation.groundtruth import load_ground_truth
+from pipeline.evaluation.sfm import fit_model_to_truth, mean_rotation, registered_poses
 
 ROOT = Path(__file__).resolve().parents[1]
 SINGLE = ("fountain_p11", "temple_sparse_ring", "fox_phone")
@@ -108,12 +109,8 @@ class Video:
 
 
 def gt_poses(path: Path) -> tuple[Poses, str]:
-    raw = json.loads(path.read_text())
-    poses = {}
-    for f in raw["frames"]:
-        m = np.asarray(f["cam_from_world"], float)
-        poses[str(f["name"])] = (m[:, :3], -m[:, :3].T @ m[:, 3])
-    return poses, str(raw.get("units", "m"))
+    gt = load_ground_truth(path)
+    return {name: (f.cam_from_world[:, :3], f.centre) for name, f in gt.frames.items()}, gt.units
 
 
 def car_videos(car: Path) -> list[Video]:
@@ -210,11 +207,9 @@ def outliers(row: dict[str, object]) -> dict[str, float]:
 def reconstruction_poses(rec: object, name_map: Callable[[str], tuple[str, str]]) -> dict[str, Poses]:
     """video -> frame -> pose of every registered image of a pycolmap Reconstruction."""
     out: dict[str, Poses] = {}
-    for im in rec.images.values():  # type: ignore[attr-defined]
-        if im.has_pose:
-            video, frame = name_map(im.name)
-            pose = (im.cam_from_world().rotation.matrix(), np.asarray(im.projection_center()))
-            out.setdefault(video, {})[frame] = pose
+    for name, pose in registered_poses(rec).items():
+        video, frame = name_map(name)
+        out.setdefault(video, {})[frame] = pose
     return out
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from pipeline.alignment.similarity import Sim3
+from pipeline.alignment.similarity import EDGE_SUMMARY_COLUMNS, Sim3, SimilarityEdge, edges_table
 from pipeline.common.data_root import VideoSource, scan_data_root
 from pipeline.common.store import (
     ALIGNMENT_GRAPH,
@@ -59,14 +59,14 @@ def evaluate_sfm(data_root: Path | str, store_root: Path | str,
     return rows, sfm.summarise(rows)
 
 
-def stored_direct_edges(store: Store, car_key: str, videos: list[str]) -> dict[tuple[str, str], Sim3]:
-    """Every accepted pairwise edge of the car in the store."""
+def stored_edges(store: Store, car_key: str, videos: list[str]) -> dict[tuple[str, str], SimilarityEdge]:
+    """Every stored pairwise edge between ``videos`` of the car, keyed by (a, b) with a < b."""
     edges = {}
     for i, a in enumerate(sorted(videos)):
         for b in sorted(videos)[i + 1:]:
             edge = store.load_if_present(car_key, SIMILARITY_EDGE, pair_key(a, b))
-            if edge is not None and edge.accepted and edge.sim is not None:
-                edges[(a, b)] = edge.sim
+            if edge is not None:
+                edges[(a, b)] = edge
     return edges
 
 
@@ -90,24 +90,22 @@ def evaluate_alignment(data_root: Path | str, store_root: Path | str, car: str |
         if graph is None or not videos:
             continue
         truths = _video_truths(store, car_key, videos)
-        direct = stored_direct_edges(store, car_key, sorted(truths))
+        edges = stored_edges(store, car_key, [v.video_key for v in videos])
+        # direct matching (the paper's baseline) uses every accepted pairwise estimate, including edges the
+        # graph's cycle check later dropped
+        direct = {p: e.sim for p, e in edges.items() if e.accepted and e.sim is not None and set(p) <= set(truths)}
         result = align.evaluate_car(car_key, len(videos), truths, graph.graph, direct)
-        result["edges"] = stored_edges(store, car_key, [v.video_key for v in videos])
+        result["edges"] = _edge_rows(edges_table({pair_key(*p): e for p, e in edges.items()}))
         per_car.append(result)
     return align.summarise(per_car)
 
 
-def stored_edges(store: Store, car_key: str, videos: list[str]) -> list[dict[str, object]]:
-    """Every stored pairwise edge of the car: outcome, reason, RANSAC and verification figures."""
-    rows = []
-    for i, a in enumerate(sorted(videos)):
-        for b in sorted(videos)[i + 1:]:
-            edge = store.load_if_present(car_key, SIMILARITY_EDGE, pair_key(a, b))
-            if edge is not None:
-                rows.append({"pair": pair_key(a, b), "accepted": edge.accepted, "inliers": edge.num_inliers,
-                             "confirmed": edge.stats.get("verify_confirmed_matches"),
-                             "frame_pairs_confirmed": edge.stats.get("verify_frame_pairs_confirmed"),
-                             "reason": edge.reason})
+def _edge_rows(table: pd.DataFrame) -> list[dict[str, object]]:
+    """The edge summary as JSON-ready rows: counts as ints, figures a rejected edge lacks as None."""
+    rows = table[list(EDGE_SUMMARY_COLUMNS)].to_dict("records") if len(table) else []
+    for row in rows:
+        for key in ("inliers", "confirmed", "frame_pairs_confirmed"):
+            row[key] = None if pd.isna(row[key]) else int(row[key])
     return rows
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from pipeline.reconstruction.local_features import Features
+from synthetic.camera import look_at
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
@@ -69,14 +70,6 @@ ARC_SIZE = (640, 480)
 ARC_FOCAL = 520.0
 
 
-def look_at(centre: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    z = (target - centre) / np.linalg.norm(target - centre)
-    x = np.cross([0.0, -1.0, 0.0], z)
-    x /= np.linalg.norm(x)
-    r = np.stack([x, np.cross(z, x), z])  # rows: camera axes in world coordinates
-    return r, -r @ centre
-
-
 def synthetic_arc_video(n: int = 10, points: int = 1500, seed: int = 0, mirror: bool = False, noise_seed: int = 1,
                         arc_start_deg: float = -40.0) -> tuple[list[str], list[Features], dict, list[np.ndarray]]:
     """Keypoints of ``n`` frames on an arc around random points in a box (x mirrored with ``mirror``), their
@@ -90,8 +83,8 @@ def synthetic_arc_video(n: int = 10, points: int = 1500, seed: int = 0, mirror: 
     names, feats, visible = [], [], []
     for k in range(n):
         angle = np.deg2rad(arc_start_deg + 80 * k / (n - 1))
-        r, t = look_at(np.array([5 * np.sin(angle), -0.5, -5 * np.cos(angle)]), np.zeros(3))
-        cam = world @ r.T + t
+        pose = look_at(np.array([5 * np.sin(angle), -0.5, -5 * np.cos(angle)]), np.zeros(3), up=np.array([0, 1.0, 0]))
+        cam = world @ pose[:, :3].T + pose[:, 3]
         xy = ARC_FOCAL * cam[:, :2] / cam[:, 2:] + np.array(ARC_SIZE) / 2
         ok = (cam[:, 2] > 0) & (xy[:, 0] > 0) & (xy[:, 0] < ARC_SIZE[0]) & (xy[:, 1] > 0) & (xy[:, 1] < ARC_SIZE[1])
         ids = np.flatnonzero(ok)

@@ -18,8 +18,9 @@ import networkx as nx
 import numpy as np
 import pandas as pd
 
-from pipeline.alignment.similarity import Sim3, rotation_angle_deg
+from pipeline.alignment.similarity import Sim3
 from pipeline.common.artifacts import write_parquet
+from pipeline.common.geometry import rotation_angle_deg
 
 #: Cycle-check tolerances. Measured on the bench (35 videos, 70 accepted edges, every one within 4 cm of the
 #: truth): a correct edge disagrees with its best alternative path by up to 4.6 deg and 0.20 extents at the

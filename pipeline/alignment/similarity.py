@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from scipy.spatial.transform import Rotation
 
 from pipeline.alignment.config import AlignmentConfig
@@ -174,12 +175,6 @@ def _refine(src: np.ndarray, dst: np.ndarray, inliers: np.ndarray, threshold: fl
     return sim, inliers
 
 
-def rotation_angle_deg(r: np.ndarray) -> float:
-    """Angle of a rotation matrix in degrees."""
-    cos = (np.trace(r) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
-
-
 @dataclass
 class SimilarityEdge:
     """The outcome of aligning model A into model B: accepted with a Sim(3), or rejected with a reason."""
@@ -256,3 +251,16 @@ def estimate_similarity(matches: Matches3D, source: str, target: str, target_ext
     else:
         edge.accepted, edge.reason = True, "accepted"
     return edge
+
+
+EDGE_SUMMARY_COLUMNS = ("pair", "accepted", "inliers", "confirmed", "frame_pairs_confirmed", "reason")
+
+
+def edges_table(edges: dict[str, SimilarityEdge]) -> pd.DataFrame:
+    """One row per edge: outcome, RANSAC figures and the verification figures (pipeline.alignment.verification)."""
+    return pd.DataFrame([{"pair": k, "accepted": e.accepted, "reason": e.reason, "matches": e.num_matches,
+                          "inliers": e.num_inliers, "inlier_ratio": e.inlier_ratio,
+                          "scale": e.sim.scale if e.sim else np.nan,
+                          "confirmed": e.stats.get("verify_confirmed_matches", np.nan),
+                          "frame_pairs_confirmed": e.stats.get("verify_frame_pairs_confirmed", np.nan)}
+                         for k, e in sorted(edges.items())])

@@ -78,6 +78,7 @@ def _held_out_support(matches: Matches3D, confirmed: np.ndarray, rec_a: pycolmap
     labels = matches.frame_pair_labels()
     size = labels.max() + 1 if len(labels) else 0
     counts, totals = np.bincount(labels[confirmed], minlength=size), np.bincount(labels, minlength=size)
+    src, dst = matches.src(), matches.dst()
     support = {}
     for group in np.flatnonzero((counts >= config.min_pair_matches) & (counts >= config.min_pair_fraction * totals)):
         others, own = confirmed & (labels != group), confirmed & (labels == group)
@@ -85,7 +86,7 @@ def _held_out_support(matches: Matches3D, confirmed: np.ndarray, rec_a: pycolmap
             support[int(group)] = 0.0
             continue
         try:
-            sim = umeyama(matches.src()[others], matches.dst()[others])
+            sim = umeyama(src[others], dst[others])
         except ValueError:
             support[int(group)] = 0.0
             continue

@@ -1,7 +1,8 @@
 """Small geometric helpers shared by several paper stages (no Dagster, no I/O).
 
-``l2_normalise`` for descriptor rows, ``model_extent`` / ``model_centre`` for a COLMAP model's
-size and scene position, and ``magsac_fundamental`` for an epipolar inlier mask.
+``l2_normalise`` for descriptor rows, ``rotation_angle_deg`` of a rotation matrix, ``model_extent`` /
+``model_centre`` for a COLMAP model's size and scene position, and ``magsac_fundamental`` for an epipolar
+inlier mask.
 """
 
 from __future__ import annotations
@@ -41,3 +42,9 @@ def model_centre(rec: pycolmap.Reconstruction) -> np.ndarray:
     """``(3,)`` median of the model's points: where its scene is (the origin is at a camera)."""
     pts = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)
     return np.median(pts, axis=0) if len(pts) else np.zeros(3)
+
+
+def rotation_angle_deg(r: np.ndarray) -> float:
+    """Angle of a rotation matrix in degrees."""
+    cos = (np.trace(r) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))

@@ -19,7 +19,8 @@ import pycolmap
 
 from pipeline.alignment.alignment_graph import AlignmentGraph
 from pipeline.alignment.keypoint_transfer import triangulate_keypoints
-from pipeline.alignment.similarity import Sim3, rotation_angle_deg
+from pipeline.alignment.similarity import Sim3
+from pipeline.common.geometry import rotation_angle_deg
 from pipeline.evaluation.groundtruth import GroundTruth
 from pipeline.evaluation.sfm import pose_aware_fit, registered_poses
 

@@ -12,7 +12,8 @@ from collections.abc import Sequence
 import numpy as np
 import pycolmap
 
-from pipeline.alignment.similarity import Sim3, ransac_umeyama, rotation_angle_deg, umeyama
+from pipeline.alignment.similarity import Sim3, ransac_umeyama, umeyama
+from pipeline.common.geometry import rotation_angle_deg
 from pipeline.evaluation.groundtruth import GroundTruth
 
 UNIT_TO_CM = {"m": 100.0, "cm": 1.0, "mm": 0.1}

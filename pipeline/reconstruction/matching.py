@@ -374,7 +374,7 @@ def match_exhaustive(
 # epipolar geometry helpers
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
+def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
@@ -389,7 +389,7 @@ def fundamental_from_poses(
     t1, t2 = np.asarray(t1, float).reshape(3), np.asarray(t2, float).reshape(3)
     R = R2 @ R1.T
     t = t2 - R @ t1
-    E = _skew(t) @ R
+    E = skew(t) @ R
     F = np.linalg.inv(np.asarray(K2, float)).T @ E @ np.linalg.inv(np.asarray(K1, float))
     return F / np.linalg.norm(F)
 

@@ -31,8 +31,9 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from pipeline.common.geometry import rotation_angle_deg
 from pipeline.reconstruction.local_features import Features
-from pipeline.reconstruction.matching import sampson_distance
+from pipeline.reconstruction.matching import sampson_distance, skew
 
 
 @dataclass(frozen=True)
@@ -110,16 +111,11 @@ def pair_agreement(rec: pycolmap.Reconstruction, image_a: pycolmap.Image, image_
     inl = mask.ravel().astype(bool)
     _, r_free, t_free, _ = cv2.recoverPose(e_free, na[inl], nb[inl], np.eye(3))
     r_model, t_model = _model_relative(image_a, image_b)
-    tx = np.array([[0, -t_model[2], t_model[1]], [t_model[2], 0, -t_model[0]], [-t_model[1], t_model[0], 0]])
-    model_inliers = int((sampson_distance(tx @ r_model, na, nb) < threshold).sum())
+    model_inliers = int((sampson_distance(skew(t_model) @ r_model, na, nb) < threshold).sum())
     parallax = np.degrees(np.arccos(np.clip(np.sum((_rays(na[inl]) @ r_model.T) * _rays(nb[inl]), 1), -1, 1)))
     t_err = _angle_deg(t_free.ravel(), t_model) if np.median(parallax) >= config.min_parallax_deg else np.nan
     return {"free_inliers": int(inl.sum()), "model_inliers": model_inliers,
-            "rotation_error_deg": _angle_deg_rot(r_free.T @ r_model), "translation_error_deg": t_err}
-
-
-def _angle_deg_rot(r: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1.0, 1.0))))
+            "rotation_error_deg": rotation_angle_deg(r_free.T @ r_model), "translation_error_deg": t_err}
 
 
 def _checked_pairs(matches: Mapping[tuple[int, int], np.ndarray], config: SanityConfig) -> list[tuple[int, int]]:
@@ -157,7 +153,7 @@ def pair_table(rec: pycolmap.Reconstruction, names: Sequence[str], features: Seq
     return pd.DataFrame(rows, columns=PAIR_COLUMNS)
 
 
-def _agreeing_fractions(pairs: pd.DataFrame, excluded: set[str], config: SanityConfig) -> dict[str, float]:
+def _agreeing_fractions(pairs: pd.DataFrame, excluded: set[str]) -> dict[str, float]:
     weights: dict[str, list[float]] = {}
     for row in pairs.itertuples():
         if row.frame_a in excluded or row.frame_b in excluded:
@@ -173,7 +169,7 @@ def inconsistent_cameras(pairs: pd.DataFrame, config: SanityConfig) -> dict[str,
     """Cameras whose pairs mostly disagree with the model, taken out worst first (name -> reason)."""
     suspects: dict[str, str] = {}
     while True:
-        fractions = _agreeing_fractions(pairs, set(suspects), config)
+        fractions = _agreeing_fractions(pairs, set(suspects))
         worst = min(fractions.items(), key=lambda kv: (kv[1], kv[0]), default=None)
         if worst is None or worst[1] >= config.min_agreeing_fraction:
             return suspects
@@ -225,7 +221,7 @@ def check_model(rec: pycolmap.Reconstruction, names: Sequence[str], features: Se
 
 def apply_check(rec: pycolmap.Reconstruction, check: ModelCheck) -> None:
     """De-register every frame the check removed (their points keep only the remaining observations)."""
-    by_name = {im.name: im for im in rec.images.values() if im.has_pose}
+    by_name = _registered(rec)
     for name in check.removed:
         image = by_name.get(name)
         if image is not None:

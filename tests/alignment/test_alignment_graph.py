@@ -4,7 +4,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from pipeline.alignment.alignment_graph import AlignmentEdge, build_alignment_graph
-from pipeline.alignment.similarity import Sim3, rotation_angle_deg
+from pipeline.alignment.similarity import Sim3
+from pipeline.common.geometry import rotation_angle_deg
 
 
 def _world_from(rng: np.random.Generator) -> Sim3:

@@ -3,7 +3,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from pipeline.alignment.matches_3d import Matches3D
-from pipeline.alignment.similarity import Sim3, ransac_umeyama, rotation_angle_deg, umeyama
+from pipeline.alignment.similarity import Sim3, ransac_umeyama, umeyama
+from pipeline.common.geometry import rotation_angle_deg
 
 
 def _random_sim(rng: np.random.Generator) -> Sim3:
