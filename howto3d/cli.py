@@ -36,7 +36,9 @@ def _config(args: argparse.Namespace) -> Settings:
 def cmd_synth(args: argparse.Namespace) -> int:
     from synthetic import generate
 
-    paths = generate(args.preset, args.seed, Path(args.out), progress=print, cars=args.cars or None)
+    paths = generate(
+        args.preset, args.seed, Path(args.out), progress=print, cars=args.cars or None, realism=args.realism
+    )
     print(f"wrote {len(paths)} video(s) under {args.out}")
     return 0
 
@@ -214,6 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True)
     p.add_argument("--cars", nargs="*", help="restrict to these car models")
+    p.add_argument("--realism", choices=["clean", "real"], default=None,
+                   help="camera and scene degradations (default: the preset's; bench: real, others: clean)")
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("run", help="register videos as partitions and materialise the asset graph")

@@ -3,5 +3,6 @@
 from .dataroot import generate
 from .layout import CAR_MODELS, TARGET_OBJECTS
 from .presets import PRESETS, Preset
+from .realism import REALISM, Realism
 
-__all__ = ["CAR_MODELS", "PRESETS", "TARGET_OBJECTS", "Preset", "generate"]
+__all__ = ["CAR_MODELS", "PRESETS", "TARGET_OBJECTS", "REALISM", "Preset", "Realism", "generate"]

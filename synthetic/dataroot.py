@@ -17,8 +17,9 @@ from . import scene as sc
 from . import textures as tx
 from .layout import CAR_MODELS, GROUP_IDS, TARGET_OBJECTS, Layout, build_layout, car_rng
 from .presets import PRESETS, Preset
+from .realism import REALISM, Realism, realism_level
 from .render import HAND_ID, Lighting, Renderer
-from .video import MAX_BLUR_PX, Effects, H264Writer, random_fx
+from .video import Effects, H264Writer, random_fx
 
 WORLD_FRAME = (
     "metres; z up; x across the bay towards the car's left (driver) side; y rearwards from the "
@@ -122,14 +123,19 @@ def _motion_px(K: np.ndarray, pose_a: np.ndarray, pose_b: np.ndarray, depth: flo
 
 
 def _hand_actions(
-    path: cam.CameraPath, points: dict[str, np.ndarray], rng: np.random.Generator
+    path: cam.CameraPath, points: dict[str, np.ndarray], rng: np.random.Generator, realism: Realism
 ) -> list[hd.HandAction]:
     acts = []
     for ph in path.phases:
-        if ph.name != "dwell" or (acts and rng.random() > 0.7):
+        if ph.name != "dwell":
+            continue
+        if not realism.hand_every_dwell and acts and rng.random() > 0.7:
             continue
         span = ph.end - ph.start
-        t0, t1 = ph.start + span * rng.uniform(0.2, 0.35), ph.end - span * rng.uniform(0.1, 0.2)
+        if realism.hand_every_dwell:  # the hand works through (almost) the whole dwell
+            t0, t1 = ph.start + span * realism.hand_span[0], ph.end - span * realism.hand_span[1]
+        else:
+            t0, t1 = ph.start + span * rng.uniform(0.2, 0.35), ph.end - span * rng.uniform(0.1, 0.2)
         mid = int(np.clip(np.searchsorted(path.times, (t0 + t1) / 2), 0, len(path.times) - 1))
         acts.append(hd.plan_action(points[ph.focus], path.cam_from_world[mid], t0, t1, rng))
     return acts
@@ -162,20 +168,21 @@ class Shoot:
         return next((p for p in (hd.hand_pose(a, t) for a in self.actions) if p is not None), None)
 
 
-def prepare_shoot(layout: Layout, seed: int, plan: VideoPlan) -> Shoot:
+def prepare_shoot(layout: Layout, seed: int, plan: VideoPlan, realism: Realism = REALISM["clean"]) -> Shoot:
     """Draw the per-video randomness of ``plan`` (deterministic by seed, car and video index)."""
     rng = car_rng(seed, layout.car_model, 100 + plan.index)
     inst = sc.random_instance(layout, rng)
     hand = hd.hand_parts(rng)
     light = random_lighting(rng)
+    light.specular_gain = realism.specular_gain
     K = cam.intrinsics(
         plan.width, plan.height, rng.uniform(56, 72), tuple(rng.normal(0, 0.006 * plan.width, 2))
     )
     pts = focus_targets(layout)
     keys, phases = cam.plan_keys(layout, plan.task, plan.n_frames / plan.fps, plan.sweep, rng, pts)
     path = cam.sample_path(layout, keys, phases, plan.fps, plan.n_frames, rng)
-    actions = _hand_actions(path, pts, rng)
-    fx = Effects(random_fx(rng), plan.width, plan.height, rng)
+    actions = _hand_actions(path, pts, rng, realism)
+    fx = Effects(random_fx(rng, realism, plan.fps), plan.width, plan.height, rng)
     return Shoot(plan, inst, hand, light, K, path, actions, fx, rng)
 
 
@@ -190,12 +197,15 @@ def load_shoot(renderer: Renderer, layout: Layout, shoot: Shoot) -> None:
 class _Writer:
     """Renders and writes the videos of one car."""
 
-    def __init__(self, renderer: Renderer, layout: Layout, preset: Preset, seed: int, out: Path) -> None:
+    def __init__(
+        self, renderer: Renderer, layout: Layout, preset: Preset, seed: int, out: Path, realism: Realism
+    ) -> None:
         self.r, self.layout, self.preset, self.seed, self.out = renderer, layout, preset, seed, out
+        self.realism = realism
 
     def video(self, plan: VideoPlan) -> tuple[Path, str]:
         t_start = time.time()
-        shoot = prepare_shoot(self.layout, self.seed, plan)
+        shoot = prepare_shoot(self.layout, self.seed, plan, self.realism)
         load_shoot(self.r, self.layout, shoot)
         frames = self._render_frames(shoot)
         cues = self._narration(plan, shoot.path, shoot.rng)
@@ -210,7 +220,9 @@ class _Writer:
 
     def _render_frames(self, shoot: Shoot) -> list[dict]:
         plan, K, s = shoot.plan, shoot.K, self.preset.supersample
-        writer = H264Writer(self.out / f"{plan.video_id}.mp4", plan.width, plan.height, plan.fps)
+        writer = H264Writer(
+            self.out / f"{plan.video_id}.mp4", plan.width, plan.height, plan.fps, crf=self.realism.crf
+        )
         info = []
         poses = shoot.path.cam_from_world
         try:
@@ -223,13 +235,15 @@ class _Writer:
                 writer.write(shoot.fx.apply(fr.rgb, float(t), motion))
                 box, frac = _hand_box(fr.ids, s)
                 vis = _visible(fr.ids, K, poses[i], self.layout.objects, s, plan.width, plan.height)
-                blur = min(float(np.linalg.norm(motion)) * shoot.fx.fx.shutter, MAX_BLUR_PX)
+                fx = shoot.fx.fx
+                blur = min(float(np.linalg.norm(motion)) * fx.shutter, fx.max_blur_px)
                 info.append(
                     {
                         "hand_box": box,
                         "hand_fraction": frac,
                         "visible_objects": vis,
                         "blur_px": round(blur, 3),
+                        "rolling_shutter_px": round(float(np.linalg.norm(motion)) * fx.readout, 3),
                     }
                 )
         finally:
@@ -274,6 +288,7 @@ class _Writer:
             "video_id": plan.video_id,
             "task": plan.task,
             "preset": self.preset.name,
+            "realism": self.realism.name,
             "seed": self.seed,
             "fps": plan.fps,
             "num_frames": plan.n_frames,
@@ -318,12 +333,15 @@ def generate(
     out_dir: Path,
     progress: Callable[[str], None] | None = None,
     cars: Sequence[str] | None = None,
+    realism: str | None = None,
 ) -> list[Path]:
     """Write a data root; return the paths of the written video files. Deterministic by seed.
 
+    ``realism`` overrides the preset's level (``clean``, ``real``: see :mod:`synthetic.realism`).
     Layout: ``out_dir/<car_model>/<video_id>.{mp4,srt,gt.json}`` (see docs/synthetic.md).
     """
     p = PRESETS[preset]
+    level = realism_level(realism or p.realism)
     car_list = list(cars) if cars is not None else list(p.cars)
     unknown = [c for c in car_list if c not in CAR_MODELS]
     if unknown:
@@ -334,10 +352,11 @@ def generate(
     try:
         for car in car_list:
             layout = build_layout(car, seed)
-            renderer.set_textures(tx.generate_textures(car_rng(seed, car, 1), layout.labels).layers)
+            textures = tx.generate_textures(car_rng(seed, car, 1), layout.labels)
+            renderer.set_textures(tx.degrade(textures, level).layers)
             car_dir = out_dir / car
             car_dir.mkdir(parents=True, exist_ok=True)
-            writer = _Writer(renderer, layout, p, seed, car_dir)
+            writer = _Writer(renderer, layout, p, seed, car_dir, level)
             for plan in plan_videos(p, car, seed):
                 path, msg = writer.video(plan)
                 written.append(path)

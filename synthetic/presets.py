@@ -11,7 +11,8 @@ from .layout import CAR_MODELS
 class Preset:
     """What :func:`~synthetic.generate.generate` writes: default cars, videos per car (inclusive
     range), frames per video (inclusive range), frame rate, output resolutions (W, H) to draw from,
-    supersampling factor, and optionally a fixed task list (one video per task)."""
+    supersampling factor, optionally a fixed task list (one video per task), and the realism level
+    (:data:`synthetic.realism.REALISM`: camera and scene degradations)."""
 
     name: str
     cars: tuple[str, ...]
@@ -21,6 +22,7 @@ class Preset:
     resolutions: tuple[tuple[int, int], ...]
     supersample: int = 2
     tasks: tuple[str, ...] | None = None
+    realism: str = "clean"
 
 
 PRESETS: dict[str, Preset] = {
@@ -30,5 +32,7 @@ PRESETS: dict[str, Preset] = {
     "demo": Preset(
         "demo", (CAR_MODELS[0], CAR_MODELS[2]), (3, 4), (100, 120), 12.0, ((640, 360), (800, 450), (960, 540))
     ),
-    "bench": Preset("bench", CAR_MODELS, (4, 8), (80, 100), 10.0, ((640, 360), (800, 450), (960, 540))),
+    "bench": Preset(
+        "bench", CAR_MODELS, (4, 8), (80, 100), 10.0, ((640, 360), (800, 450), (960, 540)), realism="real"
+    ),
 }

@@ -60,6 +60,7 @@ uniform vec3 u_light_rgb;
 uniform vec3 u_ambient_rgb;
 uniform vec3 u_cam_pos;
 uniform float u_grime_lo;
+uniform float u_spec_gain;
 in vec3 v_world;
 in vec3 v_nrm;
 in vec2 v_uv;
@@ -80,7 +81,7 @@ void main() {
     vec3 sc = ls.xyz * 0.5 + 0.5;
     float sh = texture(u_shadow, vec3(sc.xy, sc.z - 0.0008));
     vec3 h = normalize(u_light_dir + view);
-    float spec = ndl > 0.0 ? v_mat.y * pow(max(dot(n, h), 0.0), 48.0) : 0.0;
+    float spec = ndl > 0.0 ? u_spec_gain * v_mat.y * pow(max(dot(n, h), 0.0), 48.0) : 0.0;
     float occl = 0.45 + 0.55 * clamp((v_world.z + 0.05) / 0.75, 0.0, 1.0);
     float hemi = (0.8 + 0.2 * n.z) * occl;
     vec3 col = base * (u_ambient_rgb * hemi + u_light_rgb * ndl * sh) + u_light_rgb * spec * sh;
@@ -141,12 +142,14 @@ def _mat_bytes(m: np.ndarray) -> bytes:
 @dataclass
 class Lighting:
     """Directional light ``direction`` (3,) towards the light, colours (3,) RGB multipliers; grime shows
-    where a layer's alpha (grime noise) exceeds ``grime_lo``."""
+    where a layer's alpha (grime noise) exceeds ``grime_lo``; ``specular_gain`` scales every material's
+    highlight."""
 
     direction: np.ndarray
     light_rgb: np.ndarray
     ambient_rgb: np.ndarray
     grime_lo: float = 0.4
+    specular_gain: float = 1.0
 
 
 @dataclass
@@ -323,6 +326,7 @@ class Renderer:
             "u_ambient_rgb": tuple(float(v) for v in light.ambient_rgb),
             "u_cam_pos": tuple(float(v) for v in -view[:3, :3].T @ view[:3, 3]),
             "u_grime_lo": float(light.grime_lo),
+            "u_spec_gain": float(light.specular_gain),
             "u_tex": 0,
             "u_shadow": 1,
         }

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .realism import Realism
+
 SIZE = 1024
 TEXEL_M = 0.0015
 LABEL_COLS, LABEL_ROWS = 4, 8
@@ -360,6 +362,27 @@ def generate_textures(rng: np.random.Generator, label_texts: dict[str, list[str]
         g = np.roll(bases[k % 2], tuple(int(v) for v in rng.integers(0, SIZE, 2)), axis=(0, 1))
         layers[k, :, :, 3] = g if k in (PAINT, ALUMINIUM, PLASTIC, BLACK_METAL, BATTERY) else g // 2 + 60
     return TextureSet(layers, rects)
+
+
+LOW_TEXTURE = (PAINT, ENGINE_COVER, PLASTIC)  # the large smooth surfaces of a bay
+REPEATED = (PLASTIC, ENGINE_COVER, BLACK_METAL, METAL, ALUMINIUM, RUBBER)  # materials many parts share
+
+
+def degrade(textures: TextureSet, realism: Realism) -> TextureSet:
+    """The texture set at a realism level: low-texture materials lose contrast (towards their mean
+    colour) and shared materials repeat with a short period, so that parts made of them look alike."""
+    layers = textures.layers.copy()
+    if realism.texture_contrast < 1.0:
+        for k in LOW_TEXTURE:
+            rgb = layers[k, :, :, :3].astype(np.float32)
+            mean = rgb.mean(axis=(0, 1), keepdims=True)
+            layers[k, :, :, :3] = _finish(mean + realism.texture_contrast * (rgb - mean))
+    period = realism.repeat_texels
+    if period:
+        reps = -(-SIZE // period)
+        for k in REPEATED:
+            layers[k] = np.tile(layers[k, :period, :period], (reps, reps, 1))[:SIZE, :SIZE]
+    return TextureSet(layers, textures.labels)
 
 
 _STYLES = {  # background, text colour, stripe colour
