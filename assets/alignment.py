@@ -44,10 +44,16 @@ from pipeline.reconstruction.frames import FrameSet
 from pipeline.reconstruction.local_features import VideoFeatures
 from pipeline.reconstruction.sfm import SfmModel
 from resources.io_managers import PAIR_INPUT
-from resources.models import AlignmentSettings, DataRootResource, DenseFlowResource, GlobalDescriptorResource
+from resources.models import (
+    AlignmentSettings,
+    DataRootResource,
+    DenseFlowResource,
+    GlobalDescriptorResource,
+    StampsResource,
+)
 
 from .partitions import pair_partitions, video_partitions
-from .registration import FINGERPRINT, edge_fingerprint, match_fingerprint
+from .registration import FINGERPRINT, descriptors_stamp, edge_fingerprint, match_fingerprint
 from .versions import VERSIONS
 
 
@@ -71,9 +77,9 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
            ins={"frames": AssetIn(key=AssetKey([car_key, FRAMES]))},
            description="Image-level descriptor D of every sampled frame (for cross-video retrieval).")
     def global_descriptors(context: AssetExecutionContext, frames: FrameSet, descriptor: GlobalDescriptorResource,
-                           data_root: DataRootResource) -> Output[GlobalDescriptors]:
+                           data_root: DataRootResource, stamps: StampsResource) -> Output[GlobalDescriptors]:
         t0 = time.perf_counter()
-        stamp = data_root.video(car_key, context.partition_key).fingerprint("video")
+        stamp = descriptors_stamp(data_root.video(car_key, context.partition_key), stamps.tags)
         desc = describe_images(frames.images, descriptor.descriptor())
         return Output(GlobalDescriptors(frames.video, descriptor.backend, frames.names, desc), metadata={
             "backend": descriptor.backend, "dim": int(desc.shape[1]) if desc.ndim == 2 else 0,
@@ -86,11 +92,10 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
            description="Top-N_M frame pairs, flow-filtered 2D matches and their 3D-3D lifts for a video pair.")
     def matches_3d(context: AssetExecutionContext, frames: dict, local_features: dict, global_descriptors: dict,
                    sfm_model: dict, flow: DenseFlowResource, alignment: AlignmentSettings,
-                   data_root: DataRootResource) -> Output[Matches3D]:
+                   data_root: DataRootResource, stamps: StampsResource) -> Output[Matches3D]:
         t0 = time.perf_counter()
         source, target = context.partition_key.split("~")
-        stamp = match_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target),
-                                  alignment.match_tag(flow.backend))
+        stamp = match_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target), stamps.tags)
         a, b = _views(frames, local_features, global_descriptors, sfm_model)
         config = alignment.config()
         pairs_table = select_frame_pairs(a, b, config)
@@ -106,11 +111,10 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
                 "sfm_model": _pair_in(car_key, SFM_MODEL)},
            description="Sim(3) between the two models by RANSAC + Umeyama, or the reason it was rejected.")
     def similarity_edge(context: AssetExecutionContext, matches_3d: Matches3D, sfm_model: dict,
-                        alignment: AlignmentSettings, flow: DenseFlowResource,
-                        data_root: DataRootResource) -> Output[SimilarityEdge]:
+                        alignment: AlignmentSettings, data_root: DataRootResource,
+                        stamps: StampsResource) -> Output[SimilarityEdge]:
         source, target = context.partition_key.split("~")
-        stamp = edge_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target),
-                                 alignment.match_tag(flow.backend), alignment.edge_tag())
+        stamp = edge_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target), stamps.tags)
         edge = estimate_similarity(matches_3d, source, target, model_extent(sfm_model[target].reconstruction),
                                    alignment.config())
         edge = apply_verification(edge, matches_3d, sfm_model[source].reconstruction,

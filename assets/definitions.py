@@ -15,7 +15,7 @@ from dagster import AssetSelection, Definitions, IOManager, define_asset_job, mu
 
 from pipeline.common.data_root import car_models, scan_data_root
 from pipeline.settings import Settings
-from resources.models import alignment_tags, build_resources
+from resources.models import build_resources, stamp_tags
 
 from .alignment import build_alignment_assets, build_car_alignment_assets
 from .grounding import (
@@ -51,6 +51,7 @@ def build_definitions(config: Settings, cars: list[str] | None = None,
                       io_manager: IOManager | None = None) -> Definitions:
     """Definitions for ``cars`` (default: every car model found in the data root)."""
     cars = discover_cars(config.data_root) if cars is None else cars
+    tags = stamp_tags(config)
     assets, jobs, schedules = [], [], []
     for car in cars:
         descriptors, *pair_assets = build_alignment_assets(car)
@@ -63,12 +64,12 @@ def build_definitions(config: Settings, cars: list[str] | None = None,
                                     partitions_def=pair_partitions(car))
         car_job = define_asset_job(car_job_name(car), selection=AssetSelection.assets(*car_assets))
         jobs += [video_job, pair_job, car_job]
-        schedules.append(build_rescan_schedule(config.data_root, car, video_job))
+        schedules.append(build_rescan_schedule(config.data_root, car, video_job, tags))
     if cars:
         assets += [build_phrase_locations_asset(cars), build_grounding_model_asset(cars)]
         jobs.append(define_asset_job(PHRASE_JOB, selection=AssetSelection.assets(PHRASE_KEY)))
         jobs.append(define_asset_job(GROUNDING_JOB, selection=AssetSelection.assets(GROUNDING_KEY)))
-    sensors = [build_new_video_sensor(config.data_root, cars, jobs, alignment_tags(config))]
+    sensors = [build_new_video_sensor(config.data_root, cars, jobs, tags)]
     return Definitions(
         assets=assets,
         jobs=jobs,

@@ -62,6 +62,7 @@ from resources.io_managers import OPTIONAL_INPUT
 from resources.models import (
     DataRootResource,
     GroundingSettings,
+    StampsResource,
     SupervisionResource,
     TextEncoderResource,
     limit_torch_threads,
@@ -89,7 +90,7 @@ def build_video_grounding_assets(car_key: str) -> list[AssetsDefinition]:
            description="Per narration segment: registered frames, 2D supervision points, back-projected 3D points.")
     def training_points(context: AssetExecutionContext, narration: Narration, frames: FrameSet,
                         local_features: VideoFeatures, sfm_model: SfmModel, supervision: SupervisionResource,
-                        data_root: DataRootResource) -> Output[TrainingPoints]:
+                        data_root: DataRootResource, stamps: StampsResource) -> Output[TrainingPoints]:
         t0 = time.perf_counter()
         locators, missing = supervision.locators()
         for name, why in missing.items():
@@ -109,7 +110,7 @@ def build_video_grounding_assets(car_key: str) -> list[AssetsDefinition]:
             **{f"rows_{k}": v for k, v in counts.items()}, "seconds": time.perf_counter() - t0,
             "backends": ", ".join(loc.name for loc in locators), "unavailable_backends": ", ".join(missing) or "(none)",
             "status": MetadataValue.md(_status_md(result.table)),
-            FINGERPRINT: training_fingerprint(data_root.video(car_key, context.partition_key))})
+            FINGERPRINT: training_fingerprint(data_root.video(car_key, context.partition_key), stamps.tags)})
 
     return [training_points]
 

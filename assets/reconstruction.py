@@ -32,10 +32,16 @@ from pipeline.reconstruction.frames import FrameSet, VideoDecodeError, sample_fr
 from pipeline.reconstruction.local_features import VideoFeatures
 from pipeline.reconstruction.matching import VideoMatches, match_exhaustive
 from pipeline.reconstruction.sfm import ReconstructionError, SfmModel, reconstruct_video
-from resources.models import DataRootResource, LocalFeaturesResource, MatcherResource, ReconstructionSettings
+from resources.models import (
+    DataRootResource,
+    LocalFeaturesResource,
+    MatcherResource,
+    ReconstructionSettings,
+    StampsResource,
+)
 
 from .partitions import video_partitions, video_partitions_name
-from .registration import FINGERPRINT, model_fingerprint, narration_fingerprint
+from .registration import FINGERPRINT, chain_stamps, model_fingerprint, narration_fingerprint
 from .versions import VERSIONS
 
 
@@ -54,8 +60,8 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
 
     @asset(name=FRAMES, code_version=VERSIONS[FRAMES], kinds={"python"}, **common,
            description="N frames sampled from the video (PNG + frames.parquet with source names and times).")
-    def frames(context: AssetExecutionContext, data_root: DataRootResource,
-               settings: ReconstructionSettings) -> Output[FrameSet]:
+    def frames(context: AssetExecutionContext, data_root: DataRootResource, settings: ReconstructionSettings,
+               stamps: StampsResource) -> Output[FrameSet]:
         source = data_root.video(car_key, context.partition_key)
         t0 = time.perf_counter()
         result = _fail_cleanly(source.label, lambda: sample_frames(source, settings.sampling_config()))
@@ -64,7 +70,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
         return Output(result, metadata={
             "video": source.label, "frames": len(result), "strategy": settings.sampling,
             "duration_s": float(max(result.times) if result.times else 0.0),
-            "seconds": time.perf_counter() - t0, FINGERPRINT: source.fingerprint("video"),
+            "seconds": time.perf_counter() - t0, FINGERPRINT: chain_stamps(source, stamps.tags)[0],
             "preview": MetadataValue.md(png_markdown(result.images[len(result) // 2], "middle frame")),
         })
 
@@ -84,8 +90,8 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
     @asset(name=LOCAL_FEATURES, code_version=VERSIONS[LOCAL_FEATURES], **common,
            ins={"frames": AssetIn(key=AssetKey([car_key, FRAMES]))},
            description="Local features L of every sampled frame (features.parquet).")
-    def local_features(context: AssetExecutionContext, frames: FrameSet,
-                       features: LocalFeaturesResource) -> Output[VideoFeatures]:
+    def local_features(context: AssetExecutionContext, frames: FrameSet, features: LocalFeaturesResource,
+                       data_root: DataRootResource, stamps: StampsResource) -> Output[VideoFeatures]:
         t0 = time.perf_counter()
         extractor = features.extractor()
         feats = [extractor.extract(im) for im in frames.images]
@@ -95,6 +101,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
         return Output(VideoFeatures(frames.video, features.backend, frames.names, feats), metadata={
             "backend": features.backend, "median_keypoints": int(np.median(counts)),
             "min_keypoints": int(min(counts)), "seconds": time.perf_counter() - t0,
+            FINGERPRINT: chain_stamps(data_root.video(car_key, context.partition_key), stamps.tags)[1],
             "seconds_per_frame": (time.perf_counter() - t0) / max(len(feats), 1),
             "keypoints_picture": MetadataValue.md(png_markdown(
                 draw_keypoints(frames.images[middle], feats[middle].keypoints), "keypoints")),
@@ -103,8 +110,8 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
     @asset(name=FEATURE_MATCHES, code_version=VERSIONS[FEATURE_MATCHES], **common,
            ins={"local_features": AssetIn(key=AssetKey([car_key, LOCAL_FEATURES]))},
            description="Exhaustive in-video matching (mutual nearest neighbours by default).")
-    def feature_matches(context: AssetExecutionContext, local_features: VideoFeatures,
-                        matcher: MatcherResource) -> Output[VideoMatches]:
+    def feature_matches(context: AssetExecutionContext, local_features: VideoFeatures, matcher: MatcherResource,
+                        data_root: DataRootResource, stamps: StampsResource) -> Output[VideoMatches]:
         t0 = time.perf_counter()
         pairs = match_exhaustive(local_features.features, matcher.matcher())
         result = VideoMatches(local_features.video, matcher.name, pairs)
@@ -113,6 +120,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
         return Output(result, metadata={
             "matcher": matcher.name, "pairs": len(pairs), "matches": result.num_matches(),
             "median_matches_per_pair": float(np.median(sizes)), "seconds": time.perf_counter() - t0,
+            FINGERPRINT: chain_stamps(data_root.video(car_key, context.partition_key), stamps.tags)[2],
         })
 
     @asset(name=SFM_MODEL, code_version=VERSIONS[SFM_MODEL], **common,
@@ -121,7 +129,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
                 "feature_matches": AssetIn(key=AssetKey([car_key, FEATURE_MATCHES]))},
            description="Per-video COLMAP model (largest one kept; model/ binary, points.ply).")
     def sfm_model(context: AssetExecutionContext, data_root: DataRootResource, settings: ReconstructionSettings,
-                  frames: FrameSet, local_features: VideoFeatures,
+                  stamps: StampsResource, frames: FrameSet, local_features: VideoFeatures,
                   feature_matches: VideoMatches) -> Output[SfmModel]:
         source = data_root.video(car_key, context.partition_key)
         images = dict(zip(frames.names, frames.images, strict=True))
@@ -136,7 +144,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
             "frames_registered": int(s["registered"]), "frames_sampled": int(s["frames"]),
             "points3D": int(s["points3D"]), "mean_reprojection_error_px": float(s["mean_reprojection_error_px"]),
             "mean_track_length": float(s["mean_track_length"]), "seconds": float(s["sfm_seconds"]),
-            "discarded_models": len(model.discarded), FINGERPRINT: model_fingerprint(source),
+            "discarded_models": len(model.discarded), FINGERPRINT: model_fingerprint(source, stamps.tags),
             "sanity_removed_frames": len(model.removed),
             "sanity_agreeing_pairs": f"{int(s.get('sanity_agreeing_pairs', 0))}/"
                                      f"{int(s.get('sanity_checked_pairs', 0))}",

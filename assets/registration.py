@@ -10,7 +10,7 @@ alone, so adding a video runs only that video (and the per-car assets that depen
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
 from dagster import AssetKey, AssetRecordsFilter, DagsterInstance
@@ -30,6 +30,7 @@ from pipeline.common.store import (
     TRAINING_POINTS,
     pair_key,
 )
+from pipeline.settings import settings_tag
 
 from .partitions import pair_partitions_name, video_partitions_name
 from .versions import VERSIONS
@@ -38,6 +39,12 @@ RECONSTRUCTION_CHAIN = (FRAMES, LOCAL_FEATURES, FEATURE_MATCHES, SFM_MODEL, GLOB
 PAIR_CHAIN = (MATCHES_3D, SIMILARITY_EDGE)
 GROUNDING_CHAIN = (TRAINING_POINTS,)
 FINGERPRINT = "source_fingerprint"
+Tags = Mapping[str, str]  # asset name -> the tag of the settings it depends on ('' at the defaults)
+NO_TAGS: Tags = {}
+# The versions at which the chain's stamps were first recorded: while every step is at them (and the settings
+# at their defaults) a model's stamp is the short ``r<version>-<video fingerprint>`` older stores carry.
+STAMP_BASELINE = {FRAMES: "1", LOCAL_FEATURES: "1", FEATURE_MATCHES: "1", GLOBAL_DESCRIPTORS: "1"}
+CHAIN_STEPS = (FRAMES, LOCAL_FEATURES, FEATURE_MATCHES)  # the per-video steps before sfm_model, in order
 
 
 @dataclass(frozen=True)
@@ -82,48 +89,78 @@ def latest_fingerprint(instance: DagsterInstance, key: AssetKey, partition: str)
     return None if value is None else str(value.value)
 
 
-def _needs(instance: DagsterInstance, video: VideoSource) -> tuple[tuple[str, ...], str]:
+def _needs(instance: DagsterInstance, video: VideoSource, tags: Tags) -> tuple[tuple[str, ...], str]:
+    """The video's assets to (re)materialise and why. When the model is stale, the chain restarts at its first
+    step whose stamp differs (a new matcher re-matches and re-maps, but keeps the frames and the features)."""
+    def recorded(name: str) -> str | None:
+        return latest_fingerprint(instance, AssetKey([video.car_key, name]), video.video_key)
+
     names: tuple[str, ...] = ()
     reasons = []
-    recorded = latest_fingerprint(instance, AssetKey([video.car_key, SFM_MODEL]), video.video_key)
-    if recorded != model_fingerprint(video):
-        names += RECONSTRUCTION_CHAIN
-        reasons.append("new video" if recorded is None else "video or model step changed")
-    elif latest_fingerprint(instance, AssetKey([video.car_key, GLOBAL_DESCRIPTORS]),
-                            video.video_key) != video.fingerprint("video"):
-        names += (GLOBAL_DESCRIPTORS,)  # e.g. a store made before cross-video alignment existed
-        reasons.append("global descriptors missing")
-    recorded = latest_fingerprint(instance, AssetKey([video.car_key, NARRATION]), video.video_key)
-    if recorded != narration_fingerprint(video):
+    model = recorded(SFM_MODEL)
+    if model != model_fingerprint(video, tags):
+        stamps = dict(zip(CHAIN_STEPS, chain_stamps(video, tags), strict=True))
+        first = next((i for i, n in enumerate(CHAIN_STEPS) if recorded(n) != stamps[n]), len(CHAIN_STEPS))
+        names = (*CHAIN_STEPS[first:], SFM_MODEL)
+        if model is None:
+            reasons.append("new video")
+        else:
+            reasons.append(f"{(*CHAIN_STEPS, SFM_MODEL)[first]} out of date (video, settings or step changed)")
+    if FRAMES in names or recorded(GLOBAL_DESCRIPTORS) != descriptors_stamp(video, tags):
+        names += (GLOBAL_DESCRIPTORS,)
+        if FRAMES not in names:
+            reasons.append("global descriptors out of date")
+    if recorded(NARRATION) != narration_fingerprint(video):
         names = (NARRATION, *names)
         reasons.append("narration new or changed")
     if names:
         names += GROUNDING_CHAIN
-    elif latest_fingerprint(instance, AssetKey([video.car_key, TRAINING_POINTS]),
-                            video.video_key) != training_fingerprint(video):
+    elif recorded(TRAINING_POINTS) != training_fingerprint(video, tags):
         names = GROUNDING_CHAIN  # e.g. a store made before text grounding existed
         reasons.append("training points missing")
     return names, ", ".join(reasons)
 
 
-def model_fingerprint(video: VideoSource) -> str:
-    """What a video's model was computed from: the video file and the model step's version (recorded on
-    ``sfm_model``; pairs and training points build on it)."""
-    return f"r{VERSIONS[SFM_MODEL]}-{video.fingerprint('video')}"
+def chain_stamps(video: VideoSource, tags: Tags = NO_TAGS) -> tuple[str, str, str]:
+    """Stamps of frames, local features and in-video matches: each step's version and settings tag on top
+    of its input's stamp (recorded on those assets; they tell which step a stale model restarts at)."""
+    frames = f"f{VERSIONS[FRAMES]}{tags.get(FRAMES, '')}-{video.fingerprint('video')}"
+    features = f"l{VERSIONS[LOCAL_FEATURES]}{tags.get(LOCAL_FEATURES, '')}-{frames}"
+    return frames, features, f"k{VERSIONS[FEATURE_MATCHES]}{tags.get(FEATURE_MATCHES, '')}-{features}"
+
+
+def _chain_tag(tags: Tags, upstream: tuple[str, ...], own: str) -> str:
+    """'' while the upstream steps are at their baseline versions and every settings tag is empty."""
+    values = {n: VERSIONS[n] + tags.get(n, "") for n in upstream} | {own: tags.get(own, "")}
+    return settings_tag(values, {n: STAMP_BASELINE[n] for n in upstream} | {own: ""})
+
+
+def model_fingerprint(video: VideoSource, tags: Tags = NO_TAGS) -> str:
+    """What a video's model was computed from: the video file, the model step's version and, folded into one
+    tag, the versions and settings of the steps before it (recorded on ``sfm_model``; pairs and training
+    points build on it)."""
+    return f"r{VERSIONS[SFM_MODEL]}{_chain_tag(tags, CHAIN_STEPS, SFM_MODEL)}-{video.fingerprint('video')}"
+
+
+def descriptors_stamp(video: VideoSource, tags: Tags = NO_TAGS) -> str:
+    """What a video's global descriptors were computed from (its frames and the descriptor backend)."""
+    tag = _chain_tag(tags, (FRAMES, GLOBAL_DESCRIPTORS), "")
+    return video.fingerprint("video") if not tag else f"g{tag}-{video.fingerprint('video')}"
 
 
 def narration_fingerprint(video: VideoSource) -> str:
     return f"n{VERSIONS[NARRATION]}-{video.fingerprint('narration')}"
 
 
-def training_fingerprint(video: VideoSource) -> str:
+def training_fingerprint(video: VideoSource, tags: Tags = NO_TAGS) -> str:
     """Grounding training points depend on the video (its model) and on its narration."""
-    return f"t{VERSIONS[TRAINING_POINTS]}-{model_fingerprint(video)}-{narration_fingerprint(video)}"
+    return f"t{VERSIONS[TRAINING_POINTS]}-{model_fingerprint(video, tags)}-{narration_fingerprint(video)}"
 
 
 def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
-                      known_cars: set[str] | None = None) -> RegistrationPlan:
-    """Partitions to add and runs to request so every video in ``videos`` is up to date.
+                      known_cars: set[str] | None = None, tags: Tags = NO_TAGS) -> RegistrationPlan:
+    """Partitions to add and runs to request so every video in ``videos`` is up to date under the settings
+    whose ``tags`` are given (``resources.models.stamp_tags``).
 
     ``known_cars`` are the car keys the loaded definitions have assets for; videos of other
     cars are reported in ``unknown_cars`` (a new car model needs a code-location reload).
@@ -141,19 +178,19 @@ def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
         if video.video_key not in existing[name]:
             plan.new_partitions.setdefault(name, []).append(video.video_key)
             existing[name].add(video.video_key)
-        assets, reason = _needs(instance, video)
+        assets, reason = _needs(instance, video, tags)
         if assets:
-            stamp = training_fingerprint(video)
+            # the run's target state: the model, narration and descriptor stamps it will record
+            stamp = training_fingerprint(video, tags) + _chain_tag(tags, (FRAMES, GLOBAL_DESCRIPTORS), "")
             plan.runs.append(PlannedRun(video.car_key, video.video_key, video.label, assets, reason,
                                         run_key=f"{video.car_key}/{video.video_key}/{stamp}"))
     return plan
 
 
 def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], known_cars: set[str] | None = None,
-               match_tag: str = "", edge_tag: str = "") -> RegistrationPlan:
+               tags: Tags = NO_TAGS) -> RegistrationPlan:
     """Pair partitions and runs: a pair ``a~b`` of one car is (re)aligned once both videos have
-    an up-to-date model and its edge was not computed from these two models (and these alignment
-    settings, ``match_tag`` / ``edge_tag`` from ``AlignmentSettings``) yet."""
+    an up-to-date model and its edge was not computed from these two models (and these settings) yet."""
     plan = RegistrationPlan()
     by_car: dict[str, list[VideoSource]] = {}
     for video in videos:
@@ -161,7 +198,9 @@ def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], known_c
             by_car.setdefault(video.car_key, []).append(video)
     for car, car_videos in by_car.items():
         ready = [v for v in car_videos if latest_fingerprint(
-            instance, AssetKey([car, SFM_MODEL]), v.video_key) == model_fingerprint(v)]
+            instance, AssetKey([car, SFM_MODEL]), v.video_key) == model_fingerprint(v, tags)
+            and latest_fingerprint(instance, AssetKey([car, GLOBAL_DESCRIPTORS]), v.video_key)
+            == descriptors_stamp(v, tags)]
         name = pair_partitions_name(car)
         existing = set(instance.get_dynamic_partitions(name))
         ready.sort(key=lambda v: v.video_key)
@@ -170,21 +209,21 @@ def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], known_c
                 key = pair_key(a.video_key, b.video_key)
                 if key not in existing:
                     plan.new_partitions.setdefault(name, []).append(key)
-                run = _pair_run(instance, car, key, a, b, match_tag, edge_tag)
+                run = _pair_run(instance, car, key, a, b, tags)
                 if run is not None:
                     plan.runs.append(run)
     return plan
 
 
-def _pair_run(instance: DagsterInstance, car: str, key: str, a: VideoSource, b: VideoSource, match_tag: str,
-              edge_tag: str) -> PlannedRun | None:
+def _pair_run(instance: DagsterInstance, car: str, key: str, a: VideoSource, b: VideoSource,
+              tags: Tags) -> PlannedRun | None:
     """The pair's run: both assets when the models or the matching changed, only the edge when just the
     similarity fit changed (a new acceptance rule re-fits every edge from the stored 3D-3D matches)."""
-    edge_stamp = edge_fingerprint(a, b, match_tag, edge_tag)
+    edge_stamp = edge_fingerprint(a, b, tags)
     recorded_edge = latest_fingerprint(instance, AssetKey([car, SIMILARITY_EDGE]), key)
     if recorded_edge == edge_stamp:
         return None
-    if latest_fingerprint(instance, AssetKey([car, MATCHES_3D]), key) == match_fingerprint(a, b, match_tag):
+    if latest_fingerprint(instance, AssetKey([car, MATCHES_3D]), key) == match_fingerprint(a, b, tags):
         names, reason = (SIMILARITY_EDGE,), "similarity fit changed"
     else:
         names, reason = PAIR_CHAIN, "new pair" if recorded_edge is None else "model or matching changed"
@@ -192,20 +231,22 @@ def _pair_run(instance: DagsterInstance, car: str, key: str, a: VideoSource, b: 
                       kind="pair")
 
 
-def match_fingerprint(a: VideoSource, b: VideoSource, match_tag: str = "") -> str:
-    """What a pair's 3D-3D matches were computed from (recorded on ``matches_3d``)."""
-    return f"m{VERSIONS[MATCHES_3D]}{match_tag}-{pair_fingerprint(a, b)}"
+def match_fingerprint(a: VideoSource, b: VideoSource, tags: Tags = NO_TAGS) -> str:
+    """What a pair's 3D-3D matches were computed from (recorded on ``matches_3d``): the two models, the
+    descriptors that retrieved the frame pairs and the matching settings."""
+    tag = tags.get(MATCHES_3D, "") + _chain_tag(tags, (GLOBAL_DESCRIPTORS,), "")
+    return f"m{VERSIONS[MATCHES_3D]}{tag}-{pair_fingerprint(a, b, tags)}"
 
 
-def edge_fingerprint(a: VideoSource, b: VideoSource, match_tag: str = "", edge_tag: str = "") -> str:
+def edge_fingerprint(a: VideoSource, b: VideoSource, tags: Tags = NO_TAGS) -> str:
     """What a pair's edge was computed from (recorded on ``similarity_edge``)."""
-    return f"e{VERSIONS[SIMILARITY_EDGE]}{edge_tag}-{match_fingerprint(a, b, match_tag)}"
+    return f"e{VERSIONS[SIMILARITY_EDGE]}{tags.get(SIMILARITY_EDGE, '')}-{match_fingerprint(a, b, tags)}"
 
 
-def pair_fingerprint(a: VideoSource, b: VideoSource) -> str:
-    """The two videos a pair's artifacts are computed from."""
+def pair_fingerprint(a: VideoSource, b: VideoSource, tags: Tags = NO_TAGS) -> str:
+    """The two videos' models a pair's artifacts are computed from."""
     first, second = sorted((a, b), key=lambda v: v.video_key)
-    return f"{model_fingerprint(first)}-{model_fingerprint(second)}"
+    return f"{model_fingerprint(first, tags)}-{model_fingerprint(second, tags)}"
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -33,7 +33,15 @@ from .partitions import (
     pair_job_name,
     video_job_name,
 )
-from .registration import PlannedRun, RegistrationPlan, plan_fan_in, plan_pairs, plan_registration
+from .registration import (
+    NO_TAGS,
+    PlannedRun,
+    RegistrationPlan,
+    Tags,
+    plan_fan_in,
+    plan_pairs,
+    plan_registration,
+)
 
 
 def _run_requests(plan: RegistrationPlan) -> list[RunRequest]:
@@ -57,18 +65,17 @@ def _pending(instance: DagsterInstance, run: PlannedRun) -> bool:
     return not failed
 
 
-def _plan(instance: DagsterInstance, data_root: str, cars: set[str], tags: tuple[str, str]) -> RegistrationPlan:
+def _plan(instance: DagsterInstance, data_root: str, cars: set[str], tags: Tags) -> RegistrationPlan:
     """New/changed videos, plus the video pairs whose two models are both up to date."""
     videos = scan_data_root(data_root)
-    pairs = plan_pairs(instance, videos, known_cars=cars, match_tag=tags[0], edge_tag=tags[1])
-    return plan_registration(instance, videos, known_cars=cars).merged(pairs)
+    pairs = plan_pairs(instance, videos, known_cars=cars, tags=tags)
+    return plan_registration(instance, videos, known_cars=cars, tags=tags).merged(pairs)
 
 
 def build_new_video_sensor(data_root: str, cars: Sequence[str], jobs: Sequence[JobDefinition],
-                           alignment_tags: tuple[str, str] = ("", ""),
-                           minimum_interval_seconds: int = 60) -> SensorDefinition:
-    """Adds partitions for videos dropped into the data root and requests their runs (``alignment_tags``:
-    the pairs' settings tags, see ``AlignmentSettings.match_tag``)."""
+                           tags: Tags = NO_TAGS, minimum_interval_seconds: int = 60) -> SensorDefinition:
+    """Adds partitions for videos dropped into the data root and requests their runs (``tags``: the
+    code location's settings tags, ``resources.models.stamp_tags``, the same the assets record)."""
 
     @sensor(name="new_video_sensor", jobs=list(jobs), minimum_interval_seconds=minimum_interval_seconds,
             default_status=DefaultSensorStatus.RUNNING,
@@ -76,7 +83,7 @@ def build_new_video_sensor(data_root: str, cars: Sequence[str], jobs: Sequence[J
                         "runs are done, re-derives the per-car assets and the shared grounding model.")
     def new_video_sensor(context: SensorEvaluationContext) -> SensorResult | SkipReason:
         try:
-            plan = _plan(context.instance, data_root, set(cars), alignment_tags)
+            plan = _plan(context.instance, data_root, set(cars), tags)
         except FileNotFoundError as exc:
             return SkipReason(str(exc))
         if plan.unknown_cars:
@@ -100,7 +107,7 @@ def build_new_video_sensor(data_root: str, cars: Sequence[str], jobs: Sequence[J
     return new_video_sensor
 
 
-def build_rescan_schedule(data_root: str, car_key: str, job: JobDefinition,
+def build_rescan_schedule(data_root: str, car_key: str, job: JobDefinition, tags: Tags = NO_TAGS,
                           cron: str = "0 3 * * *") -> ScheduleDefinition:
     """Nightly full re-scan of one car model's folder: catches anything the sensor missed
     (e.g. while it was stopped). One schedule per car because a schedule targets one job."""
@@ -108,7 +115,8 @@ def build_rescan_schedule(data_root: str, car_key: str, job: JobDefinition,
     @schedule(name=f"{car_key}__rescan", cron_schedule=cron, job=job,
               description=f"Re-scans {car_key} in the data root and re-ingests new or changed videos.")
     def rescan(context: ScheduleEvaluationContext) -> Iterator[RunRequest]:
-        plan = plan_registration(context.instance, scan_data_root(data_root, car=car_key), known_cars={car_key})
+        plan = plan_registration(context.instance, scan_data_root(data_root, car=car_key), known_cars={car_key},
+                                 tags=tags)
         plan.runs = [r for r in plan.runs if r.kind == "video"]  # pairs follow through the sensor
         plan.apply_partitions(context.instance)  # schedules cannot return partition requests
         yield from _run_requests(plan)

@@ -15,22 +15,30 @@ from howto3d.tables import format_table
 from pipeline.alignment.cross_matching import MATCH_MODES
 from pipeline.grounding.supervision import SUPERVISION_BACKENDS
 from pipeline.reconstruction.frames import SAMPLING_STRATEGIES
-from pipeline.settings import STAGES, Settings
+from pipeline.settings import STAGES, Settings, resolve_settings
 
 
-def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="data root: DATA/<car_model>/<video>")
+def _add_pipeline_options(p: argparse.ArgumentParser, data_required: bool = True) -> None:
+    p.add_argument("--data", required=data_required, help="data root: DATA/<car_model>/<video>"
+                   + ("" if data_required else " (default: the one the store records)"))
     p.add_argument("--store", required=True, help="artifact store root (shared filesystem path)")
     p.add_argument("--car", help="only this car model")
 
 
+# `howto3d run` flag -> Settings field; a flag not given keeps the store's recorded value (or the default)
+_SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "matcher", "max_keypoints": "max_keypoints",
+                  "num_frames": "num_frames", "sampling": "sampling", "seed": "seed",
+                  "global_descriptor": "global_descriptor", "dense_flow": "dense_flow", "match_mode": "match_mode",
+                  "num_frame_pairs": "num_frame_pairs", "supervision": "grounding_backends",
+                  "grounding_epochs": "grounding_epochs", "freeze_encoder": "freeze_encoder"}
+
+
 def _config(args: argparse.Namespace) -> Settings:
-    return Settings(data_root=args.data, store_root=args.store, features=args.features,
-                    matcher=args.matcher, num_frames=args.num_frames, sampling=args.sampling,
-                    max_keypoints=args.max_keypoints, seed=args.seed, global_descriptor=args.global_descriptor,
-                    dense_flow=args.dense_flow, match_mode=args.match_mode,
-                    num_frame_pairs=args.num_frame_pairs, grounding_backends=tuple(args.supervision),
-                    grounding_epochs=args.grounding_epochs, freeze_encoder=args.freeze_encoder)
+    """Defaults < the store's howto3d.toml < HOWTO3D_* variables < the flags given."""
+    overrides = {field: getattr(args, flag, None) for flag, field in _SETTING_FLAGS.items()}
+    if overrides["grounding_backends"] is not None:
+        overrides["grounding_backends"] = tuple(overrides["grounding_backends"])
+    return resolve_settings(args.store, overrides)
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
@@ -196,7 +204,8 @@ def cmd_transfer(args: argparse.Namespace) -> int:
 
 
 def cmd_ui(args: argparse.Namespace) -> int:
-    env = dict(os.environ, HOWTO3D_DATA=str(Path(args.data).absolute()),
+    settings = resolve_settings(args.store, {"data_root": args.data})  # fail fast, before the UI starts
+    env = dict(os.environ, HOWTO3D_DATA=str(Path(settings.data_root).absolute()),
                HOWTO3D_STORE=str(Path(args.store).absolute()),
                DAGSTER_HOME=str(Path(args.store).absolute() / ".dagster"))
     Path(env["DAGSTER_HOME"]).mkdir(parents=True, exist_ok=True)
@@ -220,28 +229,32 @@ def build_parser() -> argparse.ArgumentParser:
                    help="camera and scene degradations (default: the preset's; bench: real, others: clean)")
     p.set_defaults(func=cmd_synth)
 
-    p = sub.add_parser("run", help="register videos as partitions and materialise the asset graph")
-    _add_pipeline_options(p)
-    p.add_argument("--features", default=Settings.features, help="local features: sift, xfeat, aliked, disk")
-    p.add_argument("--matcher", default=Settings.matcher, help="in-video matcher: mnn or lightglue")
-    p.add_argument("--max-keypoints", type=int, default=Settings.max_keypoints)
-    p.add_argument("--num-frames", type=int, default=Settings.num_frames, help="frames sampled per video")
-    p.add_argument("--sampling", default=Settings.sampling, choices=list(SAMPLING_STRATEGIES))
-    p.add_argument("--seed", type=int, default=Settings.seed)
-    p.add_argument("--global-descriptor", default=Settings.global_descriptor, help="frame retrieval descriptor D")
-    p.add_argument("--dense-flow", default=Settings.dense_flow,
-                   help="dense flow G: pixelmap, xfeat_star, homography, none")
-    p.add_argument("--match-mode", default=Settings.match_mode, choices=list(MATCH_MODES))
-    p.add_argument("--num-frame-pairs", type=int, default=Settings.num_frame_pairs,
-                   help="N_M cross-video frame pairs per video pair")
+    p = sub.add_parser("run", help="register videos as partitions and materialise the asset graph",
+                       description="Settings not given as flags keep the value the store records in "
+                                   "STORE/howto3d.toml (else HOWTO3D_* variables, else the defaults shown); "
+                                   "the store then records what was used.")
+    _add_pipeline_options(p, data_required=False)
+    d = Settings
+    p.add_argument("--features", help=f"local features: sift, xfeat, aliked, disk (default {d.features})")
+    p.add_argument("--matcher", help=f"in-video matcher: mnn or lightglue (default {d.matcher})")
+    p.add_argument("--max-keypoints", type=int, help=f"keypoints per frame (default {d.max_keypoints})")
+    p.add_argument("--num-frames", type=int, help=f"frames sampled per video (default {d.num_frames})")
+    p.add_argument("--sampling", choices=list(SAMPLING_STRATEGIES), help=f"default {d.sampling}")
+    p.add_argument("--seed", type=int, help=f"default {d.seed}")
+    p.add_argument("--global-descriptor", help=f"frame retrieval descriptor D (default {d.global_descriptor})")
+    p.add_argument("--dense-flow", help=f"dense flow G: pixelmap, xfeat_star, homography, none ({d.dense_flow})")
+    p.add_argument("--match-mode", choices=list(MATCH_MODES), help=f"default {d.match_mode}")
+    p.add_argument("--num-frame-pairs", type=int,
+                   help=f"N_M cross-video frame pairs per video pair (default {d.num_frame_pairs})")
     p.add_argument("--force", action="store_true", help="re-materialise up-to-date videos too")
     p.add_argument("--keep-going", action="store_true", help="exit 0 even when some partitions failed")
     p.add_argument("--stages", nargs="+", default=list(STAGES), choices=list(STAGES),
                    help="limit the work to these stages")
-    p.add_argument("--supervision", nargs="+", default=list(Settings.grounding_backends),
-                   choices=list(SUPERVISION_BACKENDS), help="2D supervision backends to train grounding on")
-    p.add_argument("--grounding-epochs", type=int, default=Settings.grounding_epochs)
-    p.add_argument("--freeze-encoder", action="store_true", help="train only the per-car heads, not the encoder")
+    p.add_argument("--supervision", nargs="+", choices=list(SUPERVISION_BACKENDS),
+                   help=f"2D supervision backends to train grounding on (default {' '.join(d.grounding_backends)})")
+    p.add_argument("--grounding-epochs", type=int, help=f"default {d.grounding_epochs}")
+    p.add_argument("--freeze-encoder", action="store_true", default=None,
+                   help="train only the per-car heads, not the encoder")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("eval", help="score results against ground truth")
@@ -294,8 +307,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_transfer)
 
-    p = sub.add_parser("ui", help="open the Dagster UI on a data root and store")
-    p.add_argument("--data", required=True)
+    p = sub.add_parser("ui", help="open the Dagster UI on a data root and store (with the store's settings)")
+    p.add_argument("--data", help="data root (default: the one the store records)")
     p.add_argument("--store", required=True)
     p.add_argument("--port", type=int, default=3000)
     p.set_defaults(func=cmd_ui)

@@ -21,8 +21,8 @@ from assets.partitions import GROUNDING_JOB, GROUNDING_KEY, PHRASE_JOB, car_job_
 from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
 from pipeline.common.data_root import VideoSource, car_models, scan_data_root
 from pipeline.common.store import GROUNDING_DATA, NARRATION, SFM_MODEL, Store
-from pipeline.settings import STAGES, Settings
-from resources.models import alignment_tags
+from pipeline.settings import SETTINGS_FILE, STAGES, Settings, record_settings, stored_settings
+from resources.models import stamp_tags
 
 Printer = Callable[[str], None]
 
@@ -123,17 +123,18 @@ def run_pipeline(config: Settings, car: str | None = None, force: bool = False,
     if not videos:
         raise FileNotFoundError(f"no videos found under {config.data_root}" + (f" for car {car}" if car else ""))
     cars = list(car_models(videos))
+    _record(config, out)
     instance = store_instance(config.store_root)
     defs = build_definitions(config, cars)
-    plan = plan_registration(instance, videos, known_cars=set(cars))
+    tags = stamp_tags(config)
+    plan = plan_registration(instance, videos, known_cars=set(cars), tags=tags)
     plan.apply_partitions(instance)
     runs = _force_runs(videos) if force else plan.runs
     out(f"{len(videos)} video(s) of {len(cars)} car model(s); {len(runs)} need work "
         f"({len(videos) - len(runs)} up to date)")
     outcomes = _run_all(defs, instance, runs, out) if "videos" in stages else []
     if "pairs" in stages:  # pairs become ready once both of their videos have an up-to-date model
-        match_tag, edge_tag = alignment_tags(config)
-        pairs = plan_pairs(instance, videos, known_cars=set(cars), match_tag=match_tag, edge_tag=edge_tag)
+        pairs = plan_pairs(instance, videos, known_cars=set(cars), tags=tags)
         pairs.apply_partitions(instance)
         if pairs.runs:
             out(f"{len(pairs.runs)} video pair(s) to align")
@@ -153,6 +154,18 @@ def run_pipeline(config: Settings, car: str | None = None, force: bool = False,
     if not outcomes:
         out("everything is up to date")
     return outcomes
+
+
+def _record(config: Settings, out: Printer) -> None:
+    """Say what changed against the store's recorded settings, then record the ones this run uses."""
+    before = stored_settings(config.store_root)
+    changes = config.changes(before) if before is not None else []
+    if changes:
+        out(f"settings changed since the last run on this store: {'; '.join(changes)} "
+            "(what depends on them is re-materialised)")
+    record_settings(config)
+    if before is None:
+        out(f"settings recorded in {Path(config.store_root) / SETTINGS_FILE}")
 
 
 def _materialised(instance: DagsterInstance, key: AssetKey) -> bool:

@@ -8,18 +8,31 @@ there, so each default is written once.
 
 Construction validates every field and raises one ``ValueError`` naming the bad value and the
 valid ones.
+
+A store records the settings it was built with in ``STORE/howto3d.toml`` (:func:`record_settings`);
+:func:`resolve_settings` layers, lowest first: the defaults, that file, ``HOWTO3D_*`` environment
+variables, then explicit overrides (``howto3d run`` flags). Every setting that changes an artifact is
+part of that artifact's stamp (:data:`ARTIFACT_FIELDS`, :meth:`Settings.tag`), so a store never calls an
+artifact built differently up to date.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
-from dataclasses import dataclass, fields
+import tomllib
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
 from typing import Any
 
 from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.cross_matching import MATCH_MODES
 from pipeline.alignment.dense_flow import available_dense_flows
 from pipeline.alignment.global_descriptors import available_global_descriptors
+from pipeline.common import store as names
+from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.supervision import SUPERVISION_BACKENDS
 from pipeline.reconstruction.frames import SAMPLING_STRATEGIES, FrameSamplingConfig
@@ -27,6 +40,19 @@ from pipeline.reconstruction.local_features import available_backends
 from pipeline.reconstruction.matching import available_matchers
 
 STAGES = ("videos", "pairs", "cars", "grounding")  # what `howto3d run --stages` can limit the work to
+SETTINGS_FILE = "howto3d.toml"  # in the store root: the settings the store was built with
+
+# The settings each artifact depends on directly (its inputs' settings reach it through their stamps).
+# data_root, store_root and workers change where and how fast, never what: no artifact depends on them.
+ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
+    names.FRAMES: ("num_frames", "sampling", "max_long_side", "seed"),
+    names.LOCAL_FEATURES: ("features", "max_keypoints"),
+    names.FEATURE_MATCHES: ("matcher",),
+    names.SFM_MODEL: ("seed",),
+    names.GLOBAL_DESCRIPTORS: ("global_descriptor",),
+    names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs"),
+    names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder"),
+}
 
 
 @dataclass(frozen=True)
@@ -65,18 +91,103 @@ class Settings:
         for name in ("max_keypoints", "max_long_side", "num_frame_pairs", "grounding_epochs", "workers"):
             _at_least(name, getattr(self, name), 1)
 
+    def tag(self, asset: str) -> str:
+        """What ``asset`` depends on among these settings: '' at the defaults (stores made before settings
+        were stamped stay current), else ``s`` and 8 hex digits of a hash of the values."""
+        return settings_tag({n: getattr(self, n) for n in ARTIFACT_FIELDS.get(asset, ())},
+                            {n: getattr(DEFAULTS, n) for n in ARTIFACT_FIELDS.get(asset, ())})
+
+    def changes(self, before: Settings) -> list[str]:
+        """``field: old -> new`` for every artifact-relevant field that differs from ``before``."""
+        relevant = sorted({n for fs in ARTIFACT_FIELDS.values() for n in fs})
+        return [f"{n}: {_show(getattr(before, n))} -> {_show(getattr(self, n))}" for n in relevant
+                if getattr(before, n) != getattr(self, n)]
+
+    def to_toml(self) -> str:
+        """The settings as TOML (``store_root`` is implied by where the file lies)."""
+        lines = ["# howto3d: the settings this store was built with (howto3d run records them; edit with care:",
+                 "# a changed value re-materialises what depends on it on the next run)"]
+        for key, value in asdict(self).items():
+            if key != "store_root":
+                lines.append(f"{key} = {_toml_value(value)}")
+        return "\n".join(lines) + "\n"
+
     @staticmethod
-    def from_env(environ: dict[str, str] | None = None) -> Settings:
-        """Settings from ``HOWTO3D_<FIELD>`` variables (``HOWTO3D_DATA`` / ``HOWTO3D_STORE`` for the roots);
-        unset ones keep their defaults. For ``dagster dev -w workspace.yaml``."""
+    def from_env(environ: Mapping[str, str] | None = None) -> Settings:
+        """The settings of the store ``HOWTO3D_STORE`` names (default ``store``): its recorded ones under
+        ``HOWTO3D_<FIELD>`` variables (``HOWTO3D_DATA`` for the data root, default ``data``). For
+        ``dagster dev -w workspace.yaml``: the UI, the sensor and the schedules use what the CLI recorded."""
         env = os.environ if environ is None else environ
-        values: dict[str, Any] = {"data_root": env.get("HOWTO3D_DATA", "data"),
-                                  "store_root": env.get("HOWTO3D_STORE", "store")}
-        for f in fields(Settings):
-            raw = env.get(f"HOWTO3D_{f.name.upper()}")
-            if raw is not None and f.name not in values:
-                values[f.name] = _parse(raw, Settings.__dataclass_fields__[f.name].default)
-        return Settings(**values)
+        store = env.get("HOWTO3D_STORE", "store")
+        has_data = bool(env.get("HOWTO3D_DATA")) or "data_root" in recorded_settings(store)
+        return resolve_settings(store, None if has_data else {"data_root": "data"}, env)
+
+
+def settings_tag(values: Mapping[str, object], defaults: Mapping[str, object]) -> str:
+    """'' when every value equals its default, else ``s`` and 8 hex digits of a hash of the values."""
+    if dict(values) == dict(defaults):
+        return ""
+    return "s" + hashlib.sha1(json.dumps(dict(values), sort_keys=True, default=list).encode()).hexdigest()[:8]
+
+
+def recorded_settings(store_root: str | Path) -> dict[str, Any]:
+    """The values ``STORE/howto3d.toml`` records (empty for a new store); a clear error if it is unreadable."""
+    path = Path(store_root) / SETTINGS_FILE
+    if not path.is_file():
+        return {}
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not valid TOML ({exc})") from exc
+    known = {f.name for f in fields(Settings)} - {"store_root"}
+    unknown = sorted(set(raw) - known)
+    if unknown:
+        raise ValueError(f"{path}: unknown setting(s) {', '.join(unknown)}; valid: {', '.join(sorted(known))}")
+    return raw
+
+
+def resolve_settings(store_root: str | Path, overrides: Mapping[str, Any] | None = None,
+                     environ: Mapping[str, str] | None = None) -> Settings:
+    """Defaults < ``STORE/howto3d.toml`` < ``HOWTO3D_*`` variables < ``overrides`` (values that are None are
+    not given). Raises ``ValueError`` naming a bad value and the valid ones."""
+    env = os.environ if environ is None else environ
+    values: dict[str, Any] = recorded_settings(store_root)
+    if env.get("HOWTO3D_DATA"):
+        values["data_root"] = env["HOWTO3D_DATA"]
+    for f in fields(Settings):
+        raw = env.get(f"HOWTO3D_{f.name.upper()}")
+        if raw is not None and f.name not in ("data_root", "store_root"):
+            values[f.name] = _parse(raw, getattr(DEFAULTS, f.name))
+    values.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    values["store_root"] = str(store_root)
+    if "data_root" not in values:
+        raise ValueError(f"no data root: pass --data (the store {store_root} records none yet)")
+    return Settings(**values)
+
+
+def record_settings(settings: Settings) -> None:
+    """Write ``STORE/howto3d.toml`` atomically (creating the store folder)."""
+    write_atomic_bytes(Path(settings.store_root) / SETTINGS_FILE, settings.to_toml().encode())
+
+
+def stored_settings(store_root: str | Path) -> Settings | None:
+    """The settings the store was last built with, or None for a store without a record."""
+    raw = recorded_settings(store_root)
+    return replace(DEFAULTS, **raw, store_root=str(store_root)) if raw else None
+
+
+def _toml_value(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return str(value)
+    if isinstance(value, tuple | list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return json.dumps(str(value))  # a TOML basic string is a JSON string for these values
+
+
+def _show(value: object) -> str:
+    return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
 
 
 def _parse(raw: str, default: object) -> object:
@@ -97,3 +208,6 @@ def _choice(name: str, value: str, valid: tuple[str, ...] | list[str]) -> None:
 def _at_least(name: str, value: int, low: int) -> None:
     if value < low:
         raise ValueError(f"{name}: {value} is too small; must be at least {low}")
+
+
+DEFAULTS = Settings(data_root="data", store_root="store")  # the default of every field, for stamps and diffs

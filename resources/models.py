@@ -7,8 +7,6 @@ code location; the resources' own defaults are the settings' defaults.
 
 from __future__ import annotations
 
-import hashlib
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -19,6 +17,7 @@ from pydantic import PrivateAttr
 from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.dense_flow import DenseFlow, create_dense_flow
 from pipeline.alignment.global_descriptors import GlobalDescriptor, create_global_descriptor
+from pipeline.common import store as names
 from pipeline.common.data_root import VideoSource, find_video
 from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.model import TextEncoder
@@ -27,7 +26,7 @@ from pipeline.reconstruction.frames import FrameSamplingConfig
 from pipeline.reconstruction.local_features import LocalFeatureExtractor, create_extractor
 from pipeline.reconstruction.matching import Matcher, create_matcher
 from pipeline.reconstruction.sfm import SfmConfig
-from pipeline.settings import Settings
+from pipeline.settings import Settings, settings_tag
 from resources.io_managers import StoreIOManager
 
 
@@ -148,22 +147,14 @@ class AlignmentSettings(ConfigurableResource):
         Part of the pairs' fingerprints, so ``howto3d run --match-mode verified`` re-matches every pair."""
         values = {**self._values(self._MATCH_FIELDS), "flow": flow_backend}
         defaults = {**AlignmentSettings()._values(self._MATCH_FIELDS), "flow": DenseFlowResource().backend}
-        return _settings_tag(values, defaults)
+        return settings_tag(values, defaults)
 
     def edge_tag(self) -> str:
         """What the similarity fit depends on besides the matches (see :meth:`match_tag`)."""
-        return _settings_tag(self._values(self._EDGE_FIELDS), AlignmentSettings()._values(self._EDGE_FIELDS))
+        return settings_tag(self._values(self._EDGE_FIELDS), AlignmentSettings()._values(self._EDGE_FIELDS))
 
     def _values(self, names: tuple[str, ...]) -> dict[str, object]:
         return {n: getattr(self, n) for n in names}
-
-
-def _settings_tag(values: dict[str, object], defaults: dict[str, object]) -> str:
-    """'' when every value equals its default (stores made before settings were tagged stay current), else
-    ``s`` and 8 hex digits of a hash of the values."""
-    if values == defaults:
-        return ""
-    return "s" + hashlib.sha1(json.dumps(values, sort_keys=True).encode()).hexdigest()[:8]
 
 
 class SupervisionResource(ConfigurableResource):
@@ -222,6 +213,22 @@ def alignment_tags(settings: Settings) -> tuple[str, str]:
     return alignment.match_tag(settings.dense_flow), alignment.edge_tag()
 
 
+class StampsResource(ConfigurableResource):
+    """The settings tag of every asset whose stamp depends on settings (:func:`stamp_tags`): the assets record
+    their stamps with it and the planners compare against it, so both always use the same settings."""
+
+    tags: dict[str, str] = {}
+
+
+def stamp_tags(settings: Settings) -> dict[str, str]:
+    """Asset name -> tag of the settings it depends on ('' at the defaults): per-video steps from
+    ``Settings.tag``, the pairs' from the alignment resources (which also cover their internal constants)."""
+    tags = {name: settings.tag(name) for name in (names.FRAMES, names.LOCAL_FEATURES, names.FEATURE_MATCHES,
+                                                  names.SFM_MODEL, names.GLOBAL_DESCRIPTORS)}
+    tags[names.MATCHES_3D], tags[names.SIMILARITY_EDGE] = alignment_tags(settings)
+    return tags
+
+
 def build_resources(settings: Settings, io_manager: IOManager | None = None) -> dict[str, Any]:
     """The code location's resources under ``settings`` (artifacts in ``settings.store_root``)."""
     return {
@@ -234,6 +241,7 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
         "descriptor": GlobalDescriptorResource(backend=settings.global_descriptor),
         "flow": DenseFlowResource(backend=settings.dense_flow),
         "alignment": alignment_settings(settings),
+        "stamps": StampsResource(tags=stamp_tags(settings)),
         # every per-video backend is cheap (about 1 s per video): always computed, so choosing which
         # models to train (grounding_backends) never invalidates the per-video training points
         "supervision": SupervisionResource(backends=list(PER_VIDEO_BACKENDS)),

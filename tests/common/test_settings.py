@@ -6,15 +6,32 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 import pytest
 
 from pipeline.alignment.config import AlignmentConfig
+from pipeline.common.store import (
+    FEATURE_MATCHES,
+    FRAMES,
+    GLOBAL_DESCRIPTORS,
+    LOCAL_FEATURES,
+    MATCHES_3D,
+    SFM_MODEL,
+)
 from pipeline.reconstruction.frames import FrameSamplingConfig
-from pipeline.settings import Settings
-from resources.models import AlignmentSettings, ReconstructionSettings, alignment_tags, build_resources
+from pipeline.settings import (
+    ARTIFACT_FIELDS,
+    DEFAULTS,
+    SETTINGS_FILE,
+    Settings,
+    record_settings,
+    recorded_settings,
+    resolve_settings,
+    stored_settings,
+)
+from resources.models import AlignmentSettings, ReconstructionSettings, alignment_tags, build_resources, stamp_tags
 
 
 def test_defaults_are_the_stage_defaults() -> None:
@@ -58,3 +75,52 @@ def test_cli_refuses_a_bad_setting_before_any_work(tmp_path: Path) -> None:
     assert done.stderr.strip().splitlines() == [
         "howto3d: error: features: unknown value 'bogus'; valid: aliked, disk, sift, xfeat"]
     assert not (tmp_path / "store").exists() and time.perf_counter() - t0 < 30
+
+
+def test_the_store_records_its_settings_and_flags_override_them(tmp_path: Path) -> None:
+    store = tmp_path / "store"
+    assert recorded_settings(store) == {} and stored_settings(store) is None
+    built = Settings(str(tmp_path / "data"), str(store), features="sift", num_frames=12,
+                     grounding_backends=("centre",), freeze_encoder=True)
+    record_settings(built)
+    text = (store / SETTINGS_FILE).read_text()
+    assert 'features = "sift"' in text and "num_frames = 12" in text and 'grounding_backends = ["centre"]' in text
+    assert stored_settings(store) == built
+    # a later run without flags uses what the store recorded; a flag overrides one field for that run
+    assert resolve_settings(store, environ={}) == built
+    again = resolve_settings(store, {"max_keypoints": 1024, "features": None}, environ={})
+    assert again.features == "sift" and again.max_keypoints == 1024
+    assert again.changes(built) == ["max_keypoints: 2048 -> 1024"]
+    # the environment sits between the record and the flags (the code location reads it)
+    env = {"HOWTO3D_STORE": str(store), "HOWTO3D_MATCHER": "lightglue"}
+    from_env = Settings.from_env(env)
+    assert (from_env.features, from_env.matcher, from_env.data_root) == ("sift", "lightglue", built.data_root)
+
+
+def test_a_broken_settings_file_is_one_clear_error(tmp_path: Path) -> None:
+    (tmp_path / SETTINGS_FILE).write_text("features = \n")
+    with pytest.raises(ValueError, match=r"howto3d.toml: not valid TOML"):
+        resolve_settings(tmp_path, environ={})
+    (tmp_path / SETTINGS_FILE).write_text('featurs = "sift"\n')
+    with pytest.raises(ValueError, match=r"unknown setting\(s\) featurs; valid: data_root, dense_flow"):
+        resolve_settings(tmp_path, {"data_root": "d"}, environ={})
+    (tmp_path / SETTINGS_FILE).write_text('features = "bogus"\ndata_root = "d"\n')
+    with pytest.raises(ValueError, match="features: unknown value 'bogus'"):
+        resolve_settings(tmp_path, environ={})
+
+
+def test_every_artifact_setting_changes_the_stamp_of_what_depends_on_it() -> None:
+    """Each artifact-relevant field tags exactly the assets ARTIFACT_FIELDS names; the others stay ''."""
+    base = stamp_tags(DEFAULTS)
+    assert set(base.values()) == {""}
+    changed = {"features": "sift", "max_keypoints": 1024, "matcher": "lightglue", "num_frames": 12,
+               "sampling": "uniform", "max_long_side": 640, "seed": 3, "dense_flow": "none", "match_mode": "local",
+               "num_frame_pairs": 5, "workers": 7}
+    expected = {"features": {LOCAL_FEATURES}, "max_keypoints": {LOCAL_FEATURES}, "matcher": {FEATURE_MATCHES},
+                "num_frames": {FRAMES}, "sampling": {FRAMES}, "max_long_side": {FRAMES}, "seed": {FRAMES, SFM_MODEL},
+                "dense_flow": {MATCHES_3D}, "match_mode": {MATCHES_3D}, "num_frame_pairs": {MATCHES_3D},
+                "workers": set()}
+    for name, value in changed.items():
+        tags = stamp_tags(replace(DEFAULTS, **{name: value}))
+        assert {asset for asset, tag in tags.items() if tag} == expected[name], name
+    assert ARTIFACT_FIELDS[GLOBAL_DESCRIPTORS] == ("global_descriptor",)

@@ -13,6 +13,7 @@ from dagster import AssetKey, DagsterInstance, Definitions, SensorResult, build_
 
 from assets.definitions import build_definitions
 from assets.partitions import GROUNDING_JOB, car_job_name, pair_partitions_name, video_partitions_name
+from assets.registration import plan_pairs, plan_registration
 from assets.versions import VERSIONS
 from howto3d.runner import run_pipeline, store_instance
 from pipeline.common.data_root import scan_data_root
@@ -20,8 +21,9 @@ from pipeline.common.store import SIMILARITY_EDGE
 from pipeline.evaluation.align import sim_error_to_reference, video_truth
 from pipeline.evaluation.groundtruth import load_ground_truth
 from pipeline.evaluation.sfm import score_model
-from pipeline.settings import Settings
+from pipeline.settings import Settings, stored_settings
 from resources.io_managers import InMemoryIOManager
+from resources.models import stamp_tags
 from tests.conftest import textured_frames, write_video
 
 NUM_FRAMES = 16
@@ -216,6 +218,45 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
     assert _materialisations(instance, car, "sfm_model", first.video_key) == 1
     assert run_pipeline(local, out=lambda _s: None, stages=("videos", "pairs")) == []
     _check_grounding_cli(data, store, first.car_model, capsys)
+    _check_setting_changes(local, instance, scan_data_root(data), pair)
+
+
+# what a changed setting must re-plan: per video (every video) and per pair
+_CHAIN_FROM_FEATURES = {"local_features", "feature_matches", "sfm_model", "training_points"}
+_WHOLE_CHAIN = _CHAIN_FROM_FEATURES | {"frames", "global_descriptors"}
+SETTING_CHANGES = [
+    ("features", "sift", _CHAIN_FROM_FEATURES, False), ("max_keypoints", 1024, _CHAIN_FROM_FEATURES, False),
+    ("matcher", "lightglue", {"feature_matches", "sfm_model", "training_points"}, False),
+    ("num_frames", 12, _WHOLE_CHAIN, False), ("sampling", "uniform", _WHOLE_CHAIN, False),
+    ("max_long_side", 512, _WHOLE_CHAIN, False), ("seed", 5, _WHOLE_CHAIN, False),
+    ("dense_flow", "none", set(), True), ("match_mode", "flow", set(), True), ("num_frame_pairs", 4, set(), True),
+    ("workers", 1, set(), False), ("grounding_epochs", 1, set(), False),
+]
+
+
+def _check_setting_changes(config: Settings, instance: DagsterInstance, videos: list, pair: str) -> None:
+    """Every setting change re-plans exactly the assets that depend on it (the plan the CLI, the sensor and the
+    schedule share), and a real run after a change re-materialises only those."""
+    car = videos[0].car_key
+    for name, value, video_assets, pair_changes in SETTING_CHANGES:
+        tags = stamp_tags(dataclasses.replace(config, **{name: value}))
+        plan = plan_registration(instance, videos, known_cars={car}, tags=tags)
+        assert sorted(r.video_key for r in plan.runs) == ([] if not video_assets else
+                                                          sorted(v.video_key for v in videos)), name
+        assert all(set(r.asset_names) == video_assets for r in plan.runs), (name, plan.runs)
+        pairs = plan_pairs(instance, videos, known_cars={car}, tags=tags)
+        assert [r.video_key for r in pairs.runs] == ([pair] if pair_changes else []), name
+    fewer = dataclasses.replace(config, max_keypoints=1024)
+    lines: list[str] = []
+    outcomes = run_pipeline(fewer, out=lines.append, stages=("videos", "pairs"))
+    assert all(o.success for o in outcomes) and len(outcomes) == 3  # two videos, then their pair
+    assert any("settings changed since the last run on this store: max_keypoints: 2048 -> 1024" in ln for ln in lines)
+    for video in videos:
+        counts = {a: _materialisations(instance, car, a, video.video_key) for a in VIDEO_ASSETS}
+        assert counts == {"frames": 1, "narration": 1, "global_descriptors": 1, "local_features": 2,
+                          "feature_matches": 2, "sfm_model": 2, "training_points": 2}, counts
+    assert stored_settings(config.store_root).max_keypoints == 1024
+    assert run_pipeline(fewer, out=lambda _s: None, stages=("videos", "pairs")) == []
 
 
 def _check_grounding_cli(data: Path, store: Path, car: str, capsys: pytest.CaptureFixture) -> None:
