@@ -21,6 +21,7 @@ from dagster import (
     Failure,
     MetadataValue,
     Output,
+    RetryRequested,
     asset,
 )
 
@@ -44,13 +45,21 @@ from .partitions import video_partitions, video_partitions_name
 from .registration import FINGERPRINT, chain_stamps, model_fingerprint, narration_fingerprint
 from .versions import VERSIONS
 
+TRANSIENT_RETRIES = 2
+
 
 def _fail_cleanly(label: str, fn: Callable[[], object]) -> object:
-    """Run ``fn``; known bad-input errors become a Dagster Failure whose text names the video."""
+    """Run ``fn``; known bad-input errors become a Dagster Failure whose text names the video and which is not
+    retried (the input stays bad); I/O errors (a flaky shared filesystem) retry the step twice."""
     try:
         return fn()
     except (VideoDecodeError, ReconstructionError, NarrationError) as exc:
-        raise Failure(description=str(exc), metadata={"video": label, "reason": type(exc).__name__}) from exc
+        raise Failure(description=str(exc), metadata={"video": label, "reason": type(exc).__name__},
+                      allow_retries=False) from exc
+    except OSError as exc:
+        if isinstance(exc, FileNotFoundError | PermissionError):
+            raise Failure(description=f"{label}: {exc}", allow_retries=False) from exc
+        raise RetryRequested(max_retries=TRANSIENT_RETRIES, seconds_to_wait=1.0) from exc
 
 
 def build_video_assets(car_key: str) -> list[AssetsDefinition]:

@@ -102,10 +102,10 @@ def _needs(instance: DagsterInstance, video: VideoSource, tags: Tags) -> tuple[t
         stamps = dict(zip(CHAIN_STEPS, chain_stamps(video, tags), strict=True))
         first = next((i for i, n in enumerate(CHAIN_STEPS) if recorded(n) != stamps[n]), len(CHAIN_STEPS))
         names = (*CHAIN_STEPS[first:], SFM_MODEL)
-        if model is None:
+        if model is None and first == 0 and recorded(FRAMES) is None:
             reasons.append("new video")
         else:
-            reasons.append(f"{(*CHAIN_STEPS, SFM_MODEL)[first]} out of date (video, settings or step changed)")
+            reasons.append(f"{names[0]} out of date or missing (video, settings or step changed, or a run stopped)")
     if FRAMES in names or recorded(GLOBAL_DESCRIPTORS) != descriptors_stamp(video, tags):
         names += (GLOBAL_DESCRIPTORS,)
         if FRAMES not in names:

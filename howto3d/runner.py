@@ -19,6 +19,7 @@ from dagster import AssetKey, DagsterEvent, DagsterInstance, Definitions, InitLo
 from assets.definitions import build_definitions
 from assets.partitions import GROUNDING_JOB, GROUNDING_KEY, PHRASE_JOB, car_job_name, pair_job_name, video_job_name
 from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
+from howto3d.safety import run_tags, store_lock, sweep_dead_runs, sweep_scratch
 from pipeline.common.data_root import VideoSource, car_models, scan_data_root
 from pipeline.common.store import GROUNDING_DATA, NARRATION, SFM_MODEL, Store
 from pipeline.settings import SETTINGS_FILE, STAGES, Settings, record_settings, stored_settings
@@ -97,7 +98,7 @@ def _execute(defs: Definitions, instance: DagsterInstance, job_name: str, label:
     t0 = time.perf_counter()
     result = job.execute_in_process(instance=instance, partition_key=partition_key, asset_selection=asset_selection,
                                     raise_on_error=False, run_config={"loggers": {"progress": {}}},
-                                    tags={"howto3d/video": label})
+                                    tags={"howto3d/video": label, **run_tags()})
     failures = {}
     for ev in result.all_events:
         if ev.is_step_failure and ev.step_key:
@@ -118,13 +119,23 @@ def run_pipeline(config: Settings, car: str | None = None, force: bool = False,
 
     ``stages`` limits the work to per-video reconstruction (``videos``), pairwise alignment
     (``pairs``), the per-car assets (``cars``) and/or the shared grounding model (``grounding``).
+    One run at a time per store (a second waits for the first, then finds its work done); runs left
+    STARTED by a killed process are marked failed first, and a killed step's temporary files removed.
     """
     videos = scan_data_root(config.data_root, car=car)
     if not videos:
         raise FileNotFoundError(f"no videos found under {config.data_root}" + (f" for car {car}" if car else ""))
+    with store_lock(config.store_root, out):
+        return _run_locked(config, videos, force, out, stages)
+
+
+def _run_locked(config: Settings, videos: list[VideoSource], force: bool, out: Printer,
+                stages: tuple[str, ...]) -> list[RunOutcome]:
     cars = list(car_models(videos))
     _record(config, out)
     instance = store_instance(config.store_root)
+    sweep_dead_runs(instance, out)
+    sweep_scratch(config.store_root, out)
     defs = build_definitions(config, cars)
     tags = stamp_tags(config)
     plan = plan_registration(instance, videos, known_cars=set(cars), tags=tags)

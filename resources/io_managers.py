@@ -10,13 +10,17 @@ step partitioned by video pair ``a~b`` receive ``{a: value, b: value}``.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from dagster import ConfigurableIOManager, InputContext, IOManager, OutputContext
 
 from pipeline.common.artifacts import Artifact, load_artifact, save_artifact
 from pipeline.common.store import MANIFEST, PAIR_SEPARATOR, UNPARTITIONED, Store
+
+T = TypeVar("T")
 
 
 def _asset_parts(context: OutputContext | InputContext) -> tuple[str, ...]:
@@ -82,6 +86,24 @@ class _KeyedIOManager:
         return loaded
 
 
+IO_ATTEMPTS, IO_FIRST_WAIT_S = 3, 0.5
+
+
+def with_io_retries(fn: Callable[[], T]) -> T:
+    """``fn()``, retried with back-off on transient I/O errors (a shared filesystem hiccup); a missing
+    artifact (``FileNotFoundError``) or a permission problem fails at once."""
+    for attempt in range(IO_ATTEMPTS):
+        try:
+            return fn()
+        except (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError):
+            raise
+        except OSError:
+            if attempt == IO_ATTEMPTS - 1:
+                raise
+            time.sleep(IO_FIRST_WAIT_S * 2**attempt)
+    raise AssertionError("unreachable")
+
+
 class StoreIOManager(_KeyedIOManager, ConfigurableIOManager):
     """Artifacts of the store at ``store_root`` in open formats (layout: pipeline.common.store).
 
@@ -97,10 +119,10 @@ class StoreIOManager(_KeyedIOManager, ConfigurableIOManager):
     def _write(self, key: tuple[str, ...], obj: Any) -> None:
         if not isinstance(obj, Artifact):
             raise TypeError(f"{'/'.join(key)}: {type(obj).__name__} is not an Artifact (needs save/load)")
-        save_artifact(obj, self.folder(key))
+        with_io_retries(lambda: save_artifact(obj, self.folder(key)))  # atomic: a retry never sees half a write
 
     def _read(self, key: tuple[str, ...]) -> Any:
-        return load_artifact(self.folder(key))
+        return with_io_retries(lambda: load_artifact(self.folder(key)))
 
     def _exists(self, key: tuple[str, ...]) -> bool:
         return (self.folder(key) / MANIFEST).is_file()

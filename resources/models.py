@@ -19,6 +19,7 @@ from pipeline.alignment.dense_flow import DenseFlow, create_dense_flow
 from pipeline.alignment.global_descriptors import GlobalDescriptor, create_global_descriptor
 from pipeline.common import store as names
 from pipeline.common.data_root import VideoSource, find_video
+from pipeline.common.store import Store
 from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.model import TextEncoder
 from pipeline.grounding.supervision import PER_VIDEO_BACKENDS, FrameLocator, create_locator
@@ -96,6 +97,7 @@ class ReconstructionSettings(ConfigurableResource):
     seed: int = Settings.seed
     min_model_size: int = SfmConfig.min_model_size
     num_threads: int = SfmConfig.num_threads
+    scratch_root: str = ""  # STORE/tmp in the code location ('' = the system temp folder)
 
     def sampling_config(self) -> FrameSamplingConfig:
         return FrameSamplingConfig(num_frames=self.num_frames, strategy=self.sampling,
@@ -103,7 +105,7 @@ class ReconstructionSettings(ConfigurableResource):
 
     def sfm_config(self) -> SfmConfig:
         return SfmConfig(min_model_size=self.min_model_size, num_threads=self.num_threads,
-                         random_seed=self.seed)
+                         random_seed=self.seed, scratch_root=self.scratch_root or None)
 
 
 class GlobalDescriptorResource(_ModelResource):
@@ -237,7 +239,8 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
         "features": LocalFeaturesResource(backend=settings.features, max_keypoints=settings.max_keypoints),
         "matcher": MatcherResource(name=settings.matcher, features=settings.features),
         "settings": ReconstructionSettings(num_frames=settings.num_frames, sampling=settings.sampling,
-                                           max_long_side=settings.max_long_side, seed=settings.seed),
+                                           max_long_side=settings.max_long_side, seed=settings.seed,
+                                           scratch_root=str(Store(settings.store_root).scratch)),
         "descriptor": GlobalDescriptorResource(backend=settings.global_descriptor),
         "flow": DenseFlowResource(backend=settings.dense_flow),
         "alignment": alignment_settings(settings),

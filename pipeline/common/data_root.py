@@ -16,6 +16,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from .content_hash import content_hashes
+
 VIDEO_EXTENSIONS = (".mp4", ".mov", ".mkv", ".avi")
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png")
 NARRATION_EXTENSIONS = (".srt", ".vtt")
@@ -65,21 +67,17 @@ class VideoSource:
         return f"{self.car_model}/{self.video_id}"
 
     def fingerprint(self, part: str = "video") -> str:
-        """Changes whenever the ``video`` (file or folder) or its ``narration`` changes on disk.
+        """Changes whenever the content of the ``video`` (file or folder) or of its ``narration`` changes.
 
-        Size and modification time only (cheap enough for a sensor scanning thousands of videos).
+        Names, sizes and content hashes: a copy of the data root (new paths, new modification times)
+        keeps every fingerprint. Hashes are cached by inode and mtime (``content_hash``), so a sensor
+        scanning thousands of unchanged videos only ``stat``s them.
         """
         if part == "narration":
             files = [self.narration] if self.narration is not None else []
         else:
             files = sorted(self.path.iterdir()) if self.is_image_folder else [self.path]
-        parts: list[str] = []
-        for f in files:
-            try:
-                st = f.stat()
-            except OSError:
-                continue
-            parts.append(f"{f.name}:{st.st_size}:{st.st_mtime_ns}")
+        parts = [f"{name}:{size}:{digest}" for name, size, digest in content_hashes(files)]
         return hashlib.sha1("|".join(parts).encode()).hexdigest()[:16]
 
 

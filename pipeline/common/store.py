@@ -76,6 +76,11 @@ class Store:
     def dagster_home(self) -> Path:
         return self.root / ".dagster"
 
+    @property
+    def scratch(self) -> Path:
+        """``STORE/tmp``: steps' temporary folders (owner-named, swept when their process died)."""
+        return self.root / "tmp"
+
     def folder(self, car: str, asset: str, partition: str = UNPARTITIONED) -> Path:
         """``STORE/artifacts/<car>/<asset>/<partition>``: the folder of one artifact."""
         return self.artifacts / car / asset / partition

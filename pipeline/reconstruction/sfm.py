@@ -9,7 +9,6 @@ are recorded as discarded (the paper's footnote).
 from __future__ import annotations
 
 import json
-import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -21,6 +20,7 @@ import pycolmap
 
 from pipeline.common.artifacts import write_json, write_parquet, write_png
 from pipeline.common.pictures import draw_top_view
+from pipeline.common.scratch import scratch_dir
 from pipeline.reconstruction.local_features import Features
 from pipeline.reconstruction.sanity import apply_check, check_model
 
@@ -43,6 +43,7 @@ class SfmConfig:
     random_seed: int = 0
     min_registered_fraction: float = 0.2
     sanity_check: bool = True  # de-register cameras the model sanity check rejects (pipeline.reconstruction.sanity)
+    scratch_root: str | None = None  # where the COLMAP database and models are built (None: the system temp folder)
 
 
 @dataclass
@@ -184,7 +185,7 @@ def reconstruct_video(video: str, names: Sequence[str], features: Sequence[Featu
             f"(median {int(np.median(counts)) if counts else 0} keypoints per frame: featureless or unrelated frames)"
         )
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="howto3d-sfm-") as tmp:
+    with scratch_dir("howto3d-sfm", config.scratch_root) as tmp:
         tmp_path = Path(tmp)
         db_path = tmp_path / "database.db"
         pairs = build_database(db_path, names, features, matches, config)

@@ -257,6 +257,11 @@ def _check_setting_changes(config: Settings, instance: DagsterInstance, videos: 
                           "feature_matches": 2, "sfm_model": 2, "training_points": 2}, counts
     assert stored_settings(config.store_root).max_keypoints == 1024
     assert run_pipeline(fewer, out=lambda _s: None, stages=("videos", "pairs")) == []
+    # A copied data root (cp -r: new paths, new modification times) keeps every fingerprint: nothing re-runs.
+    copy = Path(config.data_root).parent / "copied_data"
+    shutil.copytree(config.data_root, copy, copy_function=shutil.copyfile)
+    moved = dataclasses.replace(fewer, data_root=str(copy))
+    assert run_pipeline(moved, out=lambda _s: None, stages=("videos", "pairs")) == []
 
 
 def _check_grounding_cli(data: Path, store: Path, car: str, capsys: pytest.CaptureFixture) -> None:

@@ -1,0 +1,141 @@
+"""Crash safety and concurrency of ``howto3d run`` (issue 13, item 4): a run killed mid-step is marked failed
+and its rerun redoes only the missing step; two runs on one store do each partition once; transient I/O
+errors are retried, bad input is not; a killed step's temporary folder is removed."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from dagster import AssetKey, DagsterInstance, RunsFilter, materialize
+
+import assets.reconstruction as reconstruction_assets
+from assets.definitions import build_definitions
+from assets.partitions import video_partitions_name
+from howto3d.runner import run_pipeline, store_instance
+from pipeline.common.data_root import scan_data_root
+from pipeline.common.scratch import owned_prefix, stale_scratch
+from pipeline.common.store import Store
+from pipeline.evaluation.groundtruth import load_ground_truth
+from pipeline.evaluation.sfm import score_model
+from pipeline.settings import Settings
+from resources.io_managers import InMemoryIOManager
+from tests.orchestration.test_assets import _copy_video, _materialisations
+
+ROOT = Path(__file__).resolve().parents[2]
+NUM_FRAMES = 16
+
+
+def _settings(data: Path, store: Path) -> Settings:
+    return Settings(str(data), str(store), num_frames=NUM_FRAMES, num_frame_pairs=6)
+
+
+def _wait_for_line(proc: subprocess.Popen, needle: str, timeout_s: float) -> list[str]:
+    lines, t0 = [], time.monotonic()
+    assert proc.stdout is not None
+    while time.monotonic() - t0 < timeout_s:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line.rstrip())
+        if needle in line:
+            return lines
+    raise AssertionError(f"{needle!r} not printed within {timeout_s} s:\n" + "\n".join(lines[-20:]))
+
+
+def test_killed_run_is_marked_failed_and_a_waiting_run_finishes_only_what_is_missing(
+        tiny_data: Path, tmp_path: Path) -> None:
+    data, store = tmp_path / "data", tmp_path / "store"
+    video = scan_data_root(tiny_data)[0]
+    _copy_video(tiny_data, data, video.video_id)
+    config = _settings(data, store)
+    cmd = [sys.executable, "-m", "howto3d.cli", "run", "--data", str(data), "--store", str(store),
+           "--num-frames", str(NUM_FRAMES), "--num-frame-pairs", "6", "--stages", "videos"]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    first = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        _wait_for_line(first, "sfm_model ...", 240)
+        # a second run on the same store waits for the first instead of doing the same work
+        second = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  text=True)
+        _wait_for_line(second, "waiting for the other howto3d run on this store", 60)
+        time.sleep(1.0)  # inside the mapper: its scratch folder exists
+        assert any(p.name.startswith("howto3d-sfm--") for p in Store(store).scratch.iterdir())
+        first.send_signal(signal.SIGKILL)
+        first.wait(30)
+        out, _ = second.communicate(timeout=300)
+    finally:
+        for proc in (first, locals().get("second")):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+    assert second.returncode == 0, out
+    assert "marked run" in out and "failed: its process" in out
+    assert "removed 1 temporary folder(s) left by killed runs" in out
+    instance = store_instance(store)
+    runs = instance.get_runs(RunsFilter(tags={"howto3d/video": video.label}))
+    assert sorted(r.status.value for r in runs) == ["FAILURE", "SUCCESS"]
+    car = video.car_key
+    # the waiting run redid only the killed step and what follows it
+    for asset, count in {"frames": 1, "local_features": 1, "feature_matches": 1, "sfm_model": 1}.items():
+        assert _materialisations(instance, car, asset, video.video_key) == count, asset
+    assert "sfm_model out of date" in out
+    assert list(Store(store).scratch.iterdir()) == []
+    model = Store(store).load(car, "sfm_model", video.video_key)
+    row = score_model(video.label, model.reconstruction, model.frame_names, load_ground_truth(video.ground_truth))
+    assert row["registered_fraction"] >= 0.95 and row["median_centre_error_cm"] < 1.0
+    assert run_pipeline(config, out=lambda _s: None, stages=("videos",)) == []
+
+
+def test_transient_io_errors_are_retried_and_bad_input_is_not(tiny_data: Path, tmp_path: Path,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    video = scan_data_root(tiny_data)[0]
+    car = video.car_key
+    memory = InMemoryIOManager()
+    defs = build_definitions(_settings(tiny_data, tmp_path), [car], io_manager=memory)
+    instance = DagsterInstance.ephemeral()
+    instance.add_dynamic_partitions(video_partitions_name(car), [video.video_key])
+    real, calls = reconstruction_assets.sample_frames, []
+
+    def flaky(*args: object, **kwargs: object) -> object:
+        calls.append(1)
+        if len(calls) == 1:
+            raise OSError(5, "Input/output error (a shared filesystem hiccup)")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(reconstruction_assets, "sample_frames", flaky)
+    frames = [AssetKey([car, "frames"])]
+    result = materialize(list(defs.assets), selection=frames, partition_key=video.video_key, instance=instance,
+                         resources=defs.resources)
+    assert result.success and len(calls) == 2
+    assert any(e.event_type_value == "STEP_UP_FOR_RETRY" for e in result.all_events)
+
+    def corrupt(*_args: object, **_kwargs: object) -> object:
+        calls.append(1)
+        raise reconstruction_assets.VideoDecodeError(f"{video.label}: no decodable frames")
+
+    calls.clear()
+    monkeypatch.setattr(reconstruction_assets, "sample_frames", corrupt)
+    result = materialize(list(defs.assets), selection=frames, partition_key=video.video_key, instance=instance,
+                         resources=defs.resources, raise_on_error=False)
+    assert not result.success and len(calls) == 1  # bad input: one attempt, the reason names the video
+    failure = next(e for e in result.all_events if e.is_step_failure)
+    assert failure.step_failure_data.user_failure_data.description == f"{video.label}: no decodable frames"
+
+
+def test_scratch_of_dead_processes_is_found(tmp_path: Path) -> None:
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    pid = int(dead.stdout)
+    mine = tmp_path / f"{owned_prefix('howto3d-sfm')}abc"
+    theirs = tmp_path / owned_prefix("howto3d-sfm").replace(f"--{os.getpid()}--", f"--{pid}--")
+    other_host = tmp_path / f"howto3d-sfm--elsewhere--{pid}--x"
+    for p in (mine, theirs, other_host, tmp_path / "unrelated"):
+        p.mkdir()
+    assert stale_scratch(tmp_path) == [theirs]
+    shutil.rmtree(theirs)
+    assert stale_scratch(tmp_path) == []
