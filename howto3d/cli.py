@@ -324,6 +324,10 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, ValueError, KeyError) as exc:
         print(f"howto3d: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a read-only or unreachable store, a full disk: one line, not a traceback
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"howto3d: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

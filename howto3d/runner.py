@@ -65,11 +65,24 @@ class _ProgressHandler(logging.Handler):
         elif kind == "STEP_SUCCESS":
             self.out(f"  [{self.label}] {step} done in {event.event_specific_data.duration_ms / 1000:.1f} s")
         elif kind == "STEP_FAILURE":
-            data = event.step_failure_data
-            why = data.user_failure_data.description if data.user_failure_data else data.error.message.strip()
-            self.out(f"  [{self.label}] {step} FAILED: {why}")
+            self.out(f"  [{self.label}] {step} FAILED: {failure_reason(event)}")
         elif kind == "STEP_SKIPPED":
             self.out(f"  [{self.label}] {step} skipped (an upstream step failed)")
+
+
+def failure_reason(event: DagsterEvent) -> str:
+    """The underlying error of a failed step in one line: a ``Failure``'s description (bad input, already
+    naming the video), else the innermost cause's message (``ValueError: ...``), not Dagster's wrapper."""
+    data = event.step_failure_data
+    if data.user_failure_data is not None and data.user_failure_data.description:
+        return data.user_failure_data.description
+    error = data.error
+    while error is not None and error.cause is not None:
+        error = error.cause
+    if error is None:
+        return "unknown error"
+    lines = [ln for ln in error.message.strip().splitlines() if ln.strip()]
+    return lines[-1] if lines else error.cls_name
 
 
 def _progress_logger(label: str, out: Printer) -> LoggerDefinition:
@@ -102,9 +115,7 @@ def _execute(defs: Definitions, instance: DagsterInstance, job_name: str, label:
     failures = {}
     for ev in result.all_events:
         if ev.is_step_failure and ev.step_key:
-            data = ev.step_failure_data
-            failures[step_name(ev.step_key)] = (data.user_failure_data.description if data.user_failure_data
-                                                    else data.error.message.strip().splitlines()[-1])
+            failures[step_name(ev.step_key)] = failure_reason(ev)
     return RunOutcome(label, job_name, result.success, time.perf_counter() - t0, failures)
 
 
@@ -147,6 +158,7 @@ def _run_locked(config: Settings, videos: list[VideoSource], force: bool, out: P
     if "pairs" in stages:  # pairs become ready once both of their videos have an up-to-date model
         pairs = plan_pairs(instance, videos, known_cars=set(cars), tags=tags)
         pairs.apply_partitions(instance)
+        _report_blocked_pairs(videos, outcomes, out)
         if pairs.runs:
             out(f"{len(pairs.runs)} video pair(s) to align")
         outcomes += _run_all(defs, instance, pairs.runs, out)
@@ -165,6 +177,18 @@ def _run_locked(config: Settings, videos: list[VideoSource], force: bool, out: P
     if not outcomes:
         out("everything is up to date")
     return outcomes
+
+
+def _report_blocked_pairs(videos: list[VideoSource], outcomes: list[RunOutcome], out: Printer) -> None:
+    """One line per video whose model failed in this run: its pairs are skipped, and why (not new failures).
+    A failed narration alone blocks nothing: the pairs need only the models."""
+    blocked = {o.label: (step, why) for o in outcomes for step, why in o.failures.items()
+               if step in RECONSTRUCTION_CHAIN}
+    for video in videos:
+        if video.label in blocked:
+            step, why = blocked[video.label]
+            others = sum(v.car_key == video.car_key and v is not video for v in videos)
+            out(f"[pairs] skipped the {others} pair(s) of {video.label}: its {step} failed ({why})")
 
 
 def _record(config: Settings, out: Printer) -> None:

@@ -124,3 +124,15 @@ def test_every_artifact_setting_changes_the_stamp_of_what_depends_on_it() -> Non
         tags = stamp_tags(replace(DEFAULTS, **{name: value}))
         assert {asset for asset, tag in tags.items() if tag} == expected[name], name
     assert ARTIFACT_FIELDS[GLOBAL_DESCRIPTORS] == ("global_descriptor",)
+
+
+def test_an_unwritable_store_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    (tmp_path / "data" / "car").mkdir(parents=True)
+    (tmp_path / "data" / "car" / "v.mp4").write_bytes(b"x")
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    done = subprocess.run([sys.executable, "-m", "howto3d.cli", "run", "--data", str(tmp_path / "data"), "--store",
+                           str(blocker / "store")], capture_output=True, text=True)
+    assert done.returncode == 2
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith("howto3d: error: Not a directory") and "a_file" in line

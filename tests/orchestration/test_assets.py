@@ -327,6 +327,10 @@ def test_bad_inputs_fail_only_their_partition_and_recover(tiny_data: Path, tiny_
     assert (model_dir / "bad_subtitles" / "_artifact.json").is_file()  # reconstruction went on
     assert outcomes[good.car_key].success  # the per-car report still materialises
     assert any("FAILED" in line and "empty" in line for line in lines)
+    # downstream work that cannot run is reported as skipped with its cause, once per blocked video
+    skipped = [line for line in lines if line.startswith("[pairs] skipped")]
+    assert len(skipped) == 4 and all("pair(s) of" in line and "failed (" in line for line in skipped), skipped
+    assert not any("bad_subtitles" in line for line in skipped)  # a failed narration blocks no pair
 
     # Fix the inputs: replace the empty video by a good one, the subtitles by valid ones.
     (car_dir / "empty.mp4").unlink()
