@@ -10,9 +10,11 @@ adds only its pairs; the per-car graph is then re-derived from all edges.
 """
 
 import time
+from collections.abc import Iterator
 
 from dagster import (
     AllPartitionMapping,
+    AssetCheckResult,
     AssetExecutionContext,
     AssetIn,
     AssetKey,
@@ -40,6 +42,7 @@ from pipeline.common.store import (
     SFM_MODEL,
     SIMILARITY_EDGE,
 )
+from pipeline.evaluation.quality import edge_gates, graph_gates
 from pipeline.reconstruction.frames import FrameSet
 from pipeline.reconstruction.local_features import VideoFeatures
 from pipeline.reconstruction.sfm import SfmModel
@@ -52,6 +55,7 @@ from resources.models import (
     StampsResource,
 )
 
+from .checks import check_results, check_specs
 from .partitions import pair_partitions, video_partitions
 from .registration import FINGERPRINT, descriptors_stamp, edge_fingerprint, match_fingerprint
 from .versions import VERSIONS
@@ -106,13 +110,14 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
             "mode": config.match_mode, "seconds": time.perf_counter() - t0, FINGERPRINT: stamp,
             "pairs": MetadataValue.md(result.per_frame_pair.head(20).to_markdown(index=False))})
 
-    @asset(name=SIMILARITY_EDGE, code_version=VERSIONS[SIMILARITY_EDGE], **per_pair,
+    @asset(name=SIMILARITY_EDGE, check_specs=check_specs(car_key, SIMILARITY_EDGE),
+           code_version=VERSIONS[SIMILARITY_EDGE], **per_pair,
            ins={"matches_3d": AssetIn(key=AssetKey([car_key, MATCHES_3D])),
                 "sfm_model": _pair_in(car_key, SFM_MODEL)},
            description="Sim(3) between the two models by RANSAC + Umeyama, or the reason it was rejected.")
     def similarity_edge(context: AssetExecutionContext, matches_3d: Matches3D, sfm_model: dict,
                         alignment: AlignmentSettings, data_root: DataRootResource,
-                        stamps: StampsResource) -> Output[SimilarityEdge]:
+                        stamps: StampsResource) -> Iterator[Output[SimilarityEdge] | AssetCheckResult]:
         source, target = context.partition_key.split("~")
         stamp = edge_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target), stamps.tags)
         edge = estimate_similarity(matches_3d, source, target, model_extent(sfm_model[target].reconstruction),
@@ -120,10 +125,11 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
         edge = apply_verification(edge, matches_3d, sfm_model[source].reconstruction,
                                   sfm_model[target].reconstruction)
         context.log.info(f"{context.partition_key}: {edge.reason} ({edge.num_inliers}/{edge.num_matches} inliers)")
-        return Output(edge, metadata={"accepted": edge.accepted, "reason": edge.reason,
+        yield Output(edge, metadata={"accepted": edge.accepted, "reason": edge.reason,
                                       "inliers": edge.num_inliers, "matches": edge.num_matches,
                                       "inlier_ratio": edge.inlier_ratio, FINGERPRINT: stamp,
                                       **{k: v for k, v in edge.stats.items() if k.startswith("verify_")}})
+        yield from check_results(car_key, SIMILARITY_EDGE, edge_gates(edge))
 
     return [global_descriptors, matches_3d, similarity_edge]
 
@@ -131,12 +137,14 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
 def build_car_alignment_assets(car_key: str) -> list[AssetsDefinition]:
     common = {"key_prefix": [car_key], "group_name": car_key}
 
-    @asset(name=ALIGNMENT_GRAPH, code_version=VERSIONS[ALIGNMENT_GRAPH], **common,
+    @asset(name=ALIGNMENT_GRAPH, check_specs=check_specs(car_key, ALIGNMENT_GRAPH),
+           code_version=VERSIONS[ALIGNMENT_GRAPH], **common,
            ins={"similarity_edge": AssetIn(key=AssetKey([car_key, SIMILARITY_EDGE])),
                 "sfm_model": AssetIn(key=AssetKey([car_key, SFM_MODEL]))},
            description="3D alignment graph: reference video, Sim(3) of every connected video, rejected edges.")
     def alignment_graph(context: AssetExecutionContext, similarity_edge: dict[str, SimilarityEdge],
-                        sfm_model: dict[str, SfmModel]) -> Output[AlignmentGraphArtifact]:
+                        sfm_model: dict[str, SfmModel],
+                        ) -> Iterator[Output[AlignmentGraphArtifact] | AssetCheckResult]:
         edges = [AlignmentEdge(e.source, e.target, e.sim, e.num_inliers, e.inlier_ratio, e.median_residual_rel)
                  for e in similarity_edge.values() if e.accepted and e.sim is not None]
         extents = {k: model_extent(m.reconstruction) for k, m in sfm_model.items()}
@@ -146,13 +154,14 @@ def build_car_alignment_assets(car_key: str) -> list[AssetsDefinition]:
         dropped = [f"{d.source}~{d.target} ({d.rotation_deg:.1f} deg, {d.translation_rel:.1%})" for d in graph.dropped]
         context.log.info(f"{car_key}: reference {graph.reference}, {len(graph.to_reference)}/{len(graph.nodes)} "
                          f"connected, {len(edges)} edges, disconnected {graph.disconnected}")
-        return Output(AlignmentGraphArtifact(car_key, graph, rejected), metadata={
+        yield Output(AlignmentGraphArtifact(car_key, graph, rejected), metadata={
             "reference": graph.reference or "(none)", "connected_fraction": graph.connected_fraction(),
             "edges": len(edges), "disconnected": ", ".join(graph.disconnected) or "(none)",
             "rejected_edges": MetadataValue.md("\n".join(f"- {p}: {r}" for p, r in zip(
                 rejected.get("pair", []), rejected.get("reason", []), strict=True)) or "(none)"),
             "dropped_by_cycle_check": ", ".join(dropped) or "(none)",
             "edge_verification": MetadataValue.md(_edges_markdown(similarity_edge))})
+        yield from check_results(car_key, ALIGNMENT_GRAPH, graph_gates(graph))
 
     @asset(name=MERGED_MODEL, code_version=VERSIONS[MERGED_MODEL], **common,
            ins={"alignment_graph": AssetIn(key=AssetKey([car_key, ALIGNMENT_GRAPH])),

@@ -12,10 +12,12 @@ model, for each supervision backend (see docs/orchestration.md for why it is not
 """
 
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import pandas as pd
 from dagster import (
+    AssetCheckResult,
     AssetExecutionContext,
     AssetIn,
     AssetKey,
@@ -41,6 +43,7 @@ from pipeline.common.store import (
     SHARED,
     TRAINING_POINTS,
 )
+from pipeline.evaluation.quality import grounding_data_gates
 from pipeline.grounding.back_projection import model_points
 from pipeline.grounding.model import GroundingModels, train_backend
 from pipeline.grounding.narration import Narration
@@ -68,6 +71,7 @@ from resources.models import (
     limit_torch_threads,
 )
 
+from .checks import check_results, check_specs
 from .partitions import GROUNDING_KEY, PHRASE_KEY, video_partitions
 from .registration import FINGERPRINT, training_fingerprint
 from .versions import VERSIONS
@@ -119,7 +123,8 @@ def build_car_grounding_assets(car_key: str) -> list[AssetsDefinition]:
     def key(name: str) -> AssetKey:
         return AssetKey([car_key, name])
 
-    @asset(name=GROUNDING_DATA, key_prefix=[car_key], group_name=car_key, code_version=VERSIONS[GROUNDING_DATA],
+    @asset(name=GROUNDING_DATA, check_specs=check_specs(car_key, GROUNDING_DATA),
+           key_prefix=[car_key], group_name=car_key, code_version=VERSIONS[GROUNDING_DATA],
            ins={"training_points": AssetIn(key=key(TRAINING_POINTS)), "sfm_model": AssetIn(key=key(SFM_MODEL)),
                 "phrase_locations": AssetIn(key=PHRASE_KEY, metadata={OPTIONAL_INPUT: True}),
                 "alignment_graph": AssetIn(key=key(ALIGNMENT_GRAPH)),
@@ -128,7 +133,7 @@ def build_car_grounding_assets(car_key: str) -> list[AssetsDefinition]:
     def grounding_data(context: AssetExecutionContext, training_points: dict[str, TrainingPoints],
                        sfm_model: dict[str, SfmModel], phrase_locations: PhraseLocations | None,
                        alignment_graph: AlignmentGraphArtifact, merged_model: MergedModel,
-                       grounding_settings: GroundingSettings) -> Output[GroundingData]:
+                       grounding_settings: GroundingSettings) -> Iterator[Output[GroundingData] | AssetCheckResult]:
         graph = alignment_graph.graph
         points = {v: t.table for v, t in training_points.items() if v in sfm_model}
         if phrase_locations is not None and "phrase_mil" in grounding_settings.backends:
@@ -144,12 +149,13 @@ def build_car_grounding_assets(car_key: str) -> list[AssetsDefinition]:
         usable = pairs[pairs["status"] == "ok"]
         context.log.info(f"{car_key}: {grid.num_classes} voxels, usable pairs by backend "
                          f"{usable['backend'].value_counts().to_dict()}")
-        return Output(GroundingData(car_key, graph.reference or "", grid, pairs), metadata={
+        yield Output(GroundingData(car_key, graph.reference or "", grid, pairs), metadata={
             "reference": graph.reference or "(none)", "voxels": grid.num_classes,
             "voxel_size": float(np.linalg.norm(grid.size)), "videos": len(points),
             "missing_videos": ", ".join(sorted(set(sfm_model) - set(points))) or "(none)",
             **{f"pairs_{b}": int((usable["backend"] == b).sum()) for b in grounding_settings.backends},
             "status": MetadataValue.md(_status_md(pairs))})
+        yield from check_results(car_key, GROUNDING_DATA, grounding_data_gates(pairs, grounding_settings.backends))
 
     return [grounding_data]
 

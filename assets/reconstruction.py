@@ -8,11 +8,12 @@ resolve the partition to a video, call ``pipeline`` functions and attach metadat
 
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import pandas as pd
 from dagster import (
+    AssetCheckResult,
     AssetExecutionContext,
     AssetIn,
     AssetKey,
@@ -28,6 +29,7 @@ from dagster import (
 from pipeline.common.pictures import draw_keypoints, draw_top_view, png_markdown
 from pipeline.common.report import ReportTable
 from pipeline.common.store import FEATURE_MATCHES, FRAMES, LOCAL_FEATURES, NARRATION, SFM_MODEL, SFM_REPORT
+from pipeline.evaluation.quality import model_gates
 from pipeline.grounding.narration import Narration, NarrationError, load_narration
 from pipeline.reconstruction.frames import FrameSet, VideoDecodeError, sample_frames
 from pipeline.reconstruction.local_features import VideoFeatures
@@ -41,6 +43,7 @@ from resources.models import (
     StampsResource,
 )
 
+from .checks import check_results, check_specs
 from .partitions import video_partitions, video_partitions_name
 from .registration import FINGERPRINT, chain_stamps, model_fingerprint, narration_fingerprint
 from .versions import VERSIONS
@@ -132,14 +135,15 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
             FINGERPRINT: chain_stamps(data_root.video(car_key, context.partition_key), stamps.tags)[2],
         })
 
-    @asset(name=SFM_MODEL, code_version=VERSIONS[SFM_MODEL], **common,
+    @asset(name=SFM_MODEL, check_specs=check_specs(car_key, SFM_MODEL),
+           code_version=VERSIONS[SFM_MODEL], **common,
            ins={"frames": AssetIn(key=AssetKey([car_key, FRAMES])),
                 "local_features": AssetIn(key=AssetKey([car_key, LOCAL_FEATURES])),
                 "feature_matches": AssetIn(key=AssetKey([car_key, FEATURE_MATCHES]))},
            description="Per-video COLMAP model (largest one kept; model/ binary, points.ply).")
     def sfm_model(context: AssetExecutionContext, data_root: DataRootResource, settings: ReconstructionSettings,
                   stamps: StampsResource, frames: FrameSet, local_features: VideoFeatures,
-                  feature_matches: VideoMatches) -> Output[SfmModel]:
+                  feature_matches: VideoMatches) -> Iterator[Output[SfmModel] | AssetCheckResult]:
         source = data_root.video(car_key, context.partition_key)
         images = dict(zip(frames.names, frames.images, strict=True))
         model = _fail_cleanly(source.label, lambda: reconstruct_video(
@@ -149,7 +153,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
         s = model.stats
         context.log.info(f"{source.label}: registered {s['registered']}/{s['frames']} frames, "
                          f"{s['points3D']} points, {s['mean_reprojection_error_px']:.2f} px")
-        return Output(model, metadata={
+        yield Output(model, metadata={
             "frames_registered": int(s["registered"]), "frames_sampled": int(s["frames"]),
             "points3D": int(s["points3D"]), "mean_reprojection_error_px": float(s["mean_reprojection_error_px"]),
             "mean_track_length": float(s["mean_track_length"]), "seconds": float(s["sfm_seconds"]),
@@ -162,6 +166,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
                                                   "geometries)"),
             "top_view": MetadataValue.md(png_markdown(draw_top_view(model.reconstruction), "top view")),
         })
+        yield from check_results(car_key, SFM_MODEL, model_gates(model))
 
     return [frames, narration, local_features, feature_matches, sfm_model]
 

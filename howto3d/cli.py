@@ -103,6 +103,9 @@ def cmd_eval_align(args: argparse.Namespace) -> int:
             print(format_table(pd.DataFrame(car["sim3_errors"]), ".3g"))
         if car.get("edges"):
             print(format_table(pd.DataFrame(car["edges"]), ".3g"))
+        for check in car.get("checks", []):
+            print(f"check {check['check']}: {'passed' if check['passed'] else check['severity']} "
+                  f"({check['description']})")
     print("\nsummary: " + ", ".join(f"{k}={v:.3g}" for k, v in result["summary"].items()))
     return 0
 

@@ -23,6 +23,7 @@ from pipeline.common.store import (
 )
 from pipeline.evaluation import align, ground, sfm
 from pipeline.evaluation.groundtruth import load_ground_truth
+from pipeline.evaluation.quality import graph_gates, model_gates
 from pipeline.grounding.back_projection import model_points
 from pipeline.grounding.model import GroundingModels
 
@@ -48,6 +49,7 @@ def evaluate_sfm(data_root: Path | str, store_root: Path | str,
         if model is not None:
             row = sfm.score_model(video.label, model.reconstruction, model.frame_names, gt)
             row["removed_by_sanity"] = len(model.removed)
+            row["checks_failed"] = ", ".join(g.name for g in model_gates(model) if not g.passed)  # = the UI's checks
             if model.removed:
                 row["removed_frames"] = ", ".join(sorted(model.removed))
             rows.append(row)
@@ -96,6 +98,8 @@ def evaluate_alignment(data_root: Path | str, store_root: Path | str, car: str |
         direct = {p: e.sim for p, e in edges.items() if e.accepted and e.sim is not None and set(p) <= set(truths)}
         result = align.evaluate_car(car_key, len(videos), truths, graph.graph, direct)
         result["edges"] = _edge_rows(edges_table({pair_key(*p): e for p, e in edges.items()}))
+        result["checks"] = [{"check": g.name, "passed": g.passed, "severity": g.severity,
+                             "description": g.description} for g in graph_gates(graph.graph)]
         per_car.append(result)
     return align.summarise(per_car)
 

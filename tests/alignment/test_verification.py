@@ -15,6 +15,7 @@ from pipeline.alignment.matches_3d import Matches3D
 from pipeline.alignment.similarity import estimate_similarity, umeyama
 from pipeline.alignment.verification import apply_verification, verify_edge
 from pipeline.common.geometry import model_extent
+from pipeline.evaluation.quality import edge_gates
 from pipeline.reconstruction.sfm import SfmConfig, reconstruct_video
 
 COLUMNS = ["frame_a", "frame_b", "xa", "ya", "xb", "yb", "Xa", "Ya", "Za", "Xb", "Yb", "Zb"]
@@ -68,6 +69,7 @@ def test_edge_resting_on_one_frame_pair_is_rejected(videos: tuple) -> None:
     matches = _matches(a, b, [(2, 1), (5, 4), (8, 7)], shuffle_after=1)  # only the first frame pair is right
     edge = estimate_similarity(matches, "a", "b", model_extent(b[3]), AlignmentConfig(min_inlier_ratio=0.05))
     assert edge.accepted, edge.reason  # 3D RANSAC alone accepts the one consistent patch
+    assert edge_gates(edge)[0].passed
     edge = apply_verification(edge, matches, a[3], b[3])
     assert not edge.accepted and "not confirmed across frame pairs" in edge.reason
     assert edge.stats["verify_frame_pairs_confirmed"] < 2
@@ -79,3 +81,5 @@ def test_edge_between_mirrored_models_is_rejected(videos: tuple) -> None:
     edge = estimate_similarity(matches, "a", "m", model_extent(mirrored[3]), AlignmentConfig())
     edge = apply_verification(edge, matches, a[3], mirrored[3])
     assert not edge.accepted, edge.reason
+    (gate,) = edge_gates(edge)  # the pair's asset check fails with the rejection reason
+    assert not gate.passed and gate.description == edge.reason and gate.severity == "WARN"

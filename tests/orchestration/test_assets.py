@@ -93,6 +93,8 @@ def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos:
     mat = result.asset_materializations_for_node(f"{car}__sfm_model")[0]
     assert mat.metadata["frames_registered"].value == row["registered"]
     assert "data:image/png;base64" in mat.metadata["top_view"].value
+    checks = {(e.asset_key.path[-1], e.check_name): e.passed for e in result.get_asset_check_evaluations()}
+    assert checks == {("sfm_model", "registered"): True, ("sfm_model", "sanity"): True}  # good data passes
 
     # The per-car fan-in sees exactly this car's partitions and reports the one not yet built.
     instance.add_dynamic_partitions(video_partitions_name(car), [second.video_key])
@@ -108,10 +110,13 @@ def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos:
                        resources=defs.resources).success
     pair = "~".join(sorted([first.video_key, second.video_key]))
     instance.add_dynamic_partitions(pair_partitions_name(car), [pair])
-    assert materialize(all_assets, selection=[AssetKey([car, "matches_3d"]), AssetKey([car, "similarity_edge"])],
-                       partition_key=pair, instance=instance, resources=defs.resources).success
+    result = materialize(all_assets, selection=[AssetKey([car, "matches_3d"]), AssetKey([car, "similarity_edge"])],
+                         partition_key=pair, instance=instance, resources=defs.resources)
+    assert result.success
     edge = memory.values[(car, "similarity_edge", pair)]
     assert edge.reason and (edge.accepted == (edge.sim is not None))
+    (check,) = result.get_asset_check_evaluations()
+    assert check.check_name == "edge_accepted" and check.passed == edge.accepted
     assert materialize(all_assets, selection=[AssetKey([car, "alignment_graph"]), AssetKey([car, "merged_model"])],
                        instance=instance, resources=defs.resources).success
     graph = memory.values[(car, "alignment_graph", "_")].graph

@@ -8,9 +8,10 @@ import pycolmap
 import pytest
 from conftest import synthetic_arc_video
 
+from pipeline.evaluation.quality import model_gates
 from pipeline.reconstruction.local_features import Features
 from pipeline.reconstruction.sanity import SanityConfig, apply_check, check_model, weak_block
-from pipeline.reconstruction.sfm import SfmConfig, reconstruct_video
+from pipeline.reconstruction.sfm import SfmConfig, SfmModel, model_stats, reconstruct_video
 
 
 @pytest.fixture(scope="module")
@@ -27,6 +28,8 @@ def test_clean_model_passes(video: tuple) -> None:
     assert check.suspects == {} and check.split_off == []
     assert len(check.pairs) >= 30 and check.pairs["agrees"].all()
     assert check.pairs["rotation_error_deg"].max() < 1.0  # exact correspondences: the poses agree closely
+    gates = model_gates(SfmModel("test/arc", rec, names, stats=model_stats(rec, len(names))))
+    assert [(g.name, g.passed) for g in gates] == [("registered", True), ("sanity", True)]
 
 
 def test_planted_misregistration_is_flagged(video: tuple) -> None:
@@ -42,6 +45,10 @@ def test_planted_misregistration_is_flagged(video: tuple) -> None:
     assert "two-view geometries" in check.suspects[names[4]]
     apply_check(rec, check)
     assert rec.num_reg_images() == len(names) - 1 and rec.find_image_with_name(names[4]).has_pose is False
+    # the asset check (same function) flags the model: WARN, naming the de-registered camera
+    model = SfmModel("test/arc", rec, names, stats=model_stats(rec, len(names)), removed=check.suspects)
+    registered, sanity = model_gates(model)
+    assert registered.passed and not sanity.passed and sanity.severity == "WARN" and names[4] in sanity.description
 
 
 def test_weakly_attached_block_is_split_off() -> None:
