@@ -31,8 +31,12 @@ def video_job_name(car_key: str) -> str:
     return f"{car_key}__reconstruct_videos"
 
 
+CAR_JOB_SUFFIX = "__car_reports"
+STAGE_TAG = "howto3d/stage"  # run tag: video | pair | car | grounding (the run queue's tag limits key on it)
+
+
 def car_job_name(car_key: str) -> str:
-    return f"{car_key}__car_reports"
+    return f"{car_key}{CAR_JOB_SUFFIX}"
 
 
 def pair_partitions_name(car_key: str) -> str:

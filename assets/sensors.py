@@ -25,10 +25,12 @@ from dagster import (
 from pipeline.common.data_root import scan_data_root
 
 from .partitions import (
+    CAR_JOB_SUFFIX,
     GROUNDING_JOB,
     GROUNDING_KEY,
     PHRASE_JOB,
     PHRASE_KEY,
+    STAGE_TAG,
     car_job_name,
     pair_job_name,
     video_job_name,
@@ -51,7 +53,7 @@ def _run_requests(plan: RegistrationPlan) -> list[RunRequest]:
             job_name=video_job_name(run.car_key) if run.kind == "video" else pair_job_name(run.car_key),
             partition_key=run.video_key,
             asset_selection=run.asset_keys(),
-            tags={"howto3d/video": run.label, "howto3d/reason": run.reason},
+            tags={"howto3d/video": run.label, "howto3d/reason": run.reason, STAGE_TAG: run.kind},
         )
         for run in plan.runs
     ]
@@ -92,8 +94,9 @@ def build_new_video_sensor(data_root: str, cars: Sequence[str], jobs: Sequence[J
         requests = _run_requests(plan)
         if not any(_pending(context.instance, run) for run in plan.runs):
             # Per-video and pair work is done (or failed for good): re-derive what fans in over it.
-            requests += [RunRequest(run_key=r.run_key, job_name=r.job, tags={"howto3d/video": r.label,
-                                                                             "howto3d/reason": r.reason})
+            requests += [RunRequest(run_key=r.run_key, job_name=r.job, tags={
+                "howto3d/video": r.label, "howto3d/reason": r.reason,
+                STAGE_TAG: "car" if r.job.endswith(CAR_JOB_SUFFIX) else "grounding"})
                          for r in plan_fan_in(context.instance, cars, PHRASE_KEY, GROUNDING_KEY, car_job_name,
                                               PHRASE_JOB, GROUNDING_JOB)]
         if not requests and not plan.new_partitions:

@@ -207,7 +207,10 @@ def cmd_transfer(args: argparse.Namespace) -> int:
 
 
 def cmd_ui(args: argparse.Namespace) -> int:
+    from howto3d.runner import store_instance
+
     settings = resolve_settings(args.store, {"data_root": args.data})  # fail fast, before the UI starts
+    store_instance(args.store, settings)  # its dagster.yaml: the run queue sized by the settings
     env = dict(os.environ, HOWTO3D_DATA=str(Path(settings.data_root).absolute()),
                HOWTO3D_STORE=str(Path(args.store).absolute()),
                DAGSTER_HOME=str(Path(args.store).absolute() / ".dagster"))

@@ -17,25 +17,61 @@ import pandas as pd
 from dagster import AssetKey, DagsterEvent, DagsterInstance, Definitions, InitLoggerContext, LoggerDefinition, logger
 
 from assets.definitions import build_definitions
-from assets.partitions import GROUNDING_JOB, GROUNDING_KEY, PHRASE_JOB, car_job_name, pair_job_name, video_job_name
+from assets.partitions import (
+    GROUNDING_JOB,
+    GROUNDING_KEY,
+    PHRASE_JOB,
+    STAGE_TAG,
+    car_job_name,
+    pair_job_name,
+    video_job_name,
+)
 from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
 from howto3d.safety import run_tags, store_lock, sweep_dead_runs, sweep_scratch
+from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.data_root import VideoSource, car_models, scan_data_root
 from pipeline.common.store import GROUNDING_DATA, NARRATION, SFM_MODEL, Store
-from pipeline.settings import SETTINGS_FILE, STAGES, Settings, record_settings, stored_settings
+from pipeline.settings import DEFAULTS, SETTINGS_FILE, STAGES, Settings, record_settings, stored_settings
 from resources.models import stamp_tags
 
 Printer = Callable[[str], None]
 
 
-def store_instance(store_root: str | Path) -> DagsterInstance:
+MANAGED_HEADER = "# written by howto3d from STORE/howto3d.toml; remove this line to manage the file yourself\n"
+
+
+def instance_yaml(settings: Settings | None) -> str:
+    """``dagster.yaml`` of a store: no telemetry, and a run queue sized for the machine (the UI's and the
+    sensor's runs are queued: at most ``max_concurrent_runs`` at once, one per-car or grounding run at a
+    time, since those fan in over everything and would only contend)."""
+    limit = (settings or DEFAULTS).max_concurrent_runs
+    return MANAGED_HEADER + f"""telemetry:
+  enabled: false
+concurrency:
+  runs:
+    max_concurrent_runs: {limit}
+    tag_concurrency_limits:
+      - key: "{STAGE_TAG}"
+        value: "car"
+        limit: 1
+      - key: "{STAGE_TAG}"
+        value: "grounding"
+        limit: 1
+"""
+
+
+def store_instance(store_root: str | Path, settings: Settings | None = None) -> DagsterInstance:
     """The persistent Dagster instance of a store (``STORE/.dagster``; point DAGSTER_HOME at it
-    to see the same runs in ``dagster dev``)."""
+    to see the same runs in ``dagster dev``). Its ``dagster.yaml`` is written from the settings while it
+    carries howto3d's header line; a file without it is the user's and left alone."""
     home = Store(store_root).dagster_home
     home.mkdir(parents=True, exist_ok=True)
     yaml = home / "dagster.yaml"
-    if not yaml.exists():
-        yaml.write_text("telemetry:\n  enabled: false\n")
+    if settings is not None or not yaml.exists():
+        wanted = instance_yaml(settings)
+        current = yaml.read_text() if yaml.exists() else None
+        if current is None or (current.startswith(MANAGED_HEADER) and current != wanted):
+            write_atomic_bytes(yaml, wanted.encode())
     return DagsterInstance.from_config(str(home))
 
 
@@ -106,12 +142,12 @@ class RunOutcome:
 
 
 def _execute(defs: Definitions, instance: DagsterInstance, job_name: str, label: str, out: Printer,
-             partition_key: str | None = None, asset_selection: list | None = None) -> RunOutcome:
+             partition_key: str | None = None, asset_selection: list | None = None, stage: str = "car") -> RunOutcome:
     job = defs.resolve_job_def(job_name).with_logger_defs({"progress": _progress_logger(label, out)})
     t0 = time.perf_counter()
     result = job.execute_in_process(instance=instance, partition_key=partition_key, asset_selection=asset_selection,
                                     raise_on_error=False, run_config={"loggers": {"progress": {}}},
-                                    tags={"howto3d/video": label, **run_tags()})
+                                    tags={"howto3d/video": label, STAGE_TAG: stage, **run_tags()})
     failures = {}
     for ev in result.all_events:
         if ev.is_step_failure and ev.step_key:
@@ -144,7 +180,7 @@ def _run_locked(config: Settings, videos: list[VideoSource], force: bool, out: P
                 stages: tuple[str, ...]) -> list[RunOutcome]:
     cars = list(car_models(videos))
     _record(config, out)
-    instance = store_instance(config.store_root)
+    instance = store_instance(config.store_root, config)
     sweep_dead_runs(instance, out)
     sweep_scratch(config.store_root, out)
     defs = build_definitions(config, cars)
@@ -167,13 +203,13 @@ def _run_locked(config: Settings, videos: list[VideoSource], force: bool, out: P
     todo_cars = [c for c in cars if changed or not _materialised(instance, AssetKey([c, GROUNDING_DATA]))]
     if "cars" in stages and todo_cars:
         out("[grounding] phrase_mil: localising narrated phrases across all videos")
-        outcomes.append(_execute(defs, instance, PHRASE_JOB, "phrase_mil", out))
+        outcomes.append(_execute(defs, instance, PHRASE_JOB, "phrase_mil", out, stage="grounding"))
     for car_key in todo_cars if "cars" in stages else []:
         out(f"[car] {car_key}: per-car assets")
         outcomes.append(_execute(defs, instance, car_job_name(car_key), car_key, out))
     if "grounding" in stages and (changed or todo_cars or not _grounding_current(instance, config)):
         out(f"[grounding] training the shared grounding model over {len(cars)} car model(s)")
-        outcomes.append(_execute(defs, instance, GROUNDING_JOB, "grounding", out))
+        outcomes.append(_execute(defs, instance, GROUNDING_JOB, "grounding", out, stage="grounding"))
     if not outcomes:
         out("everything is up to date")
     return outcomes
@@ -222,7 +258,7 @@ def _run_all(defs: Definitions, instance: DagsterInstance, runs: list[PlannedRun
     for i, run in enumerate(runs, 1):
         out(f"[{i}/{len(runs)}] {run.label}: {run.reason}")
         job = video_job_name(run.car_key) if run.kind == "video" else pair_job_name(run.car_key)
-        outcomes.append(_execute(defs, instance, job, run.label, out, partition_key=run.video_key,
+        outcomes.append(_execute(defs, instance, job, run.label, out, partition_key=run.video_key, stage=run.kind,
                                  asset_selection=run.asset_keys()))
     return outcomes
 

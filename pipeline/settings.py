@@ -76,6 +76,7 @@ class Settings:
     grounding_epochs: int = TrainConfig.epochs
     freeze_encoder: bool = TrainConfig.freeze_encoder  # train only the per-car heads
     workers: int = 2  # concurrent steps of the code location's multiprocess executor
+    max_concurrent_runs: int = 2  # runs the Dagster daemon starts at once (UI and sensor runs are queued)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "grounding_backends", tuple(self.grounding_backends))
@@ -88,7 +89,8 @@ class Settings:
         for backend in self.grounding_backends:
             _choice("grounding_backends", backend, SUPERVISION_BACKENDS)
         _at_least("num_frames", self.num_frames, 2)
-        for name in ("max_keypoints", "max_long_side", "num_frame_pairs", "grounding_epochs", "workers"):
+        for name in ("max_keypoints", "max_long_side", "num_frame_pairs", "grounding_epochs", "workers",
+                     "max_concurrent_runs"):
             _at_least(name, getattr(self, name), 1)
 
     def tag(self, asset: str) -> str:

@@ -12,7 +12,7 @@ import pytest
 from dagster import AssetKey, DagsterInstance, Definitions, SensorResult, build_sensor_context, materialize
 
 from assets.definitions import build_definitions
-from assets.partitions import GROUNDING_JOB, car_job_name, pair_partitions_name, video_partitions_name
+from assets.partitions import GROUNDING_JOB, STAGE_TAG, car_job_name, pair_partitions_name, video_partitions_name
 from assets.registration import plan_pairs, plan_registration
 from assets.versions import VERSIONS
 from howto3d.runner import run_pipeline, store_instance
@@ -188,6 +188,7 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
     tick = sensor(build_sensor_context(instance=instance))
     assert isinstance(tick, SensorResult)
     assert [r.partition_key for r in tick.run_requests] == [second.video_key]
+    assert tick.run_requests[0].tags[STAGE_TAG] == "video"  # what the run queue's tag limits key on
     assert [req.partition_keys for req in tick.dynamic_partitions_requests] == [[second.video_key]]
 
     outcomes = run_pipeline(config, out=lambda _s: None)

@@ -139,3 +139,20 @@ def test_scratch_of_dead_processes_is_found(tmp_path: Path) -> None:
     assert stale_scratch(tmp_path) == [theirs]
     shutil.rmtree(theirs)
     assert stale_scratch(tmp_path) == []
+
+
+def test_the_store_instance_queues_runs_within_the_configured_limit(tmp_path: Path) -> None:
+    from howto3d.runner import MANAGED_HEADER
+
+    settings = Settings(str(tmp_path / "data"), str(tmp_path / "store"), max_concurrent_runs=3)
+    queue = store_instance(settings.store_root, settings).get_concurrency_config().run_queue_config
+    assert queue.max_concurrent_runs == 3
+    assert {(t["value"], t["limit"]) for t in queue.tag_concurrency_limits} == {("car", 1), ("grounding", 1)}
+    assert type(store_instance(settings.store_root).run_coordinator).__name__ == "QueuedRunCoordinator"
+    # a change of the setting rewrites the managed file; a file the user took over is left alone
+    fewer = Settings(settings.data_root, settings.store_root, max_concurrent_runs=1)
+    assert store_instance(fewer.store_root, fewer).get_concurrency_config().run_queue_config.max_concurrent_runs == 1
+    yaml = Store(fewer.store_root).dagster_home / "dagster.yaml"
+    yaml.write_text(yaml.read_text().replace(MANAGED_HEADER, "").replace("max_concurrent_runs: 1",
+                                                                         "max_concurrent_runs: 7"))
+    assert store_instance(fewer.store_root, fewer).get_concurrency_config().run_queue_config.max_concurrent_runs == 7
