@@ -52,9 +52,9 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    config = _config(args)  # bad settings fail here, before Dagster and torch are imported
     from howto3d.runner import reconstruction_summary, run_pipeline
 
-    config = _config(args)
     outcomes = run_pipeline(config, car=args.car, force=args.force, stages=tuple(args.stages))
     table = reconstruction_summary(config, car=args.car, outcomes=outcomes)
     print("\nReconstruction summary")

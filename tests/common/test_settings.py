@@ -74,7 +74,7 @@ def test_cli_refuses_a_bad_setting_before_any_work(tmp_path: Path) -> None:
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [
         "howto3d: error: features: unknown value 'bogus'; valid: aliked, disk, sift, xfeat"]
-    assert not (tmp_path / "store").exists() and time.perf_counter() - t0 < 30
+    assert not (tmp_path / "store").exists() and time.perf_counter() - t0 < 10  # about 3 s on an idle 2-core box
 
 
 def test_the_store_records_its_settings_and_flags_override_them(tmp_path: Path) -> None:

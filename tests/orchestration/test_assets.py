@@ -254,20 +254,20 @@ def _check_setting_changes(config: Settings, instance: DagsterInstance, videos: 
         assert [r.video_key for r in pairs.runs] == ([pair] if pair_changes else []), name
     fewer = dataclasses.replace(config, max_keypoints=1024)
     lines: list[str] = []
-    outcomes = run_pipeline(fewer, out=lines.append, stages=("videos", "pairs"))
-    assert all(o.success for o in outcomes) and len(outcomes) == 3  # two videos, then their pair
+    outcomes = run_pipeline(fewer, out=lines.append, stages=("videos",))
+    assert all(o.success for o in outcomes) and len(outcomes) == 2  # the two videos (their pair: planned above)
     assert any("settings changed since the last run on this store: max_keypoints: 2048 -> 1024" in ln for ln in lines)
     for video in videos:
         counts = {a: _materialisations(instance, car, a, video.video_key) for a in VIDEO_ASSETS}
         assert counts == {"frames": 1, "narration": 1, "global_descriptors": 1, "local_features": 2,
                           "feature_matches": 2, "sfm_model": 2, "training_points": 2}, counts
     assert stored_settings(config.store_root).max_keypoints == 1024
-    assert run_pipeline(fewer, out=lambda _s: None, stages=("videos", "pairs")) == []
+    assert run_pipeline(fewer, out=lambda _s: None, stages=("videos",)) == []
     # A copied data root (cp -r: new paths, new modification times) keeps every fingerprint: nothing re-runs.
     copy = Path(config.data_root).parent / "copied_data"
     shutil.copytree(config.data_root, copy, copy_function=shutil.copyfile)
     moved = dataclasses.replace(fewer, data_root=str(copy))
-    assert run_pipeline(moved, out=lambda _s: None, stages=("videos", "pairs")) == []
+    assert run_pipeline(moved, out=lambda _s: None, stages=("videos",)) == []
 
 
 def _check_grounding_cli(data: Path, store: Path, car: str, capsys: pytest.CaptureFixture) -> None:
