@@ -30,7 +30,7 @@ _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "match
                   "num_frames": "num_frames", "sampling": "sampling", "seed": "seed",
                   "global_descriptor": "global_descriptor", "dense_flow": "dense_flow", "match_mode": "match_mode",
                   "num_frame_pairs": "num_frame_pairs", "supervision": "grounding_backends",
-                  "grounding_epochs": "grounding_epochs", "freeze_encoder": "freeze_encoder"}
+                  "grounding_epochs": "grounding_epochs", "freeze_encoder": "freeze_encoder", "workers": "workers"}
 
 
 def _config(args: argparse.Namespace) -> Settings:
@@ -252,6 +252,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--match-mode", choices=list(MATCH_MODES), help=f"default {d.match_mode}")
     p.add_argument("--num-frame-pairs", type=int,
                    help=f"N_M cross-video frame pairs per video pair (default {d.num_frame_pairs})")
+    p.add_argument("--workers", type=int, help="video / pair partitions run at once, each in its own process "
+                   f"(default: the number of cores, {d.workers} here; 1 runs everything in this process)")
     p.add_argument("--force", action="store_true", help="re-materialise up-to-date videos too")
     p.add_argument("--keep-going", action="store_true", help="exit 0 even when some partitions failed")
     p.add_argument("--stages", nargs="+", default=list(STAGES), choices=list(STAGES),

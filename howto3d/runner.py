@@ -8,8 +8,11 @@ progress line is printed for every step.
 from __future__ import annotations
 
 import logging
+import multiprocessing
+import queue
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -190,14 +193,14 @@ def _run_locked(config: Settings, videos: list[VideoSource], force: bool, out: P
     runs = _force_runs(videos) if force else plan.runs
     out(f"{len(videos)} video(s) of {len(cars)} car model(s); {len(runs)} need work "
         f"({len(videos) - len(runs)} up to date)")
-    outcomes = _run_all(defs, instance, runs, out) if "videos" in stages else []
+    outcomes = _run_all(defs, instance, runs, out, config, cars) if "videos" in stages else []
     if "pairs" in stages:  # pairs become ready once both of their videos have an up-to-date model
         pairs = plan_pairs(instance, videos, known_cars=set(cars), tags=tags)
         pairs.apply_partitions(instance)
         _report_blocked_pairs(videos, outcomes, out)
         if pairs.runs:
             out(f"{len(pairs.runs)} video pair(s) to align")
-        outcomes += _run_all(defs, instance, pairs.runs, out)
+        outcomes += _run_all(defs, instance, pairs.runs, out, config, cars)
     # The per-car and shared assets are re-derived only when a video or pair changed (or they are missing).
     changed = force or bool(outcomes)
     todo_cars = [c for c in cars if changed or not _materialised(instance, AssetKey([c, GROUNDING_DATA]))]
@@ -253,14 +256,71 @@ def _grounding_current(instance: DagsterInstance, config: Settings) -> bool:
             and meta.get("epochs") == config.grounding_epochs and meta.get("freeze_encoder") == config.freeze_encoder)
 
 
-def _run_all(defs: Definitions, instance: DagsterInstance, runs: list[PlannedRun], out: Printer) -> list[RunOutcome]:
+def _run_all(defs: Definitions, instance: DagsterInstance, runs: list[PlannedRun], out: Printer,
+             config: Settings | None = None, cars: list[str] | None = None) -> list[RunOutcome]:
+    """Execute the planned partition runs: in this process, or ``config.workers`` at a time in worker
+    processes (each run stays its own Dagster run, so a bad video still fails only its own)."""
+    workers = min(config.workers if config is not None else 1, len(runs))
+    if workers > 1 and config is not None and cars is not None:
+        return _run_parallel(config, cars, runs, out, workers)
     outcomes = []
     for i, run in enumerate(runs, 1):
-        out(f"[{i}/{len(runs)}] {run.label}: {run.reason}")
-        job = video_job_name(run.car_key) if run.kind == "video" else pair_job_name(run.car_key)
-        outcomes.append(_execute(defs, instance, job, run.label, out, partition_key=run.video_key, stage=run.kind,
-                                 asset_selection=run.asset_keys()))
+        outcomes.append(_run_one(defs, instance, run, f"[{i}/{len(runs)}]", out))
     return outcomes
+
+
+def _run_one(defs: Definitions, instance: DagsterInstance, run: PlannedRun, counter: str, out: Printer) -> RunOutcome:
+    out(f"{counter} {run.label}: {run.reason}")
+    job = video_job_name(run.car_key) if run.kind == "video" else pair_job_name(run.car_key)
+    return _execute(defs, instance, job, run.label, out, partition_key=run.video_key, stage=run.kind,
+                    asset_selection=run.asset_keys())
+
+
+# Worker processes of a parallel ``howto3d run``: each builds its own Definitions and instance once (models
+# load through resources per process, as in any Dagster executor) and sends its progress lines to the parent.
+_WORKER: dict[str, object] = {}
+
+
+def _worker_init(config: Settings, cars: list[str], lines: object) -> None:
+    _WORKER.update(defs=build_definitions(config, cars), instance=store_instance(config.store_root),
+                   out=lines.put)  # type: ignore[attr-defined]
+
+
+def _worker_run(counter: str, run: PlannedRun) -> RunOutcome:
+    return _run_one(_WORKER["defs"], _WORKER["instance"], run, counter, _WORKER["out"])  # type: ignore[arg-type]
+
+
+def _run_parallel(config: Settings, cars: list[str], runs: list[PlannedRun], out: Printer,
+                  workers: int) -> list[RunOutcome]:
+    ctx = multiprocessing.get_context("spawn")  # fork would copy the parent's torch and SQLite state
+    with ctx.Manager() as manager:
+        lines = manager.Queue()
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
+                                 initargs=(config, cars, lines)) as pool:
+            futures = [pool.submit(_worker_run, f"[{i}/{len(runs)}]", run) for i, run in enumerate(runs, 1)]
+            pending = set(futures)
+            while pending:
+                _, pending = wait(pending, timeout=0.2)
+                _drain(lines, out)
+            _drain(lines, out)
+        return [_outcome(future, run) for future, run in zip(futures, runs, strict=True)]
+
+
+def _drain(lines: object, out: Printer) -> None:
+    while True:
+        try:
+            out(lines.get_nowait())  # type: ignore[attr-defined]
+        except queue.Empty:
+            return
+
+
+def _outcome(future: Future, run: PlannedRun) -> RunOutcome:
+    """The run's outcome; a worker process that died (a crash in native code) fails only the runs it held."""
+    try:
+        return future.result()
+    except Exception as exc:  # BrokenProcessPool and whatever a dead worker leaves behind
+        return RunOutcome(run.label, run.kind, False, 0.0, {"run": f"worker process died: {exc!r}"})
+
 
 def reconstruction_summary(config: Settings, outcomes: list[RunOutcome], car: str | None = None) -> pd.DataFrame:
     """One row per video: status (ok / FAILED step) and its model statistics from the store."""

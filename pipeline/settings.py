@@ -75,7 +75,7 @@ class Settings:
     grounding_backends: tuple[str, ...] = SUPERVISION_BACKENDS  # supervision backends trained, one model each
     grounding_epochs: int = TrainConfig.epochs
     freeze_encoder: bool = TrainConfig.freeze_encoder  # train only the per-car heads
-    workers: int = 2  # concurrent steps of the code location's multiprocess executor
+    workers: int = min(os.cpu_count() or 1, 8)  # partitions `howto3d run` runs at once; the executor's steps
     max_concurrent_runs: int = 2  # runs the Dagster daemon starts at once (UI and sensor runs are queued)
 
     def __post_init__(self) -> None:

@@ -7,6 +7,7 @@ code location; the resources' own defaults are the settings' defaults.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -215,6 +216,12 @@ def alignment_tags(settings: Settings) -> tuple[str, str]:
     return alignment.match_tag(settings.dense_flow), alignment.edge_tag()
 
 
+def sfm_threads(workers: int) -> int:
+    """COLMAP threads per partition so that ``workers`` partitions at once do not oversubscribe the cores
+    (-1, all cores, for one at a time)."""
+    return -1 if workers <= 1 else max(1, (os.cpu_count() or 1) // workers)
+
+
 class StampsResource(ConfigurableResource):
     """The settings tag of every asset whose stamp depends on settings (:func:`stamp_tags`): the assets record
     their stamps with it and the planners compare against it, so both always use the same settings."""
@@ -240,7 +247,8 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
         "matcher": MatcherResource(name=settings.matcher, features=settings.features),
         "settings": ReconstructionSettings(num_frames=settings.num_frames, sampling=settings.sampling,
                                            max_long_side=settings.max_long_side, seed=settings.seed,
-                                           scratch_root=str(Store(settings.store_root).scratch)),
+                                           scratch_root=str(Store(settings.store_root).scratch),
+                                           num_threads=sfm_threads(settings.workers)),
         "descriptor": GlobalDescriptorResource(backend=settings.global_descriptor),
         "flow": DenseFlowResource(backend=settings.dense_flow),
         "alignment": alignment_settings(settings),

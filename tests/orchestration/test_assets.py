@@ -252,10 +252,12 @@ def _check_setting_changes(config: Settings, instance: DagsterInstance, videos: 
         assert all(set(r.asset_names) == video_assets for r in plan.runs), (name, plan.runs)
         pairs = plan_pairs(instance, videos, known_cars={car}, tags=tags)
         assert [r.video_key for r in pairs.runs] == ([pair] if pair_changes else []), name
-    fewer = dataclasses.replace(config, max_keypoints=1024)
+    fewer = dataclasses.replace(config, max_keypoints=1024, workers=2)  # the two videos in two worker processes
     lines: list[str] = []
     outcomes = run_pipeline(fewer, out=lines.append, stages=("videos",))
-    assert all(o.success for o in outcomes) and len(outcomes) == 2  # the two videos (their pair: planned above)
+    assert all(o.success for o in outcomes) and [o.label for o in outcomes] == [v.label for v in videos]
+    for video in videos:  # the workers' progress reaches the caller's printer
+        assert any(ln.strip() == f"[{video.label}] sfm_model ..." for ln in lines), lines
     assert any("settings changed since the last run on this store: max_keypoints: 2048 -> 1024" in ln for ln in lines)
     for video in videos:
         counts = {a: _materialisations(instance, car, a, video.video_key) for a in VIDEO_ASSETS}

@@ -1,0 +1,65 @@
+"""Local parallelism: ``howto3d run --workers 1`` against ``--workers N`` on the same data, same invocation.
+
+    .venv/bin/python bench/bench_workers.py                       # demo preset, one car, videos stage
+    .venv/bin/python bench/bench_workers.py --stages videos pairs --workers 1 2
+
+Renders (once) the ``demo`` preset's first car into ``data/bench_workers`` and runs the pipeline into a
+fresh store per worker count, timing the whole ``howto3d run``; prints wall time and the speed-up over
+the first count. Both runs use the same frames and settings, so their results must agree: the table
+also gives registered frames and mean reprojection error per run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from howto3d.evaluate import evaluate_sfm
+from howto3d.tables import format_table
+from synthetic import PRESETS, generate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--preset", default="demo")
+    parser.add_argument("--car", default=PRESETS["demo"].cars[0])
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--stages", nargs="+", default=["videos"])
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    data = ROOT / "data" / "bench_workers"
+    if not data.is_dir():
+        generate(args.preset, 0, data, progress=print, cars=[args.car])
+    rows = []
+    for n in args.workers:
+        store = ROOT / "store" / f"bench_workers_{n}"
+        shutil.rmtree(store, ignore_errors=True)
+        cmd = [sys.executable, "-m", "howto3d.cli", "run", "--data", str(data), "--store", str(store),
+               "--workers", str(n), "--keep-going", "--stages", *args.stages]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - t0
+        _, summary = evaluate_sfm(data, store)
+        rows.append({"workers": n, "wall_s": round(wall, 1),
+                     "registered": f"{summary['registered']}/{summary['frames']}",
+                     "median_centre_error_cm": round(summary["median_centre_error_cm"], 3)})
+        print(rows[-1], flush=True)
+    for row in rows:
+        row["speed-up"] = round(rows[0]["wall_s"] / row["wall_s"], 2)
+    print(format_table(pd.DataFrame(rows)))
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
