@@ -113,7 +113,7 @@ def _needs(instance: DagsterInstance, video: VideoSource, tags: Tags) -> tuple[t
     if recorded(NARRATION) != narration_fingerprint(video):
         names = (NARRATION, *names)
         reasons.append("narration new or changed")
-    if names:
+    if SFM_MODEL in names or NARRATION in names:  # training points build on the model and the narration
         names += GROUNDING_CHAIN
     elif recorded(TRAINING_POINTS) != training_fingerprint(video, tags):
         names = GROUNDING_CHAIN  # e.g. a store made before text grounding existed

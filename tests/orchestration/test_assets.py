@@ -236,6 +236,7 @@ SETTING_CHANGES = [
     ("num_frames", 12, _WHOLE_CHAIN, False), ("sampling", "uniform", _WHOLE_CHAIN, False),
     ("max_long_side", 512, _WHOLE_CHAIN, False), ("seed", 5, _WHOLE_CHAIN, False),
     ("dense_flow", "none", set(), True), ("match_mode", "flow", set(), True), ("num_frame_pairs", 4, set(), True),
+    ("global_descriptor", "gem_aliked", {"global_descriptors"}, False),
     ("workers", 1, set(), False), ("grounding_epochs", 1, set(), False),
 ]
 
@@ -252,23 +253,25 @@ def _check_setting_changes(config: Settings, instance: DagsterInstance, videos: 
         assert all(set(r.asset_names) == video_assets for r in plan.runs), (name, plan.runs)
         pairs = plan_pairs(instance, videos, known_cars={car}, tags=tags)
         assert [r.video_key for r in pairs.runs] == ([pair] if pair_changes else []), name
-    fewer = dataclasses.replace(config, max_keypoints=1024, workers=2)  # the two videos in two worker processes
+    other = dataclasses.replace(config, global_descriptor="gem_aliked", workers=2)  # two worker processes
     lines: list[str] = []
-    outcomes = run_pipeline(fewer, out=lines.append, stages=("videos",))
+    outcomes = run_pipeline(other, out=lines.append, stages=("videos",))
     assert all(o.success for o in outcomes) and [o.label for o in outcomes] == [v.label for v in videos]
     for video in videos:  # the workers' progress reaches the caller's printer
-        assert any(ln.strip() == f"[{video.label}] sfm_model ..." for ln in lines), lines
-    assert any("settings changed since the last run on this store: max_keypoints: 2048 -> 1024" in ln for ln in lines)
+        assert any(ln.strip() == f"[{video.label}] global_descriptors ..." for ln in lines), lines
+    assert any("settings changed since the last run on this store: global_descriptor: gem_xfeat -> gem_aliked"
+               in ln for ln in lines)
     for video in videos:
         counts = {a: _materialisations(instance, car, a, video.video_key) for a in VIDEO_ASSETS}
-        assert counts == {"frames": 1, "narration": 1, "global_descriptors": 1, "local_features": 2,
-                          "feature_matches": 2, "sfm_model": 2, "training_points": 2}, counts
-    assert stored_settings(config.store_root).max_keypoints == 1024
-    assert run_pipeline(fewer, out=lambda _s: None, stages=("videos",)) == []
+        assert counts == {"frames": 1, "narration": 1, "local_features": 1, "feature_matches": 1, "sfm_model": 1,
+                          "global_descriptors": 2, "training_points": 1}, counts
+    assert stored_settings(config.store_root).global_descriptor == "gem_aliked"
+    assert run_pipeline(other, out=lambda _s: None, stages=("videos",)) == []
+    assert [r.video_key for r in plan_pairs(instance, videos, known_cars={car}, tags=stamp_tags(other)).runs] == [pair]
     # A copied data root (cp -r: new paths, new modification times) keeps every fingerprint: nothing re-runs.
     copy = Path(config.data_root).parent / "copied_data"
     shutil.copytree(config.data_root, copy, copy_function=shutil.copyfile)
-    moved = dataclasses.replace(fewer, data_root=str(copy))
+    moved = dataclasses.replace(other, data_root=str(copy))
     assert run_pipeline(moved, out=lambda _s: None, stages=("videos",)) == []
 
 
