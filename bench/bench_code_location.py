@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from howto3d.tables import format_table
+from howto3d.tables import format_table, print_rows
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBE = """
@@ -68,9 +68,7 @@ def main() -> int:
     for n in args.cars:
         rows.append(measure(n, args.timeout))
         print(format_table(pd.DataFrame([rows[-1]])), flush=True)
-    print(format_table(pd.DataFrame(rows)))
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=1))
+    print_rows(rows, args.json)
     return 0
 
 

@@ -12,17 +12,14 @@ also gives registered frames and mean reprojection error per run.
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import pandas as pd
-
 from howto3d.evaluate import evaluate_sfm
-from howto3d.tables import format_table
+from howto3d.tables import print_rows
 from synthetic import PRESETS, generate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,9 +52,7 @@ def main() -> int:
         print(rows[-1], flush=True)
     for row in rows:
         row["speed-up"] = round(rows[0]["wall_s"] / row["wall_s"], 2)
-    print(format_table(pd.DataFrame(rows)))
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=1))
+    print_rows(rows, args.json)
     return 0
 
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import pandas as pd
 
@@ -22,3 +24,10 @@ def format_table(df: pd.DataFrame, floatfmt: str = ".3g") -> str:
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in cells]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
+
+
+def print_rows(rows: list[dict], json_path: Path | None = None) -> None:
+    """A benchmark's result rows: printed as a table, and written as JSON when a path is given."""
+    print(format_table(pd.DataFrame(rows)))
+    if json_path is not None:
+        Path(json_path).write_text(json.dumps(rows, indent=1, default=str))
