@@ -72,23 +72,35 @@ class _Cache:
             self.db.close()
 
 
+# This process's hashes by (cache file, stat key): a plan asks for each video's fingerprint several times
+# (model, descriptor, pair and training stamps), and each ask would otherwise open the SQLite cache again.
+# Keyed by the same stat key as the cache, so a changed file is never answered from it.
+_SEEN: dict[tuple, str] = {}
+
+
 def content_hashes(files: list[Path]) -> list[tuple[str, int, str]]:
     """(name, size, content hash) of every readable file, in order; unreadable files are left out (the
     fingerprint then changes when they become readable)."""
-    cache = _Cache(cache_path())
+    where = cache_path()
+    cache: _Cache | None = None  # opened on the first file this process has not hashed yet
     out = []
     try:
         for f in files:
             try:
                 st = f.stat()
                 key = (str(f.absolute()), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
-                digest = cache.get(key)
+                digest = _SEEN.get((where, key))
                 if digest is None:
-                    digest = hash_file(f)
-                    cache.put(key, digest)
+                    cache = cache or _Cache(where)
+                    digest = cache.get(key)
+                    if digest is None:
+                        digest = hash_file(f)
+                        cache.put(key, digest)
+                    _SEEN[(where, key)] = digest
             except OSError:
                 continue
             out.append((f.name, st.st_size, digest))
     finally:
-        cache.close()
+        if cache is not None:
+            cache.close()
     return out
