@@ -149,13 +149,14 @@ def build_car_grounding_assets(car_key: str) -> list[AssetsDefinition]:
         usable = pairs[pairs["status"] == "ok"]
         context.log.info(f"{car_key}: {grid.num_classes} voxels, usable pairs by backend "
                          f"{usable['backend'].value_counts().to_dict()}")
+        gates = grounding_data_gates(pairs, grounding_settings.backends)
         yield Output(GroundingData(car_key, graph.reference or "", grid, pairs), metadata={
             "reference": graph.reference or "(none)", "voxels": grid.num_classes,
             "voxel_size": float(np.linalg.norm(grid.size)), "videos": len(points),
             "missing_videos": ", ".join(sorted(set(sfm_model) - set(points))) or "(none)",
-            **{f"pairs_{b}": int((usable["backend"] == b).sum()) for b in grounding_settings.backends},
+            **gates[0].figures,  # pairs_<backend>: usable pairs per trained backend
             "status": MetadataValue.md(_status_md(pairs))})
-        yield from check_results(car_key, GROUNDING_DATA, grounding_data_gates(pairs, grounding_settings.backends))
+        yield from check_results(car_key, GROUNDING_DATA, gates)
 
     return [grounding_data]
 

@@ -31,12 +31,11 @@ def video_job_name(car_key: str) -> str:
     return f"{car_key}__reconstruct_videos"
 
 
-CAR_JOB_SUFFIX = "__car_reports"
 STAGE_TAG = "howto3d/stage"  # run tag: video | pair | car | grounding (the run queue's tag limits key on it)
 
 
 def car_job_name(car_key: str) -> str:
-    return f"{car_key}{CAR_JOB_SUFFIX}"
+    return f"{car_key}__car_reports"
 
 
 def pair_partitions_name(car_key: str) -> str:

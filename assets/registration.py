@@ -32,7 +32,7 @@ from pipeline.common.store import (
 )
 from pipeline.settings import settings_tag
 
-from .partitions import pair_partitions_name, video_partitions_name
+from .partitions import pair_job_name, pair_partitions_name, video_job_name, video_partitions_name
 from .versions import VERSIONS
 
 RECONSTRUCTION_CHAIN = (FRAMES, LOCAL_FEATURES, FEATURE_MATCHES, SFM_MODEL, GLOBAL_DESCRIPTORS)
@@ -59,6 +59,10 @@ class PlannedRun:
 
     def asset_keys(self) -> list[AssetKey]:
         return [AssetKey([self.car_key, name]) for name in self.asset_names]
+
+    @property
+    def job_name(self) -> str:
+        return video_job_name(self.car_key) if self.kind == "video" else pair_job_name(self.car_key)
 
 
 @dataclass
@@ -92,8 +96,12 @@ def latest_fingerprint(instance: DagsterInstance, key: AssetKey, partition: str)
 def _needs(instance: DagsterInstance, video: VideoSource, tags: Tags) -> tuple[tuple[str, ...], str]:
     """The video's assets to (re)materialise and why. When the model is stale, the chain restarts at its first
     step whose stamp differs (a new matcher re-matches and re-maps, but keeps the frames and the features)."""
-    def recorded(name: str) -> str | None:
-        return latest_fingerprint(instance, AssetKey([video.car_key, name]), video.video_key)
+    seen: dict[str, str | None] = {}
+
+    def recorded(name: str) -> str | None:  # each asset's latest stamp, read from the instance once
+        if name not in seen:
+            seen[name] = latest_fingerprint(instance, AssetKey([video.car_key, name]), video.video_key)
+        return seen[name]
 
     names: tuple[str, ...] = ()
     reasons = []
@@ -261,6 +269,7 @@ class FanInRun:
     label: str
     reason: str
     run_key: str
+    stage: str = "grounding"  # the run's howto3d/stage tag: "car" for a car job
 
 
 def _latest_time(instance: DagsterInstance, key: AssetKey) -> float | None:
@@ -292,7 +301,7 @@ def plan_fan_in(instance: DagsterInstance, cars: Iterable[str], phrase_key: Asse
                          + [phrase_key])
         outputs = [_latest_time(instance, AssetKey([car, n])) for n in (ALIGNMENT_GRAPH, GROUNDING_DATA)]
         if inputs and any(t is None or t < inputs for t in outputs):
-            runs.append(FanInRun(car_job(car), car, "videos or pairs changed", f"{car}/car/{inputs:.6f}"))
+            runs.append(FanInRun(car_job(car), car, "videos or pairs changed", f"{car}/car/{inputs:.6f}", "car"))
     if runs:
         return runs
     data = _newest(instance, [AssetKey([c, GROUNDING_DATA]) for c in cars])

@@ -25,15 +25,12 @@ from dagster import (
 from pipeline.common.data_root import scan_data_root
 
 from .partitions import (
-    CAR_JOB_SUFFIX,
     GROUNDING_JOB,
     GROUNDING_KEY,
     PHRASE_JOB,
     PHRASE_KEY,
     STAGE_TAG,
     car_job_name,
-    pair_job_name,
-    video_job_name,
 )
 from .registration import (
     NO_TAGS,
@@ -50,7 +47,7 @@ def _run_requests(plan: RegistrationPlan) -> list[RunRequest]:
     return [
         RunRequest(
             run_key=run.run_key,
-            job_name=video_job_name(run.car_key) if run.kind == "video" else pair_job_name(run.car_key),
+            job_name=run.job_name,
             partition_key=run.video_key,
             asset_selection=run.asset_keys(),
             tags={"howto3d/video": run.label, "howto3d/reason": run.reason, STAGE_TAG: run.kind},
@@ -96,7 +93,7 @@ def build_new_video_sensor(data_root: str, cars: Sequence[str], jobs: Sequence[J
             # Per-video and pair work is done (or failed for good): re-derive what fans in over it.
             requests += [RunRequest(run_key=r.run_key, job_name=r.job, tags={
                 "howto3d/video": r.label, "howto3d/reason": r.reason,
-                STAGE_TAG: "car" if r.job.endswith(CAR_JOB_SUFFIX) else "grounding"})
+                STAGE_TAG: r.stage})
                          for r in plan_fan_in(context.instance, cars, PHRASE_KEY, GROUNDING_KEY, car_job_name,
                                               PHRASE_JOB, GROUNDING_JOB)]
         if not requests and not plan.new_partitions:

@@ -49,7 +49,7 @@ import numpy as np
 import pandas as pd
 
 from howto3d.tables import format_table
-from pipeline.common.geometry import rotation_angle_deg
+from pipeline.common.geometry import largest_distance, rotation_angle_deg
 from pipeline.common.store import UNPARTITIONED, Store
 from pipeline.evaluation.groundtruth import load_ground_truth
 from pipeline.evaluation.sfm import fit_model_to_truth, mean_rotation, registered_poses
@@ -125,8 +125,7 @@ def car_videos(car: Path) -> list[Video]:
 
 def path_extent(videos: list[Video]) -> float:
     """Largest distance between two true camera centres of the car."""
-    c = np.array([p[1] for v in videos for p in v.gt.values()])
-    return float(np.max(np.linalg.norm(c[:, None] - c[None], axis=2)))
+    return largest_distance(np.array([p[1] for v in videos for p in v.gt.values()]))
 
 
 # ----------------------------------------------------------------------------- scoring

@@ -29,6 +29,7 @@ import pandas as pd
 from howto3d.evaluate import evaluate_alignment, evaluate_sfm
 from howto3d.tables import format_table
 from pipeline.common.data_root import scan_data_root
+from pipeline.common.geometry import largest_distance
 from pipeline.evaluation.groundtruth import load_ground_truth
 from synthetic import REALISM, generate
 
@@ -40,8 +41,7 @@ def video_extents_m(data_root: Path) -> dict[str, float]:
     extents = {}
     for video in scan_data_root(data_root):
         gt = load_ground_truth(video.ground_truth)
-        centres = np.array([f.centre for f in gt.frames.values()])
-        extents[video.label] = float(np.max(np.linalg.norm(centres[:, None] - centres[None], axis=2)))
+        extents[video.label] = largest_distance(np.array([f.centre for f in gt.frames.values()]))
     return extents
 
 
@@ -83,10 +83,11 @@ def real_rows(path: Path) -> list[dict[str, object]]:
             r = seq.get(side) or {}
             if "median_err" not in r:
                 continue
-            err_units = r["median_err"] / 100 if metres else r["median_err"] * seq["extent"] / 100
+            # bench_real gives cm for metre-scale ground truth and already % of the extent otherwise
+            pct_extent = r["median_err"] / 100 / seq["extent"] * 100 if metres else r["median_err"]
             rows.append({"data": f"real {seq['name']} ({side})", "registered": f"{r['registered']}/{r['frames']}",
                          "median cm": round(r["median_err"], 3) if metres else None,
-                         "median % extent": round(100 * err_units / seq["extent"], 4),
+                         "median % extent": round(pct_extent, 4),
                          "median rot deg": round(r.get("median_rot_deg", float("nan")), 3)})
     return rows
 

@@ -26,8 +26,6 @@ from assets.partitions import (
     PHRASE_JOB,
     STAGE_TAG,
     car_job_name,
-    pair_job_name,
-    video_job_name,
 )
 from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
 from howto3d.safety import run_tags, store_lock, sweep_dead_runs, sweep_scratch
@@ -257,11 +255,11 @@ def _grounding_current(instance: DagsterInstance, config: Settings) -> bool:
 
 
 def _run_all(defs: Definitions, instance: DagsterInstance, runs: list[PlannedRun], out: Printer,
-             config: Settings | None = None, cars: list[str] | None = None) -> list[RunOutcome]:
+             config: Settings, cars: list[str]) -> list[RunOutcome]:
     """Execute the planned partition runs: in this process, or ``config.workers`` at a time in worker
     processes (each run stays its own Dagster run, so a bad video still fails only its own)."""
-    workers = min(config.workers if config is not None else 1, len(runs))
-    if workers > 1 and config is not None and cars is not None:
+    workers = min(config.workers, len(runs))
+    if workers > 1:
         return _run_parallel(config, cars, runs, out, workers)
     outcomes = []
     for i, run in enumerate(runs, 1):
@@ -271,8 +269,7 @@ def _run_all(defs: Definitions, instance: DagsterInstance, runs: list[PlannedRun
 
 def _run_one(defs: Definitions, instance: DagsterInstance, run: PlannedRun, counter: str, out: Printer) -> RunOutcome:
     out(f"{counter} {run.label}: {run.reason}")
-    job = video_job_name(run.car_key) if run.kind == "video" else pair_job_name(run.car_key)
-    return _execute(defs, instance, job, run.label, out, partition_key=run.video_key, stage=run.kind,
+    return _execute(defs, instance, run.job_name, run.label, out, partition_key=run.video_key, stage=run.kind,
                     asset_selection=run.asset_keys())
 
 
@@ -319,7 +316,7 @@ def _outcome(future: Future, run: PlannedRun) -> RunOutcome:
     try:
         return future.result()
     except Exception as exc:  # BrokenProcessPool and whatever a dead worker leaves behind
-        return RunOutcome(run.label, run.kind, False, 0.0, {"run": f"worker process died: {exc!r}"})
+        return RunOutcome(run.label, run.job_name, False, 0.0, {"run": f"worker process died: {exc!r}"})
 
 
 def reconstruction_summary(config: Settings, outcomes: list[RunOutcome], car: str | None = None) -> pd.DataFrame:

@@ -120,9 +120,7 @@ class Settings:
         ``HOWTO3D_<FIELD>`` variables (``HOWTO3D_DATA`` for the data root, default ``data``). For
         ``dagster dev -w workspace.yaml``: the UI, the sensor and the schedules use what the CLI recorded."""
         env = os.environ if environ is None else environ
-        store = env.get("HOWTO3D_STORE", "store")
-        has_data = bool(env.get("HOWTO3D_DATA")) or "data_root" in recorded_settings(store)
-        return resolve_settings(store, None if has_data else {"data_root": "data"}, env)
+        return resolve_settings(env.get("HOWTO3D_STORE", "store"), environ=env, data_default="data")
 
 
 def settings_tag(values: Mapping[str, object], defaults: Mapping[str, object]) -> str:
@@ -149,9 +147,10 @@ def recorded_settings(store_root: str | Path) -> dict[str, Any]:
 
 
 def resolve_settings(store_root: str | Path, overrides: Mapping[str, Any] | None = None,
-                     environ: Mapping[str, str] | None = None) -> Settings:
+                     environ: Mapping[str, str] | None = None, data_default: str | None = None) -> Settings:
     """Defaults < ``STORE/howto3d.toml`` < ``HOWTO3D_*`` variables < ``overrides`` (values that are None are
-    not given). Raises ``ValueError`` naming a bad value and the valid ones."""
+    not given); ``data_default`` is the data root when none of them names one. Raises ``ValueError`` naming a
+    bad value and the valid ones."""
     env = os.environ if environ is None else environ
     values: dict[str, Any] = recorded_settings(store_root)
     if env.get("HOWTO3D_DATA"):
@@ -162,6 +161,8 @@ def resolve_settings(store_root: str | Path, overrides: Mapping[str, Any] | None
             values[f.name] = _parse(raw, getattr(DEFAULTS, f.name))
     values.update({k: v for k, v in (overrides or {}).items() if v is not None})
     values["store_root"] = str(store_root)
+    if "data_root" not in values and data_default is not None:
+        values["data_root"] = data_default
     if "data_root" not in values:
         raise ValueError(f"no data root: pass --data (the store {store_root} records none yet)")
     return Settings(**values)

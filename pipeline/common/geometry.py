@@ -38,6 +38,14 @@ def model_extent(rec: pycolmap.Reconstruction) -> float:
     return float(np.median(np.linalg.norm(pts - np.median(pts, axis=0), axis=1))) or 1.0
 
 
+def largest_distance(points: np.ndarray) -> float:
+    """Largest distance between two of the points (N,3) (e.g. the extent of a camera path); 0 for fewer than 2."""
+    pts = np.asarray(points, float).reshape(-1, 3)
+    if len(pts) < 2:
+        return 0.0
+    return float(np.max(np.linalg.norm(pts[:, None] - pts[None], axis=2)))
+
+
 def model_centre(rec: pycolmap.Reconstruction) -> np.ndarray:
     """``(3,)`` median of the model's points: where its scene is (the origin is at a camera)."""
     pts = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)
