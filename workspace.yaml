@@ -2,5 +2,5 @@
 # HOWTO3D_DATA / HOWTO3D_STORE / DAGSTER_HOME environment for you).
 load_from:
   - python_module:
-      module_name: assets.definitions
+      module_name: assets.location
       attribute: defs

@@ -4,14 +4,15 @@ Car models are found by scanning the data root when the code location loads; eac
 its own asset group, video partitions, jobs and re-scan schedule (a new *video* needs no
 reload: the sensor adds its partition; a new *car model* needs a code-location reload).
 
-``dagster dev -w workspace.yaml`` (what ``howto3d ui`` runs) configures it from ``HOWTO3D_*``
-environment variables, one per field of :class:`pipeline.settings.Settings`
-(``HOWTO3D_DATA``, ``HOWTO3D_STORE``, ``HOWTO3D_FEATURES``, ``HOWTO3D_NUM_FRAMES``, ...).
+``dagster dev -w workspace.yaml`` (what ``howto3d ui`` runs) loads :mod:`assets.location`, which
+configures it from the store's recorded settings and ``HOWTO3D_*`` environment variables, one per
+field of :class:`pipeline.settings.Settings` (``HOWTO3D_DATA``, ``HOWTO3D_STORE``, ``HOWTO3D_FEATURES``, ...).
+This module has no import-time side effects: Dask workers import it to rebuild a run's job.
 """
 
 from __future__ import annotations
 
-from dagster import AssetSelection, Definitions, IOManager, define_asset_job, multiprocess_executor
+from dagster import AssetSelection, Definitions, ExecutorDefinition, IOManager, define_asset_job, multiprocess_executor
 
 from pipeline.common.data_root import car_models, scan_data_root
 from pipeline.settings import Settings
@@ -76,13 +77,21 @@ def build_definitions(config: Settings, cars: list[str] | None = None,
         schedules=schedules,
         sensors=sensors if cars else [],
         resources=build_resources(config, io_manager),
-        executor=multiprocess_executor.configured({"max_concurrent": config.workers}),
+        executor=build_executor(config),
     )
+
+
+def build_executor(config: Settings) -> ExecutorDefinition:
+    """How a run's steps execute: ``workers`` processes on this machine, or tasks on a Dask cluster (the
+    configured scheduler, else a local cluster of ``workers`` single-threaded worker processes per run)."""
+    if config.executor == "dask":
+        from resources.dask_executor import dask_step_executor
+
+        address = {"address": config.dask_scheduler} if config.dask_scheduler else {}
+        return dask_step_executor.configured({**address, "local_workers": config.workers})
+    return multiprocess_executor.configured({"max_concurrent": config.workers})
 
 
 def load_definitions() -> Definitions:
     """Entry point for ``workspace.yaml`` / ``dagster dev``, configured from the environment."""
     return build_definitions(Settings.from_env())
-
-
-defs = load_definitions()

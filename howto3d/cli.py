@@ -30,7 +30,8 @@ _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "match
                   "num_frames": "num_frames", "sampling": "sampling", "seed": "seed",
                   "global_descriptor": "global_descriptor", "dense_flow": "dense_flow", "match_mode": "match_mode",
                   "num_frame_pairs": "num_frame_pairs", "supervision": "grounding_backends",
-                  "grounding_epochs": "grounding_epochs", "freeze_encoder": "freeze_encoder", "workers": "workers"}
+                  "grounding_epochs": "grounding_epochs", "freeze_encoder": "freeze_encoder", "workers": "workers",
+                  "executor": "executor", "dask_scheduler": "dask_scheduler", "dagster_storage": "dagster_storage"}
 
 
 def _config(args: argparse.Namespace) -> Settings:
@@ -38,6 +39,8 @@ def _config(args: argparse.Namespace) -> Settings:
     overrides = {field: getattr(args, flag, None) for flag, field in _SETTING_FLAGS.items()}
     if overrides["grounding_backends"] is not None:
         overrides["grounding_backends"] = tuple(overrides["grounding_backends"])
+    if overrides["dask_scheduler"] and overrides["executor"] is None:
+        overrides["executor"] = "dask"  # a scheduler address only makes sense for the Dask executor
     return resolve_settings(args.store, overrides)
 
 
@@ -254,6 +257,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"N_M cross-video frame pairs per video pair (default {d.num_frame_pairs})")
     p.add_argument("--workers", type=int, help="video / pair partitions run at once, each in its own process "
                    f"(default: the number of cores, {d.workers} here; 1 runs everything in this process)")
+    p.add_argument("--executor", choices=["local", "dask"],
+                   help=f"where steps execute: local processes or a Dask cluster (default {d.executor})")
+    p.add_argument("--dask-scheduler", metavar="tcp://HOST:PORT",
+                   help="the Dask scheduler to run on (implies --executor dask; without it a local cluster of "
+                        "--workers processes is started for the command)")
+    p.add_argument("--dagster-storage", choices=["sqlite", "postgres"],
+                   help="where the Dagster instance keeps runs and events: SQLite in the store, or PostgreSQL "
+                        f"from DAGSTER_PG_HOST/PORT/USERNAME/PASSWORD/DB (default {d.dagster_storage})")
     p.add_argument("--force", action="store_true", help="re-materialise up-to-date videos too")
     p.add_argument("--keep-going", action="store_true", help="exit 0 even when some partitions failed")
     p.add_argument("--stages", nargs="+", default=list(STAGES), choices=list(STAGES),

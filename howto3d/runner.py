@@ -7,17 +7,18 @@ progress line is printed for every step.
 
 from __future__ import annotations
 
-import logging
+import contextlib
 import multiprocessing
+import os
 import queue
 import time
-from collections.abc import Callable
+from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import pandas as pd
-from dagster import AssetKey, DagsterEvent, DagsterInstance, Definitions, InitLoggerContext, LoggerDefinition, logger
+from dagster import AssetKey, DagsterInstance, Definitions
 
 from assets.definitions import build_definitions
 from assets.partitions import (
@@ -28,6 +29,7 @@ from assets.partitions import (
     car_job_name,
 )
 from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
+from howto3d.progress import Printer, RunOutcome, progress_logger, run_outcome
 from howto3d.safety import run_tags, store_lock, sweep_dead_runs, sweep_scratch
 from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.data_root import VideoSource, car_models, scan_data_root
@@ -35,22 +37,26 @@ from pipeline.common.store import GROUNDING_DATA, NARRATION, SFM_MODEL, Store
 from pipeline.settings import DEFAULTS, SETTINGS_FILE, STAGES, Settings, record_settings, stored_settings
 from resources.models import stamp_tags
 
-Printer = Callable[[str], None]
-
-
 MANAGED_HEADER = "# written by howto3d from STORE/howto3d.toml; remove this line to manage the file yourself\n"
 
 
+# Dagster's own variable names for a PostgreSQL instance (its Helm chart uses the same): the yaml names them
+# with `env:`, so no password is ever written into the store.
+POSTGRES_ENV = {"hostname": "DAGSTER_PG_HOST", "port": "DAGSTER_PG_PORT", "username": "DAGSTER_PG_USERNAME",
+                "password": "DAGSTER_PG_PASSWORD", "db_name": "DAGSTER_PG_DB"}
+
+
 def instance_yaml(settings: Settings | None) -> str:
-    """``dagster.yaml`` of a store: no telemetry, and a run queue sized for the machine (the UI's and the
+    """``dagster.yaml`` of a store: no telemetry, a run queue sized for the machine (the UI's and the
     sensor's runs are queued: at most ``max_concurrent_runs`` at once, one per-car or grounding run at a
-    time, since those fan in over everything and would only contend)."""
-    limit = (settings or DEFAULTS).max_concurrent_runs
-    return MANAGED_HEADER + f"""telemetry:
+    time, since those fan in over everything and would only contend), and with ``dagster_storage =
+    "postgres"`` runs, events and schedules in PostgreSQL (connection from ``DAGSTER_PG_*`` variables)."""
+    settings = settings or DEFAULTS
+    return MANAGED_HEADER + _storage_yaml(settings) + f"""telemetry:
   enabled: false
 concurrency:
   runs:
-    max_concurrent_runs: {limit}
+    max_concurrent_runs: {settings.max_concurrent_runs}
     tag_concurrency_limits:
       - key: "{STAGE_TAG}"
         value: "car"
@@ -59,6 +65,22 @@ concurrency:
         value: "grounding"
         limit: 1
 """
+
+
+def _storage_yaml(settings: Settings) -> str:
+    if settings.dagster_storage != "postgres":
+        return ""  # SQLite files under STORE/.dagster, Dagster's default
+    lines = "".join(f"      {key}:\n        env: {var}\n" for key, var in POSTGRES_ENV.items())
+    # SQLAlchemy 2.1 reads a bare postgresql:// as psycopg 3; dagster-postgres ships psycopg2
+    return "storage:\n  postgres:\n    postgres_db:\n" + lines + "      scheme: postgresql+psycopg2\n"
+
+
+def check_postgres_env(environ: dict[str, str] | None = None) -> None:
+    """A clear error naming the missing variables, before Dagster fails on the first one."""
+    env = os.environ if environ is None else environ
+    missing = [var for var in POSTGRES_ENV.values() if not env.get(var)]
+    if missing:
+        raise ValueError(f"dagster_storage postgres: set {', '.join(missing)} (the PostgreSQL server to use)")
 
 
 def store_instance(store_root: str | Path, settings: Settings | None = None) -> DagsterInstance:
@@ -73,87 +95,19 @@ def store_instance(store_root: str | Path, settings: Settings | None = None) -> 
         current = yaml.read_text() if yaml.exists() else None
         if current is None or (current.startswith(MANAGED_HEADER) and current != wanted):
             write_atomic_bytes(yaml, wanted.encode())
+    if "env: DAGSTER_PG_" in yaml.read_text():
+        check_postgres_env()
     return DagsterInstance.from_config(str(home))
-
-
-def step_name(step_key: str) -> str:
-    """``honda_civic_8g__frames`` -> ``frames`` (asset step keys carry the car prefix)."""
-    return step_key.split(".")[-1].split("__")[-1]
-
-
-class _ProgressHandler(logging.Handler):
-    """Turns Dagster's event stream into one short line per step (and user progress messages)."""
-
-    def __init__(self, label: str, out: Printer) -> None:
-        super().__init__(logging.DEBUG)
-        self.label, self.out = label, out
-
-    def emit(self, record: logging.LogRecord) -> None:
-        meta = record.__dict__.get("dagster_meta") or {}
-        event: DagsterEvent | None = meta.get("dagster_event")
-        step = step_name(meta.get("step_key") or "")
-        if event is None:
-            if record.levelno >= logging.INFO and not meta.get("orig_message", "").startswith("Writing"):
-                self.out(f"    {meta.get('orig_message', record.getMessage())}")
-            return
-        kind = event.event_type_value
-        if kind == "STEP_START":
-            self.out(f"  [{self.label}] {step} ...")
-        elif kind == "STEP_SUCCESS":
-            self.out(f"  [{self.label}] {step} done in {event.event_specific_data.duration_ms / 1000:.1f} s")
-        elif kind == "STEP_FAILURE":
-            self.out(f"  [{self.label}] {step} FAILED: {failure_reason(event)}")
-        elif kind == "STEP_SKIPPED":
-            self.out(f"  [{self.label}] {step} skipped (an upstream step failed)")
-
-
-def failure_reason(event: DagsterEvent) -> str:
-    """The underlying error of a failed step in one line: a ``Failure``'s description (bad input, already
-    naming the video), else the innermost cause's message (``ValueError: ...``), not Dagster's wrapper."""
-    data = event.step_failure_data
-    if data.user_failure_data is not None and data.user_failure_data.description:
-        return data.user_failure_data.description
-    error = data.error
-    while error is not None and error.cause is not None:
-        error = error.cause
-    if error is None:
-        return "unknown error"
-    lines = [ln for ln in error.message.strip().splitlines() if ln.strip()]
-    return lines[-1] if lines else error.cls_name
-
-
-def _progress_logger(label: str, out: Printer) -> LoggerDefinition:
-    @logger
-    def progress(_init_context: InitLoggerContext) -> logging.Logger:
-        lg = logging.Logger(f"howto3d.{label}")
-        lg.addHandler(_ProgressHandler(label, out))
-        lg.setLevel(logging.DEBUG)
-        return lg
-
-    return progress
-
-
-@dataclass
-class RunOutcome:
-    label: str
-    job: str
-    success: bool
-    seconds: float
-    failures: dict[str, str] = field(default_factory=dict)  # step -> reason
 
 
 def _execute(defs: Definitions, instance: DagsterInstance, job_name: str, label: str, out: Printer,
              partition_key: str | None = None, asset_selection: list | None = None, stage: str = "car") -> RunOutcome:
-    job = defs.resolve_job_def(job_name).with_logger_defs({"progress": _progress_logger(label, out)})
+    job = defs.resolve_job_def(job_name).with_logger_defs({"progress": progress_logger(label, out)})
     t0 = time.perf_counter()
     result = job.execute_in_process(instance=instance, partition_key=partition_key, asset_selection=asset_selection,
                                     raise_on_error=False, run_config={"loggers": {"progress": {}}},
                                     tags={"howto3d/video": label, STAGE_TAG: stage, **run_tags()})
-    failures = {}
-    for ev in result.all_events:
-        if ev.is_step_failure and ev.step_key:
-            failures[step_name(ev.step_key)] = failure_reason(ev)
-    return RunOutcome(label, job_name, result.success, time.perf_counter() - t0, failures)
+    return run_outcome(label, job_name, result.success, result.all_events, time.perf_counter() - t0)
 
 
 def _force_runs(videos: list[VideoSource]) -> list[PlannedRun]:
@@ -184,33 +138,52 @@ def _run_locked(config: Settings, videos: list[VideoSource], force: bool, out: P
     instance = store_instance(config.store_root, config)
     sweep_dead_runs(instance, out)
     sweep_scratch(config.store_root, out)
-    defs = build_definitions(config, cars)
+    with _engine(config, cars, instance, out) as (run_config, engine):
+        return _plan_and_run(run_config, videos, cars, instance, engine, force, out, stages)
+
+
+@contextlib.contextmanager
+def _engine(config: Settings, cars: list[str], instance: DagsterInstance,
+            out: Printer) -> Iterator[tuple[Settings, Engine]]:
+    """Where this command's runs execute (here, or their steps on a Dask cluster), with the settings the
+    runs use (for Dask, with the address of the scheduler: the configured one or a local cluster's)."""
+    if config.executor == "dask":
+        from howto3d.dask_runs import dask_settings
+
+        with dask_settings(config, out) as remote:
+            yield remote, make_engine(remote, cars, instance, out)
+    else:
+        yield config, make_engine(config, cars, instance, out)
+
+
+def _plan_and_run(config: Settings, videos: list[VideoSource], cars: list[str], instance: DagsterInstance,
+                  engine: Engine, force: bool, out: Printer, stages: tuple[str, ...]) -> list[RunOutcome]:
     tags = stamp_tags(config)
     plan = plan_registration(instance, videos, known_cars=set(cars), tags=tags)
     plan.apply_partitions(instance)
     runs = _force_runs(videos) if force else plan.runs
     out(f"{len(videos)} video(s) of {len(cars)} car model(s); {len(runs)} need work "
         f"({len(videos) - len(runs)} up to date)")
-    outcomes = _run_all(defs, instance, runs, out, config, cars) if "videos" in stages else []
+    outcomes = _run_many(engine, config, cars, runs, out) if "videos" in stages else []
     if "pairs" in stages:  # pairs become ready once both of their videos have an up-to-date model
         pairs = plan_pairs(instance, videos, known_cars=set(cars), tags=tags)
         pairs.apply_partitions(instance)
         _report_blocked_pairs(videos, outcomes, out)
         if pairs.runs:
             out(f"{len(pairs.runs)} video pair(s) to align")
-        outcomes += _run_all(defs, instance, pairs.runs, out, config, cars)
+        outcomes += _run_many(engine, config, cars, pairs.runs, out)
     # The per-car and shared assets are re-derived only when a video or pair changed (or they are missing).
     changed = force or bool(outcomes)
     todo_cars = [c for c in cars if changed or not _materialised(instance, AssetKey([c, GROUNDING_DATA]))]
     if "cars" in stages and todo_cars:
         out("[grounding] phrase_mil: localising narrated phrases across all videos")
-        outcomes.append(_execute(defs, instance, PHRASE_JOB, "phrase_mil", out, stage="grounding"))
+        outcomes.append(engine.one(PHRASE_JOB, "phrase_mil", stage="grounding"))
     for car_key in todo_cars if "cars" in stages else []:
         out(f"[car] {car_key}: per-car assets")
-        outcomes.append(_execute(defs, instance, car_job_name(car_key), car_key, out))
+        outcomes.append(engine.one(car_job_name(car_key), car_key))
     if "grounding" in stages and (changed or todo_cars or not _grounding_current(instance, config)):
         out(f"[grounding] training the shared grounding model over {len(cars)} car model(s)")
-        outcomes.append(_execute(defs, instance, GROUNDING_JOB, "grounding", out, stage="grounding"))
+        outcomes.append(engine.one(GROUNDING_JOB, "grounding", stage="grounding"))
     if not outcomes:
         out("everything is up to date")
     return outcomes
@@ -254,37 +227,62 @@ def _grounding_current(instance: DagsterInstance, config: Settings) -> bool:
             and meta.get("epochs") == config.grounding_epochs and meta.get("freeze_encoder") == config.freeze_encoder)
 
 
-def _run_all(defs: Definitions, instance: DagsterInstance, runs: list[PlannedRun], out: Printer,
-             config: Settings, cars: list[str]) -> list[RunOutcome]:
-    """Execute the planned partition runs: in this process, or ``config.workers`` at a time in worker
-    processes (each run stays its own Dagster run, so a bad video still fails only its own)."""
+class Engine(Protocol):
+    """Executes one Dagster run of a job (optionally one partition and a subset of its assets)."""
+
+    def one(self, job_name: str, label: str, partition_key: str | None = None, asset_selection: list | None = None,
+            stage: str = "car") -> RunOutcome: ...
+
+
+class LocalRuns:
+    """Runs in this process (the job's own executor runs its steps)."""
+
+    def __init__(self, config: Settings, cars: list[str], instance: DagsterInstance, out: Printer) -> None:
+        self.instance, self.out = instance, out
+        self.defs = build_definitions(config, cars)
+
+    def one(self, job_name: str, label: str, partition_key: str | None = None, asset_selection: list | None = None,
+            stage: str = "car") -> RunOutcome:
+        return _execute(self.defs, self.instance, job_name, label, self.out, partition_key, asset_selection, stage)
+
+
+def make_engine(config: Settings, cars: list[str], instance: DagsterInstance, out: Printer) -> Engine:
+    """The engine for ``config.executor`` (for ``dask``, ``config`` names a running scheduler)."""
+    if config.executor == "dask":
+        from howto3d.dask_runs import DaskRuns
+
+        return DaskRuns(config, cars, instance, out)
+    return LocalRuns(config, cars, instance, out)
+
+
+def _run_many(engine: Engine, config: Settings, cars: list[str], runs: list[PlannedRun],
+              out: Printer) -> list[RunOutcome]:
+    """The planned partition runs: one after another, or ``config.workers`` at a time from worker processes
+    (each stays its own Dagster run, so a bad video still fails only its own)."""
     workers = min(config.workers, len(runs))
     if workers > 1:
         return _run_parallel(config, cars, runs, out, workers)
-    outcomes = []
-    for i, run in enumerate(runs, 1):
-        outcomes.append(_run_one(defs, instance, run, f"[{i}/{len(runs)}]", out))
-    return outcomes
+    return [_run_one(engine, run, f"[{i}/{len(runs)}]", out) for i, run in enumerate(runs, 1)]
 
 
-def _run_one(defs: Definitions, instance: DagsterInstance, run: PlannedRun, counter: str, out: Printer) -> RunOutcome:
+def _run_one(engine: Engine, run: PlannedRun, counter: str, out: Printer) -> RunOutcome:
     out(f"{counter} {run.label}: {run.reason}")
-    return _execute(defs, instance, run.job_name, run.label, out, partition_key=run.video_key, stage=run.kind,
-                    asset_selection=run.asset_keys())
+    return engine.one(run.job_name, run.label, run.video_key, run.asset_keys(), run.kind)
 
 
-# Worker processes of a parallel ``howto3d run``: each builds its own Definitions and instance once (models
-# load through resources per process, as in any Dagster executor) and sends its progress lines to the parent.
+# Worker processes of a parallel ``howto3d run``: each builds its own engine and instance once (models load
+# through resources per process, as in any Dagster executor; Dagster is not thread-safe, so no threads) and
+# sends its progress lines to the parent.
 _WORKER: dict[str, object] = {}
 
 
 def _worker_init(config: Settings, cars: list[str], lines: object) -> None:
-    _WORKER.update(defs=build_definitions(config, cars), instance=store_instance(config.store_root),
-                   out=lines.put)  # type: ignore[attr-defined]
+    out = lines.put  # type: ignore[attr-defined]
+    _WORKER.update(engine=make_engine(config, cars, store_instance(config.store_root), out), out=out)
 
 
 def _worker_run(counter: str, run: PlannedRun) -> RunOutcome:
-    return _run_one(_WORKER["defs"], _WORKER["instance"], run, counter, _WORKER["out"])  # type: ignore[arg-type]
+    return _run_one(_WORKER["engine"], run, counter, _WORKER["out"])  # type: ignore[arg-type]
 
 
 def _run_parallel(config: Settings, cars: list[str], runs: list[PlannedRun], out: Printer,

@@ -40,10 +40,13 @@ from pipeline.reconstruction.local_features import available_backends
 from pipeline.reconstruction.matching import available_matchers
 
 STAGES = ("videos", "pairs", "cars", "grounding")  # what `howto3d run --stages` can limit the work to
+EXECUTORS = ("local", "dask")
+DAGSTER_STORAGES = ("sqlite", "postgres")
 SETTINGS_FILE = "howto3d.toml"  # in the store root: the settings the store was built with
 
 # The settings each artifact depends on directly (its inputs' settings reach it through their stamps).
-# data_root, store_root and workers change where and how fast, never what: no artifact depends on them.
+# data_root, store_root, workers, the executor and the Dagster storage change where and how fast, never what:
+# no artifact depends on them.
 ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     names.FRAMES: ("num_frames", "sampling", "max_long_side", "seed"),
     names.LOCAL_FEATURES: ("features", "max_keypoints"),
@@ -77,6 +80,9 @@ class Settings:
     freeze_encoder: bool = TrainConfig.freeze_encoder  # train only the per-car heads
     workers: int = min(os.cpu_count() or 1, 8)  # partitions `howto3d run` runs at once; the executor's steps
     max_concurrent_runs: int = 2  # runs the Dagster daemon starts at once (UI and sensor runs are queued)
+    executor: str = "local"  # where a run's steps execute: local (worker processes here) or dask
+    dask_scheduler: str = ""  # executor dask: the scheduler's address (tcp://HOST:PORT); '' starts a local cluster
+    dagster_storage: str = "sqlite"  # the Dagster instance's runs and events: sqlite (in the store) or postgres
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "grounding_backends", tuple(self.grounding_backends))
@@ -88,6 +94,10 @@ class Settings:
         _choice("match_mode", self.match_mode, MATCH_MODES)
         for backend in self.grounding_backends:
             _choice("grounding_backends", backend, SUPERVISION_BACKENDS)
+        _choice("executor", self.executor, EXECUTORS)
+        _choice("dagster_storage", self.dagster_storage, DAGSTER_STORAGES)
+        if self.dask_scheduler and "://" not in self.dask_scheduler:
+            raise ValueError(f"dask_scheduler: {self.dask_scheduler!r} is not an address like tcp://HOST:PORT")
         _at_least("num_frames", self.num_frames, 2)
         for name in ("max_keypoints", "max_long_side", "num_frame_pairs", "grounding_epochs", "workers",
                      "max_concurrent_runs"):

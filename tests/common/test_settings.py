@@ -102,7 +102,8 @@ def test_a_broken_settings_file_is_one_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"howto3d.toml: not valid TOML"):
         resolve_settings(tmp_path, environ={})
     (tmp_path / SETTINGS_FILE).write_text('featurs = "sift"\n')
-    with pytest.raises(ValueError, match=r"unknown setting\(s\) featurs; valid: data_root, dense_flow"):
+    with pytest.raises(ValueError, match=r"unknown setting\(s\) featurs; valid: dagster_storage, dask_scheduler, "
+                                         r"data_root, dense_flow"):
         resolve_settings(tmp_path, {"data_root": "d"}, environ={})
     (tmp_path / SETTINGS_FILE).write_text('features = "bogus"\ndata_root = "d"\n')
     with pytest.raises(ValueError, match="features: unknown value 'bogus'"):
@@ -136,3 +137,20 @@ def test_an_unwritable_store_is_one_line_and_exit_2(tmp_path: Path) -> None:
     assert done.returncode == 2
     (line,) = done.stderr.strip().splitlines()
     assert line.startswith("howto3d: error: Not a directory") and "a_file" in line
+
+
+def test_scale_out_settings_are_checked_and_a_scheduler_implies_dask(tmp_path: Path) -> None:
+    from howto3d.cli import _config, build_parser
+
+    with pytest.raises(ValueError, match="executor: unknown value 'spark'; valid: local, dask"):
+        Settings(data_root="d", store_root="s", executor="spark")
+    with pytest.raises(ValueError, match="dask_scheduler: '127.0.0.1:8786' is not an address like tcp://HOST:PORT"):
+        Settings(data_root="d", store_root="s", executor="dask", dask_scheduler="127.0.0.1:8786")
+    with pytest.raises(ValueError, match="dagster_storage: unknown value 'mysql'; valid: sqlite, postgres"):
+        Settings(data_root="d", store_root="s", dagster_storage="mysql")
+    args = build_parser().parse_args(["run", "--data", "d", "--store", str(tmp_path),
+                                      "--dask-scheduler", "tcp://10.0.0.5:8786", "--dagster-storage", "postgres"])
+    config = _config(args)
+    assert (config.executor, config.dask_scheduler, config.dagster_storage) == \
+        ("dask", "tcp://10.0.0.5:8786", "postgres")
+    assert config.changes(Settings(data_root="d", store_root=str(tmp_path))) == []  # no artifact depends on them
