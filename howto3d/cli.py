@@ -219,10 +219,15 @@ def cmd_ui(args: argparse.Namespace) -> int:
                DAGSTER_HOME=str(Path(args.store).absolute() / ".dagster"))
     Path(env["DAGSTER_HOME"]).mkdir(parents=True, exist_ok=True)
     workspace = Path(__file__).resolve().parent.parent / "workspace.yaml"
-    cmd = [str(Path(sys.executable).parent / "dagster"), "dev", "-w", str(workspace), "-p", str(args.port)]
+    cmd = [str(Path(sys.executable).parent / "dagster"), "dev", "-w", str(workspace), "-h", args.host,
+           "-p", str(args.port)]
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"warning: the UI is reachable from other machines on {args.host}; Dagster's UI has no login "
+              "and can launch runs (put an authenticating proxy in front: docs/deployment.md)", file=sys.stderr)
     print("running:", " ".join(cmd))
-    os.execve(cmd[0], cmd, env)
-    return 0
+    from howto3d.ui import serve
+
+    return serve(cmd, env)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -330,6 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", help="data root (default: the one the store records)")
     p.add_argument("--store", required=True)
     p.add_argument("--port", type=int, default=3000)
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address the UI binds (default 127.0.0.1: this machine only; the UI has no login)")
     p.set_defaults(func=cmd_ui)
     return parser
 

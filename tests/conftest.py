@@ -3,6 +3,7 @@ write small videos, and the location of the real test sequences (skipped when ab
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from pipeline.reconstruction.local_features import Features
+from pipeline.settings import Settings
 from synthetic.camera import look_at
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -34,6 +36,24 @@ def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("tiny_data")
     generate("tiny", 0, out)
     return out
+
+
+def tiny_run_settings(data: Path, store: Path, **changes: object) -> Settings:
+    """Small settings for end-to-end runs of the tiny preset (8 frames, one grounding backend)."""
+    base = Settings(data_root=str(data), store_root=str(store), max_keypoints=1024, num_frames=8, num_frame_pairs=4,
+                    grounding_epochs=1, grounding_backends=("centre",), freeze_encoder=True, workers=1)
+    return dataclasses.replace(base, **changes)
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_data: Path, tmp_path_factory: pytest.TempPathFactory) -> Settings:
+    """A finished in-process run of the tiny preset (what other engines must reproduce, and the UI shows)."""
+    from howto3d.runner import run_pipeline
+
+    config = tiny_run_settings(tiny_data, tmp_path_factory.mktemp("tiny_run_store"))
+    outcomes = run_pipeline(config, out=lambda _s: None)
+    assert outcomes and all(o.success for o in outcomes), [o.failures for o in outcomes]
+    return config
 
 
 def textured_frames(n: int, size: tuple[int, int] = (320, 240), seed: int = 0) -> list[np.ndarray]:

@@ -4,7 +4,6 @@ compared with an in-process run of the same settings."""
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 from pathlib import Path
 
@@ -17,25 +16,11 @@ from pipeline.common.store import SFM_MODEL, Store
 from pipeline.evaluation.groundtruth import load_ground_truth
 from pipeline.evaluation.sfm import score_model
 from pipeline.settings import Settings
+from tests.conftest import tiny_run_settings
 from tests.services import dask_cluster, postgres_server
 
 # Byte-identical whatever executes them (SfM's bundle adjustment is multi-threaded: compared by pose error).
 DETERMINISTIC = ("frames", "narration", "local_features", "feature_matches", "global_descriptors", "matches_3d")
-
-
-def _settings(data: Path, store: Path, **changes: object) -> Settings:
-    base = Settings(data_root=str(data), store_root=str(store), max_keypoints=1024, num_frames=8, num_frame_pairs=4,
-                    grounding_epochs=1, grounding_backends=("centre",), freeze_encoder=True, workers=1)
-    return dataclasses.replace(base, **changes)
-
-
-@pytest.fixture(scope="module")
-def reference(tiny_data: Path, tmp_path_factory: pytest.TempPathFactory) -> Settings:
-    """The in-process run every other engine must reproduce."""
-    config = _settings(tiny_data, tmp_path_factory.mktemp("reference_store"))
-    outcomes = run_pipeline(config, out=lambda _s: None)
-    assert outcomes and all(o.success for o in outcomes), [o.failures for o in outcomes]
-    return config
 
 
 def _digests(store: str, assets: tuple[str, ...]) -> dict[str, str]:
@@ -67,10 +52,10 @@ def _assert_same_results(reference: Settings, other: Settings) -> None:
         assert rows[1]["median_centre_error_cm"] < max(1.0, 2 * rows[0]["median_centre_error_cm"]), rows
 
 
-def test_a_dask_cluster_runs_every_step_with_the_in_process_results(reference: Settings, tmp_path: Path) -> None:
+def test_a_dask_cluster_runs_every_step_with_the_in_process_results(tiny_run: Settings, tmp_path: Path) -> None:
     with dask_cluster(workers=2, log_dir=tmp_path) as (address, workers):
-        config = _settings(Path(reference.data_root), tmp_path / "store", executor="dask", dask_scheduler=address,
-                           workers=2)
+        config = tiny_run_settings(Path(tiny_run.data_root), tmp_path / "store", executor="dask",
+                                   dask_scheduler=address, workers=2)
         lines: list[str] = []
         outcomes = run_pipeline(config, out=lines.append)
         assert outcomes and all(o.success for o in outcomes), [o.failures for o in outcomes]
@@ -82,20 +67,20 @@ def test_a_dask_cluster_runs_every_step_with_the_in_process_results(reference: S
         assert step_pids == {w.pid for w in workers}, (step_pids, [w.pid for w in workers])
     # the progress lines look like a local run's, read back from the event log the workers wrote
     assert any(line.endswith("sfm_model ...") for line in lines) and any("sfm_model done in" in ln for ln in lines)
-    _assert_same_results(reference, config)
+    _assert_same_results(tiny_run, config)
 
 
-def test_a_postgres_instance_holds_runs_partitions_and_materialisations(reference: Settings, tmp_path: Path,
+def test_a_postgres_instance_holds_runs_partitions_and_materialisations(tiny_run: Settings, tmp_path: Path,
                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
     import psycopg2
 
     with postgres_server() as env:
         for name, value in env.items():
             monkeypatch.setenv(name, value)
-        config = _settings(Path(reference.data_root), tmp_path / "store", dagster_storage="postgres")
+        config = tiny_run_settings(Path(tiny_run.data_root), tmp_path / "store", dagster_storage="postgres")
         outcomes = run_pipeline(config, out=lambda _s: None)
         assert outcomes and all(o.success for o in outcomes), [o.failures for o in outcomes]
-        _assert_same_results(reference, config)
+        _assert_same_results(tiny_run, config)
         # the records are in PostgreSQL, not in SQLite files under the store, and the password is nowhere in it
         yaml = (Store(config.store_root).dagster_home / "dagster.yaml").read_text()
         assert "env: DAGSTER_PG_PASSWORD" in yaml and env["DAGSTER_PG_PASSWORD"] not in yaml
@@ -109,7 +94,7 @@ def test_a_postgres_instance_holds_runs_partitions_and_materialisations(referenc
             partitions = {row[0] for row in cur.fetchall()}
             assert {v.video_key for v in videos} | {"~".join(sorted(v.video_key for v in videos))} <= partitions
             cur.execute("SELECT count(*) FROM event_logs WHERE dagster_event_type = 'ASSET_MATERIALIZATION'")
-            assert cur.fetchone()[0] == sum(_materialisation_counts(store_instance(reference.store_root)).values())
+            assert cur.fetchone()[0] == sum(_materialisation_counts(store_instance(tiny_run.store_root)).values())
         # a second run plans against the records in PostgreSQL: nothing to do
         assert run_pipeline(config, out=lambda _s: None) == []
         assert store_instance(config.store_root).get_latest_materialization_event(
@@ -124,7 +109,7 @@ def test_missing_postgres_variables_and_an_unreachable_scheduler_are_one_clear_e
     with pytest.raises(ValueError, match="dagster_storage postgres: set DAGSTER_PG_PORT, DAGSTER_PG_PASSWORD "):
         check_postgres_env({"DAGSTER_PG_HOST": "db", "DAGSTER_PG_USERNAME": "u", "DAGSTER_PG_DB": "d"})
     address = f"tcp://127.0.0.1:{free_port()}"
-    config = _settings(tmp_path, tmp_path / "store", executor="dask", dask_scheduler=address)
+    config = tiny_run_settings(tmp_path, tmp_path / "store", executor="dask", dask_scheduler=address)
     with pytest.raises(OSError, match=f"cannot reach the Dask scheduler at {address}"), \
             dask_settings(config, print):
         pass
