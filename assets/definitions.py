@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dagster import AssetSelection, Definitions, ExecutorDefinition, IOManager, define_asset_job, multiprocess_executor
 
-from pipeline.common.data_root import car_models, scan_data_root
+from pipeline.common.data_root import DEFAULT_LANGUAGE, car_models, scan_data_root
 from pipeline.settings import Settings
 from resources.models import build_resources, stamp_tags
 
@@ -40,10 +40,10 @@ from .reconstruction import build_car_assets, build_video_assets
 from .sensors import build_new_video_sensor, build_rescan_schedule
 
 
-def discover_cars(data_root: str) -> list[str]:
+def discover_cars(data_root: str, language: str = DEFAULT_LANGUAGE) -> list[str]:
     """Car keys present in the data root (empty when the root does not exist yet)."""
     try:
-        return list(car_models(scan_data_root(data_root)))
+        return list(car_models(scan_data_root(data_root, language=language)))
     except FileNotFoundError:
         return []
 
@@ -51,7 +51,7 @@ def discover_cars(data_root: str) -> list[str]:
 def build_definitions(config: Settings, cars: list[str] | None = None,
                       io_manager: IOManager | None = None) -> Definitions:
     """Definitions for ``cars`` (default: every car model found in the data root)."""
-    cars = discover_cars(config.data_root) if cars is None else cars
+    cars = discover_cars(config.data_root, config.subtitle_language) if cars is None else cars
     tags = stamp_tags(config)
     assets, jobs, schedules = [], [], []
     for car in cars:
@@ -65,12 +65,13 @@ def build_definitions(config: Settings, cars: list[str] | None = None,
                                     partitions_def=pair_partitions(car))
         car_job = define_asset_job(car_job_name(car), selection=AssetSelection.assets(*car_assets))
         jobs += [video_job, pair_job, car_job]
-        schedules.append(build_rescan_schedule(config.data_root, car, video_job, tags))
+        schedules.append(build_rescan_schedule(config.data_root, car, video_job, tags,
+                                               language=config.subtitle_language))
     if cars:
         assets += [build_phrase_locations_asset(cars), build_grounding_model_asset(cars)]
         jobs.append(define_asset_job(PHRASE_JOB, selection=AssetSelection.assets(PHRASE_KEY)))
         jobs.append(define_asset_job(GROUNDING_JOB, selection=AssetSelection.assets(GROUNDING_KEY)))
-    sensors = [build_new_video_sensor(config.data_root, cars, jobs, tags)]
+    sensors = [build_new_video_sensor(config.data_root, cars, jobs, tags, language=config.subtitle_language)]
     return Definitions(
         assets=assets,
         jobs=jobs,

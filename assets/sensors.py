@@ -22,7 +22,7 @@ from dagster import (
     sensor,
 )
 
-from pipeline.common.data_root import scan_data_root
+from pipeline.common.data_root import DEFAULT_LANGUAGE, scan_data_root
 
 from .partitions import (
     GROUNDING_JOB,
@@ -64,15 +64,16 @@ def _pending(instance: DagsterInstance, run: PlannedRun) -> bool:
     return not failed
 
 
-def _plan(instance: DagsterInstance, data_root: str, cars: set[str], tags: Tags) -> RegistrationPlan:
+def _plan(instance: DagsterInstance, data_root: str, cars: set[str], tags: Tags, language: str) -> RegistrationPlan:
     """New/changed videos, plus the video pairs whose two models are both up to date."""
-    videos = scan_data_root(data_root)
+    videos = scan_data_root(data_root, language=language)
     pairs = plan_pairs(instance, videos, known_cars=cars, tags=tags)
     return plan_registration(instance, videos, known_cars=cars, tags=tags).merged(pairs)
 
 
 def build_new_video_sensor(data_root: str, cars: Sequence[str], jobs: Sequence[JobDefinition],
-                           tags: Tags = NO_TAGS, minimum_interval_seconds: int = 60) -> SensorDefinition:
+                           tags: Tags = NO_TAGS, minimum_interval_seconds: int = 60,
+                           language: str = DEFAULT_LANGUAGE) -> SensorDefinition:
     """Adds partitions for videos dropped into the data root and requests their runs (``tags``: the
     code location's settings tags, ``resources.models.stamp_tags``, the same the assets record)."""
 
@@ -82,7 +83,7 @@ def build_new_video_sensor(data_root: str, cars: Sequence[str], jobs: Sequence[J
                         "runs are done, re-derives the per-car assets and the shared grounding model.")
     def new_video_sensor(context: SensorEvaluationContext) -> SensorResult | SkipReason:
         try:
-            plan = _plan(context.instance, data_root, set(cars), tags)
+            plan = _plan(context.instance, data_root, set(cars), tags, language)
         except FileNotFoundError as exc:
             return SkipReason(str(exc))
         if plan.unknown_cars:
@@ -108,15 +109,15 @@ def build_new_video_sensor(data_root: str, cars: Sequence[str], jobs: Sequence[J
 
 
 def build_rescan_schedule(data_root: str, car_key: str, job: JobDefinition, tags: Tags = NO_TAGS,
-                          cron: str = "0 3 * * *") -> ScheduleDefinition:
+                          cron: str = "0 3 * * *", language: str = DEFAULT_LANGUAGE) -> ScheduleDefinition:
     """Nightly full re-scan of one car model's folder: catches anything the sensor missed
     (e.g. while it was stopped). One schedule per car because a schedule targets one job."""
 
     @schedule(name=f"{car_key}__rescan", cron_schedule=cron, job=job,
               description=f"Re-scans {car_key} in the data root and re-ingests new or changed videos.")
     def rescan(context: ScheduleEvaluationContext) -> Iterator[RunRequest]:
-        plan = plan_registration(context.instance, scan_data_root(data_root, car=car_key), known_cars={car_key},
-                                 tags=tags)
+        videos = scan_data_root(data_root, car=car_key, language=language)
+        plan = plan_registration(context.instance, videos, known_cars={car_key}, tags=tags)
         plan.runs = [r for r in plan.runs if r.kind == "video"]  # pairs follow through the sensor
         plan.apply_partitions(context.instance)  # schedules cannot return partition requests
         yield from _run_requests(plan)

@@ -1,7 +1,9 @@
-"""Local parallelism: ``howto3d run --workers 1`` against ``--workers N`` on the same data, same invocation.
+"""Parallel runs: ``howto3d run --workers 1`` against ``--workers N``, and the Dask executor, on the same data
+in the same invocation.
 
     .venv/bin/python bench/bench_workers.py                       # demo preset, one car, videos stage
     .venv/bin/python bench/bench_workers.py --stages videos pairs --workers 1 2
+    .venv/bin/python bench/bench_workers.py --workers 2 --dask 2  # local processes vs a local Dask cluster
 
 Renders (once) the ``demo`` preset's first car into ``data/bench_workers`` and runs the pipeline into a
 fresh store per worker count, timing the whole ``howto3d run``; prints wall time and the speed-up over
@@ -30,6 +32,8 @@ def main() -> int:
     parser.add_argument("--preset", default="demo")
     parser.add_argument("--car", default=PRESETS["demo"].cars[0])
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--dask", type=int, nargs="*", default=[],
+                        help="also run with --executor dask on a local Dask cluster of this many workers")
     parser.add_argument("--stages", nargs="+", default=["videos"])
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
@@ -37,16 +41,16 @@ def main() -> int:
     if not data.is_dir():
         generate(args.preset, 0, data, progress=print, cars=[args.car])
     rows = []
-    for n in args.workers:
-        store = ROOT / "store" / f"bench_workers_{n}"
+    for executor, n in [("local", n) for n in args.workers] + [("dask", n) for n in args.dask]:
+        store = ROOT / "store" / f"bench_workers_{executor}_{n}"
         shutil.rmtree(store, ignore_errors=True)
         cmd = [sys.executable, "-m", "howto3d.cli", "run", "--data", str(data), "--store", str(store),
-               "--workers", str(n), "--keep-going", "--stages", *args.stages]
+               "--workers", str(n), "--executor", executor, "--keep-going", "--stages", *args.stages]
         t0 = time.perf_counter()
         subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
         wall = time.perf_counter() - t0
         _, summary = evaluate_sfm(data, store)
-        rows.append({"workers": n, "wall_s": round(wall, 1),
+        rows.append({"executor": executor, "workers": n, "wall_s": round(wall, 1),
                      "registered": f"{summary['registered']}/{summary['frames']}",
                      "median_centre_error_cm": round(summary["median_centre_error_cm"], 3)})
         print(rows[-1], flush=True)

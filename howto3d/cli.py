@@ -31,7 +31,8 @@ _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "match
                   "global_descriptor": "global_descriptor", "dense_flow": "dense_flow", "match_mode": "match_mode",
                   "num_frame_pairs": "num_frame_pairs", "supervision": "grounding_backends",
                   "grounding_epochs": "grounding_epochs", "freeze_encoder": "freeze_encoder", "workers": "workers",
-                  "executor": "executor", "dask_scheduler": "dask_scheduler", "dagster_storage": "dagster_storage"}
+                  "executor": "executor", "dask_scheduler": "dask_scheduler", "dagster_storage": "dagster_storage",
+                  "subtitle_language": "subtitle_language"}
 
 
 def _config(args: argparse.Namespace) -> Settings:
@@ -260,6 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--match-mode", choices=list(MATCH_MODES), help=f"default {d.match_mode}")
     p.add_argument("--num-frame-pairs", type=int,
                    help=f"N_M cross-video frame pairs per video pair (default {d.num_frame_pairs})")
+    p.add_argument("--subtitle-language", metavar="LANG",
+                   help="preferred language among yt-dlp's <video>.<lang>.srt|vtt subtitles, then the plain "
+                        f"<video>.srt, then any (default {d.subtitle_language})")
     p.add_argument("--workers", type=int, help="video / pair partitions run at once, each in its own process "
                    f"(default: the number of cores, {d.workers} here; 1 runs everything in this process)")
     p.add_argument("--executor", choices=["local", "dask"],

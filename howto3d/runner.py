@@ -32,7 +32,7 @@ from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, pl
 from howto3d.progress import Printer, RunOutcome, progress_logger, run_outcome
 from howto3d.safety import run_tags, store_lock, sweep_dead_runs, sweep_scratch
 from pipeline.common.artifacts import write_atomic_bytes
-from pipeline.common.data_root import VideoSource, car_models, scan_data_root
+from pipeline.common.data_root import VideoSource, car_models, scan_data_root, scan_report
 from pipeline.common.store import GROUNDING_DATA, NARRATION, SFM_MODEL, Store
 from pipeline.settings import DEFAULTS, SETTINGS_FILE, STAGES, Settings, record_settings, stored_settings
 from resources.models import stamp_tags
@@ -124,7 +124,9 @@ def run_pipeline(config: Settings, car: str | None = None, force: bool = False,
     One run at a time per store (a second waits for the first, then finds its work done); runs left
     STARTED by a killed process are marked failed first, and a killed step's temporary files removed.
     """
-    videos = scan_data_root(config.data_root, car=car)
+    videos, report = scan_report(config.data_root, car=car, language=config.subtitle_language)
+    for line in report.lines():
+        out(line)
     if not videos:
         raise FileNotFoundError(f"no videos found under {config.data_root}" + (f" for car {car}" if car else ""))
     with store_lock(config.store_root, out):
@@ -322,7 +324,7 @@ def reconstruction_summary(config: Settings, outcomes: list[RunOutcome], car: st
     failures = {o.label: o.failures for o in outcomes if o.failures}
     rows = []
     store = Store(config.store_root)
-    for video in scan_data_root(config.data_root, car=car):
+    for video in scan_data_root(config.data_root, car=car, language=config.subtitle_language):
         model = store.load_if_present(video.car_key, SFM_MODEL, video.video_key)
         row: dict[str, object] = {"video": video.label}
         if model is not None:

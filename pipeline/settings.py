@@ -33,6 +33,7 @@ from pipeline.alignment.dense_flow import available_dense_flows
 from pipeline.alignment.global_descriptors import available_global_descriptors
 from pipeline.common import store as names
 from pipeline.common.artifacts import write_atomic_bytes
+from pipeline.common.data_root import DEFAULT_LANGUAGE, LANGUAGE_CODE
 from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.supervision import SUPERVISION_BACKENDS
 from pipeline.reconstruction.frames import SAMPLING_STRATEGIES, FrameSamplingConfig
@@ -82,6 +83,7 @@ class Settings:
     max_concurrent_runs: int = 2  # runs the Dagster daemon starts at once (UI and sensor runs are queued)
     executor: str = "local"  # where a run's steps execute: local (worker processes here) or dask
     dask_scheduler: str = ""  # executor dask: the scheduler's address (tcp://HOST:PORT); '' starts a local cluster
+    subtitle_language: str = DEFAULT_LANGUAGE  # preferred subtitle language: <video>.<lang>.srt|vtt (yt-dlp)
     dagster_storage: str = "sqlite"  # the Dagster instance's runs and events: sqlite (in the store) or postgres
 
     def __post_init__(self) -> None:
@@ -96,6 +98,8 @@ class Settings:
             _choice("grounding_backends", backend, SUPERVISION_BACKENDS)
         _choice("executor", self.executor, EXECUTORS)
         _choice("dagster_storage", self.dagster_storage, DAGSTER_STORAGES)
+        if not LANGUAGE_CODE.match(self.subtitle_language):
+            raise ValueError(f"subtitle_language: {self.subtitle_language!r} is not a language code like en or pt-BR")
         if self.dask_scheduler and "://" not in self.dask_scheduler:
             raise ValueError(f"dask_scheduler: {self.dask_scheduler!r} is not an address like tcp://HOST:PORT")
         _at_least("num_frames", self.num_frames, 2)

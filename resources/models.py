@@ -19,7 +19,7 @@ from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.dense_flow import DenseFlow, create_dense_flow
 from pipeline.alignment.global_descriptors import GlobalDescriptor, create_global_descriptor
 from pipeline.common import store as names
-from pipeline.common.data_root import VideoSource, find_video
+from pipeline.common.data_root import DEFAULT_LANGUAGE, VideoSource, find_video
 from pipeline.common.store import Store
 from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.model import TextEncoder
@@ -49,9 +49,10 @@ class DataRootResource(ConfigurableResource):
     """The data root ``DATA/<car_model>/<video>``; partition keys are resolved against it."""
 
     path: str
+    subtitle_language: str = DEFAULT_LANGUAGE  # preferred among yt-dlp's <video>.<lang>.srt files
 
     def video(self, car_key: str, video_key: str) -> VideoSource:
-        return find_video(self.path, car_key, video_key)
+        return find_video(self.path, car_key, video_key, self.subtitle_language)
 
 
 class _ModelResource(ConfigurableResource):
@@ -242,7 +243,8 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
     """The code location's resources under ``settings`` (artifacts in ``settings.store_root``)."""
     return {
         "io_manager": io_manager or StoreIOManager(store_root=str(Path(settings.store_root).absolute())),
-        "data_root": DataRootResource(path=str(Path(settings.data_root).absolute())),
+        "data_root": DataRootResource(path=str(Path(settings.data_root).absolute()),
+                                      subtitle_language=settings.subtitle_language),
         "features": LocalFeaturesResource(backend=settings.features, max_keypoints=settings.max_keypoints),
         "matcher": MatcherResource(name=settings.matcher, features=settings.features),
         "settings": ReconstructionSettings(num_frames=settings.num_frames, sampling=settings.sampling,

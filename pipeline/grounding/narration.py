@@ -43,16 +43,37 @@ def clean_text(text: str) -> str:
     return re.sub(r"\s+", " ", text).strip()
 
 
+_BOMS = ((b"\xef\xbb\xbf", "utf-8-sig"), (b"\xff\xfe\x00\x00", "utf-32"), (b"\x00\x00\xfe\xff", "utf-32"),
+         (b"\xff\xfe", "utf-16"), (b"\xfe\xff", "utf-16"))
+
+
+def _guess_encoding(raw: bytes) -> list[str]:
+    """Encodings to try, most likely first: a byte-order mark's, UTF-16 without one (every other byte
+    zero), else UTF-8, Windows-1252 and finally latin-1 (which decodes any byte)."""
+    for bom, encoding in _BOMS:
+        if raw.startswith(bom):
+            return [encoding]
+    head = raw[:4096]
+    if len(head) >= 4 and head[1::2].count(0) > 0.4 * len(head[1::2]):
+        return ["utf-16-le"]
+    if len(head) >= 4 and head[0::2].count(0) > 0.4 * len(head[0::2]):
+        return ["utf-16-be"]
+    return ["utf-8", "cp1252", "latin-1"]
+
+
 def _read_text(path: Path) -> str:
+    """The subtitle file's text in whatever encoding it was saved (UTF-8/16/32, with or without BOM,
+    Windows-1252, latin-1); :class:`NarrationError` for binary data."""
     raw = path.read_bytes()
-    if b"\x00" in raw[:4096]:
-        raise NarrationError(f"{path.name}: binary data, not a subtitle file")
-    for encoding in ("utf-8-sig", "cp1252"):
+    for encoding in _guess_encoding(raw):
         try:
-            return raw.decode(encoding)
+            text = raw.decode(encoding)
         except UnicodeDecodeError:
             continue
-    raise NarrationError(f"{path.name}: not valid UTF-8 or cp1252 text")
+        if "\x00" in text[:4096]:
+            break
+        return text
+    raise NarrationError(f"{path.name}: binary data, not a subtitle file")
 
 
 def parse_cues(text: str, name: str = "subtitles") -> list[Cue]:

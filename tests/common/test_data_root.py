@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.common import content_hash
-from pipeline.common.data_root import sanitise_key, scan_data_root
+from pipeline.common.data_root import sanitise_key, scan_data_root, scan_report
 
 
 def test_sanitise_keeps_safe_names_and_disambiguates_unsafe_ones() -> None:
@@ -85,3 +85,75 @@ def test_fingerprint_without_a_usable_cache(tmp_path: Path, monkeypatch: pytest.
     without_cache = video.fingerprint()
     monkeypatch.setenv("HOWTO3D_HASH_CACHE", str(tmp_path / "ok.sqlite3"))
     assert video.fingerprint() == without_cache and (tmp_path / "ok.sqlite3").is_file()
+
+
+SRT = "1\n00:00:00,500 --> 00:00:02,000\n{text}\n\n2\n00:00:02,500 --> 00:00:04,000\nthen tighten it\n"
+
+
+def _encode_mov(path: Path, frames: list) -> None:
+    """H.264-free MPEG-4 Part 2 in a QuickTime container, as a phone's .MOV would be (PyAV)."""
+    import av
+
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("mpeg4", rate=10)
+        stream.width, stream.height, stream.pix_fmt = frames[0].shape[1], frames[0].shape[0], "yuv420p"
+        for f in frames:
+            container.mux(stream.encode(av.VideoFrame.from_ndarray(f[..., ::-1].copy(), format="rgb24")))
+        container.mux(stream.encode())
+
+
+def test_downloaded_videos_subtitles_and_odd_names_are_ingested_or_reported(tmp_path: Path) -> None:
+    import cv2
+
+    from pipeline.grounding.narration import load_narration
+    from pipeline.reconstruction.frames import FrameSamplingConfig, sample_frames
+    from tests.conftest import textured_frames, write_video
+
+    car = tmp_path / "site-A"
+    car.mkdir()
+    frames = textured_frames(12)
+    webm = cv2.VideoWriter(str(car / "clip.webm"), cv2.VideoWriter_fourcc(*"VP80"), 10, (320, 240))
+    for f in frames:
+        webm.write(f)
+    webm.release()
+    _encode_mov(car / "phone.MOV", frames)
+    long_name = "how to replace the cabin air filter " * 7
+    long_name = long_name[:250]
+    for stem in ("latin", "silent", long_name):
+        write_video(car / f"{stem}.avi", frames)
+    (car / "clip.en.vtt").write_text("WEBVTT\n\n00:00.500 --> 00:02.000\nremove the cover\n")
+    (car / "clip.de.vtt").write_text("WEBVTT\n\n00:00.500 --> 00:02.000\nentfernen Sie die Abdeckung\n")
+    (car / "phone.srt").write_bytes(SRT.format(text="unscrew the filter housing").encode("utf-16"))
+    (car / "latin.srt").write_bytes(SRT.format(text="dévissez le bouchon").encode("latin-1"))
+    (car / "silent.srt").write_bytes(b"")
+    (car / f"{long_name}.srt").write_text(SRT.format(text="open the glove box"))
+    (car / "notes.txt").write_text("x")
+    (car / "thumb.gif").write_bytes(b"GIF89a")
+    (car / "orphan.srt").write_text(SRT.format(text="x"))
+    (tmp_path / "empty car").mkdir()
+
+    videos, report = scan_report(tmp_path)
+    by_id = {v.video_id: v for v in videos}
+    assert sorted(by_id) == sorted(["clip", "phone", "latin", "silent", long_name])
+    assert by_id["clip"].narration.name == "clip.en.vtt"  # yt-dlp's name, the preferred language
+    assert scan_report(tmp_path, language="de")[0][0].narration.name == "clip.de.vtt"
+    assert by_id["silent"].narration is None
+    lines = report.lines()
+    assert any(ln.startswith("ignored: 2 file(s) with unknown extensions")
+               and ln.endswith(": site-A/notes.txt, site-A/thumb.gif") for ln in lines), lines
+    expected = {"ignored: 1 empty subtitle file(s)": "site-A/silent.srt",
+                "ignored: 1 subtitle file(s) not used": "site-A/clip.de.vtt",
+                "ignored: 1 subtitle or ground-truth file(s) without a video": "site-A/orphan.srt",
+                "ignored: 1 car model folder(s) without any video": "empty car/"}
+    for start, name in expected.items():
+        assert any(ln.startswith(start) and ln.endswith(name) for ln in lines), (start, lines)
+    # every encoding read as text; keys short and unique, the original names kept for people
+    assert load_narration("p", by_id["phone"].narration).segments[0].text.startswith("unscrew the filter housing")
+    assert load_narration("l", by_id["latin"].narration).segments[0].text.startswith("dévissez le bouchon")
+    long_video = by_id[long_name]
+    assert len(long_video.video_key) <= 64 and long_video.label == f"site-A/{long_name}"
+    assert len({v.video_key for v in videos}) == len(videos)
+    config = FrameSamplingConfig(num_frames=4)
+    for video in (by_id["clip"], by_id["phone"], long_video):
+        sampled = sample_frames(video, config)
+        assert len(sampled) == 4 and sampled.images[0].shape[:2] == (240, 320), video.video_id
