@@ -11,7 +11,7 @@ from __future__ import annotations
 from pipeline.common import store as names
 
 VERSIONS: dict[str, str] = {
-    names.FRAMES: "1",
+    names.FRAMES: "2",  # 2: PyAV decoding (presentation times, display rotation, seeking)
     names.NARRATION: "2",
     names.LOCAL_FEATURES: "1",
     names.FEATURE_MATCHES: "1",

@@ -32,10 +32,9 @@ from pipeline.alignment.dense_flow import create_dense_flow
 from pipeline.alignment.global_descriptors import create_global_descriptor, describe_images
 from pipeline.alignment.matches_3d import VideoView, match_pair_3d, select_frame_pairs
 from pipeline.alignment.similarity import estimate_similarity
-from pipeline.common.artifacts import write_png
 from pipeline.common.data_root import scan_data_root
 from pipeline.common.geometry import model_centre, model_extent
-from pipeline.common.pictures import draw_curves
+from pipeline.common.plots import plot_curves
 from pipeline.common.store import FRAMES, GLOBAL_DESCRIPTORS, LOCAL_FEATURES, SFM_MODEL, Store
 from pipeline.evaluation.align import THRESHOLDS_CM, direct_lookup, evaluate_pairs, pck_curve, video_truth
 from pipeline.evaluation.groundtruth import load_ground_truth
@@ -141,8 +140,8 @@ def main() -> None:
                      "seconds": sum(r["seconds"] for r in per_car)})
     print(format_table(pd.DataFrame(rows), ".2f"))
     if args.plot:
-        write_png(Path(args.plot), draw_curves(THRESHOLDS_CM, {k: list(v) for k, v in curves.items()},
-                                               "keypoint transfer: mean PCK", "threshold (cm)"))
+        plot_curves(Path(args.plot), THRESHOLDS_CM, {k: list(v) for k, v in curves.items()},
+                    "keypoint transfer: mean PCK", "threshold (cm)")
     if args.json:
         Path(args.json).write_text(json.dumps({"rows": rows, "curves": {k: list(v) for k, v in curves.items()}},
                                               indent=1, default=float))

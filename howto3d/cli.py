@@ -85,14 +85,13 @@ def cmd_eval_sfm(args: argparse.Namespace) -> int:
 
 def cmd_eval_align(args: argparse.Namespace) -> int:
     from howto3d.evaluate import evaluate_alignment
-    from pipeline.common.artifacts import write_png
-    from pipeline.common.pictures import draw_curves
+    from pipeline.common.plots import plot_curves
 
     result = evaluate_alignment(args.data, args.store, car=args.car)
     if args.plot:
-        write_png(Path(args.plot), draw_curves(result["thresholds_cm"], {
+        plot_curves(Path(args.plot), result["thresholds_cm"], {
             "3D alignment graph": result["pck_graph"], "direct matching": result["pck_direct"]},
-            "keypoint transfer: mean PCK", "threshold (cm)"))
+            "keypoint transfer: mean PCK", "threshold (cm)")
     if args.json:
         print(json.dumps(result, indent=1, default=float))
         return 0
@@ -116,14 +115,13 @@ def cmd_eval_align(args: argparse.Namespace) -> int:
 
 def cmd_eval_ground(args: argparse.Namespace) -> int:
     from howto3d.evaluate import evaluate_grounding
-    from pipeline.common.artifacts import write_png
-    from pipeline.common.pictures import draw_curves
+    from pipeline.common.plots import plot_curves
 
     result = evaluate_grounding(args.data, args.store, args.queries, car=args.car)
     curves = {**{f"{b}": c for b, c in result["pck"].items()}, "chance": result["chance"]}
     if args.plot:
-        write_png(Path(args.plot), draw_curves(result["thresholds_cm"], curves, "text grounding: PCK",
-                                               "threshold (cm)"))
+        plot_curves(Path(args.plot), result["thresholds_cm"], curves, "text grounding: PCK per supervision backend",
+                    "threshold (cm)", ylabel="PCK (fraction of queries within the threshold)")
     if args.json:
         print(json.dumps(result, indent=1, default=float))
         return 0
@@ -189,18 +187,16 @@ def cmd_guide(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from pipeline.common.data_root import sanitise_key
-    from pipeline.common.store import MERGED_MODEL, Store
+    from howto3d.export import export_model
 
-    merged = Store(args.store).load(sanitise_key(args.car), MERGED_MODEL)
     out = Path(args.out)
-    (out / "model").mkdir(parents=True, exist_ok=True)
-    merged.reconstruction.write(str(out / "model"))
-    merged.reconstruction.export_PLY(str(out / "points.ply"))
-    merged.sim3.to_parquet(out / "sim3.parquet", index=False)
-    print(f"wrote {out}/model ({merged.reconstruction.num_images()} images, "
-          f"{merged.reconstruction.num_points3D()} points), points.ply, sim3.parquet")
-    print(format_table(merged.sim3[["video", "reference", "scale", "path_length"]]))
+    summary = export_model(args.store, args.car, out, images=args.images, video=args.video)
+    parts = ["model/ (COLMAP binary)", "points.ply", "videos.csv"] + ([] if args.video else ["sim3.parquet"])
+    if args.images:
+        parts += [f"images/ ({summary['image_files']} PNG)", "sparse/0/"]
+    print(f"wrote {out}: {', '.join(parts)}; {summary['images']} images of {summary['videos']} video(s), "
+          f"{summary['points3D']} points")
+    print(format_table(summary["table"]))
     return 0
 
 
@@ -295,14 +291,14 @@ def build_parser() -> argparse.ArgumentParser:
     e = ev.add_parser("align", help="keypoint-transfer PCK (direct vs alignment graph), Sim(3) errors")
     _add_pipeline_options(e)
     e.add_argument("--json", action="store_true")
-    e.add_argument("--plot", help="write the PCK curves to this PNG")
+    e.add_argument("--plot", help="write the PCK curves to this .png or .svg (matplotlib)")
     e.set_defaults(func=cmd_eval_align)
 
     e = ev.add_parser("ground", help="text-grounding PCK per supervision backend against chance and majority")
     _add_pipeline_options(e)
     e.add_argument("--queries", help="CSV with columns object,query (default: the built-in instruction set)")
     e.add_argument("--json", action="store_true")
-    e.add_argument("--plot", help="write the PCK curves to this PNG")
+    e.add_argument("--plot", help="write the PCK curves to this .png or .svg (matplotlib)")
     e.set_defaults(func=cmd_eval_ground)
 
     p = sub.add_parser("ground", help="ground one instruction in a car model's 3D reference frame")
@@ -320,10 +316,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_guide)
 
-    p = sub.add_parser("export", help="write a car model's merged model, PLY and Sim(3) table")
+    p = sub.add_parser("export", help="write a car model's merged model (or one video's), PLY and Sim(3) table")
     p.add_argument("--store", required=True)
     p.add_argument("--car", required=True)
     p.add_argument("--out", required=True)
+    p.add_argument("--images", action="store_true",
+                   help="also write the frames: OUT becomes a COLMAP project (images/, sparse/0/)")
+    p.add_argument("--video", help="export this video's own model (in its own frame) instead of the merged one")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("transfer", help="transfer 2D keypoint annotations from one video to another")

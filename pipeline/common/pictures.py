@@ -94,33 +94,3 @@ def png_markdown(image_rgb: np.ndarray, title: str, max_width: int = 480) -> str
     if not ok:
         return f"({title}: picture could not be encoded)"
     return f"![{title}](data:image/png;base64,{base64.b64encode(buf.tobytes()).decode()})"
-
-
-def draw_curves(x: Sequence[float], curves: dict[str, Sequence[float]], title: str, xlabel: str,
-                size: tuple[int, int] = (640, 420)) -> np.ndarray:
-    """A line chart (y in [0, 1]) of several named curves over ``x``; (H, W, 3) RGB."""
-    w, h = size
-    left, right, top, bottom = 56, 150, 34, 44
-    img = np.full((h, w, 3), 255, np.uint8)
-    x0, x1 = float(min(x)), float(max(x))
-
-    def px(xv: float, yv: float) -> tuple[int, int]:
-        return (int(left + (xv - x0) / max(x1 - x0, 1e-9) * (w - left - right)),
-                int(h - bottom - yv * (h - top - bottom)))
-
-    for yv in np.linspace(0, 1, 6):
-        cv2.line(img, px(x0, yv), px(x1, yv), (225, 225, 225), 1)
-        cv2.putText(img, f"{yv:.1f}", (8, px(x0, yv)[1] + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (60, 60, 60), 1)
-    for xv in np.linspace(x0, x1, 6):
-        cv2.putText(img, f"{xv:.0f}", (px(xv, 0)[0] - 8, h - bottom + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                    (60, 60, 60), 1)
-    cv2.rectangle(img, px(x0, 1), px(x1, 0), (120, 120, 120), 1)
-    cv2.putText(img, title, (left, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, xlabel, (w // 2 - 40, h - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    for k, (label, ys) in enumerate(curves.items()):
-        colour = tuple(int(c) for c in PALETTE[k % len(PALETTE)])
-        pts = np.array([px(a, b) for a, b in zip(x, ys, strict=True)], np.int32)
-        cv2.polylines(img, [pts], False, colour, 2, cv2.LINE_AA)
-        cv2.putText(img, label, (w - right + 8, top + 18 * (k + 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.42, colour, 1,
-                    cv2.LINE_AA)
-    return img

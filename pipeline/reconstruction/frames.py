@@ -2,9 +2,10 @@
 
 Sampling strategies: ``random`` (the paper's choice; seeded per video), ``uniform`` (evenly
 spaced in time) and ``sharpness`` (the sharpest frame of each of N equal time bins, by the
-variance of the Laplacian; avoids motion-blurred frames). A video is a file that OpenCV
-decodes or a folder of ordered images. Every frame keeps its *source name*: the zero-padded
-decoded index (``000123``) for video files, the file name for image folders.
+variance of the Laplacian; avoids motion-blurred frames). A video is a file FFmpeg decodes
+(through PyAV, :mod:`pipeline.reconstruction.video_decode`: presentation times, display rotation,
+seeking in long videos) or a folder of ordered images. Every frame keeps its *source name*: the
+zero-padded decoded index (``000123``) for video files, the file name for image folders.
 """
 
 from __future__ import annotations
@@ -14,12 +15,14 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import av
 import cv2
 import numpy as np
 import pandas as pd
 
 from pipeline.common.artifacts import read_png, write_parquet, write_png
 from pipeline.common.data_root import IMAGE_EXTENSIONS, VideoSource
+from pipeline.reconstruction.video_decode import DecodedFrame, VideoInfo, VideoOpenError, decode_all, decode_near, probe
 
 SAMPLING_STRATEGIES = ("random", "uniform", "sharpness")
 
@@ -139,56 +142,6 @@ def _downscale(image: np.ndarray, max_long_side: int) -> tuple[np.ndarray, float
     return small, new_w / w
 
 
-def _open_capture(source: VideoSource) -> cv2.VideoCapture:
-    path = source.path
-    if path.stat().st_size == 0:
-        raise VideoDecodeError(f"{source.label}: video file {path.name} is empty (0 bytes)")
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise VideoDecodeError(f"{source.label}: cannot open {path.name} (corrupt or unsupported container)")
-    return cap
-
-
-def _scan_video(source: VideoSource) -> tuple[list[float], list[float]]:
-    """First pass: time stamp and sharpness of every decodable frame."""
-    cap = _open_capture(source)
-    times: list[float] = []
-    sharp: list[float] = []
-    fps = cap.get(cv2.CAP_PROP_FPS) or 0.0
-    while True:
-        ok, bgr = cap.read()
-        if not ok:
-            break
-        msec = cap.get(cv2.CAP_PROP_POS_MSEC)
-        times.append(msec / 1000.0 if msec > 0 or not fps else len(times) / fps)
-        sharp.append(sharpness_of(bgr[..., ::-1]))
-    cap.release()
-    if fps > 0:  # position stamps are unreliable in some containers; the frame index is exact
-        times = [i / fps for i in range(len(times))]
-    return times, sharp
-
-
-def _read_video_frames(source: VideoSource, indices: list[int]) -> list[np.ndarray]:
-    wanted = set(indices)
-    cap = _open_capture(source)
-    frames: list[np.ndarray] = []
-    index = 0
-    while len(frames) < len(indices):
-        ok = cap.grab()
-        if not ok:
-            break
-        if index in wanted:
-            ok, bgr = cap.retrieve()
-            if not ok:
-                break
-            frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-        index += 1
-    cap.release()
-    if len(frames) != len(indices):
-        raise VideoDecodeError(f"{source.label}: decoding stopped early (truncated video?)")
-    return frames
-
-
 def _natural_key(path: Path) -> list[object]:
     return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", path.name)]
 
@@ -222,16 +175,69 @@ def _sample_image_folder(source: VideoSource, config: FrameSamplingConfig) -> Fr
                       [_read_image(source, files[i]) for i in indices], config)
 
 
+# Up to this many frames a video is decoded once in full (exact sharpness bins); beyond, it is sampled by
+# seeking: a 20-minute 1080p video then decodes a few frames per sample, not 36000 (docs/benchmarks.md).
+FULL_PASS_FRAMES = 3000
+SEEK_CANDIDATES = 6  # consecutive frames compared for sharpness at each seek
+
+
 def _sample_video_file(source: VideoSource, config: FrameSamplingConfig) -> FrameSet:
-    times, sharp = _scan_video(source)
-    if len(times) < config.min_frames:
+    if source.path.stat().st_size == 0:
+        raise VideoDecodeError(f"{source.label}: video file {source.path.name} is empty (0 bytes)")
+    try:
+        info = probe(source.path)
+        if info.frames < config.min_frames:
+            picked = []
+        elif info.frames <= FULL_PASS_FRAMES:
+            picked = _one_pass(source, info, config)
+        else:
+            picked = _by_seeking(source, info, config)
+    except (VideoOpenError, av.FFmpegError) as exc:
+        raise VideoDecodeError(f"{source.label}: {exc}") from exc
+    if len(picked) < min(config.min_frames, config.num_frames):
         raise VideoDecodeError(
-            f"{source.label}: only {len(times)} decodable frame(s) in {source.path.name} "
+            f"{source.label}: only {len(picked)} decodable frame(s) in {source.path.name} "
             f"(corrupt, truncated or empty video; at least {config.min_frames} needed)"
         )
-    indices = choose_indices(len(times), config, source.video_key, np.asarray(sharp))
-    images = _read_video_frames(source, indices)
-    return _frame_set(source, [f"{i:06d}" for i in indices], [times[i] for i in indices], images, config)
+    return _frame_set(source, [f"{f.index:06d}" for f in picked], [f.time for f in picked],
+                      [f.image for f in picked], config)
+
+
+def _one_pass(source: VideoSource, info: VideoInfo, config: FrameSamplingConfig) -> list[DecodedFrame]:
+    """Decode every frame once; keep the chosen indices (random, uniform) or each bin's sharpest."""
+    n = min(config.num_frames, info.frames)
+    if config.strategy != "sharpness" or n == info.frames:
+        wanted = set(choose_indices(info.frames, config, source.video_key))
+        return [f for f in decode_all(source.path, info) if f.index in wanted]
+    bin_of = np.zeros(info.frames, np.int64)
+    for b, members in enumerate(np.array_split(np.arange(info.frames), n)):
+        bin_of[members] = b
+    best: dict[int, tuple[float, DecodedFrame]] = {}
+    for frame in decode_all(source.path, info):
+        if frame.index >= info.frames:
+            break
+        b, sharp = int(bin_of[frame.index]), sharpness_of(frame.image)
+        if b not in best or sharp > best[b][0]:
+            best[b] = (sharp, frame)
+    return [best[b][1] for b in sorted(best)]
+
+
+def _by_seeking(source: VideoSource, info: VideoInfo, config: FrameSamplingConfig) -> list[DecodedFrame]:
+    """Sample a long video by time: the bins' centres (sharpness: the sharpest of a few frames from there;
+    uniform: the frame there), or the seeded random frames' times."""
+    n, fps = config.num_frames, info.fps or info.frames / max(info.duration_s, 1e-3)
+    if config.strategy == "random":  # the same seeded indices as a full pass would pick
+        times = [i / fps for i in choose_indices(info.frames, config, source.video_key)]
+    else:  # bin centres, never past the last frame
+        last = (info.frames - 1) / fps
+        times = [min(t, last) for t in ((np.arange(n) + 0.5) * info.frames / n / fps).tolist()]
+    candidates = SEEK_CANDIDATES if config.strategy == "sharpness" else 1
+    picked: dict[int, DecodedFrame] = {}
+    for group in decode_near(source.path, info, times, candidates):
+        if group:
+            frame = max(group, key=lambda f: sharpness_of(f.image))
+            picked.setdefault(frame.index, frame)  # two random times may land on one frame
+    return [picked[i] for i in sorted(picked)]
 
 
 def _frame_set(source: VideoSource, names: list[str], times: list[float], images: list[np.ndarray],

@@ -1,3 +1,4 @@
+from fractions import Fraction
 from pathlib import Path
 
 import cv2
@@ -100,3 +101,72 @@ def test_folder_with_one_image_fails_clearly(tmp_path: Path) -> None:
     (source,) = scan_data_root(tmp_path)
     with pytest.raises(VideoDecodeError, match=r"car/single.*1 image"):
         sample_frames(source)
+
+
+def _write_with_pyav(path: Path, frames: list[np.ndarray], pts_ms: list[int], rotation: int = 0) -> None:
+    """MPEG-4 in Matroska with the given presentation times (ms) and display rotation."""
+    import av
+
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("mpeg4", rate=30)
+        stream.width, stream.height, stream.pix_fmt = frames[0].shape[1], frames[0].shape[0], "yuv420p"
+        stream.codec_context.time_base = Fraction(1, 1000)
+        if rotation:
+            stream.set_display_rotation(rotation)
+        for image, pts in zip(frames, pts_ms, strict=True):
+            frame = av.VideoFrame.from_ndarray(image[..., ::-1].copy(), format="rgb24")
+            frame.pts, frame.time_base = pts, Fraction(1, 1000)
+            container.mux(stream.encode(frame))
+        container.mux(stream.encode())
+
+
+def test_variable_frame_rate_video_gets_its_presentation_times(tmp_path: Path) -> None:
+    (tmp_path / "car").mkdir()
+    pts = [0, 33, 66, 200, 233, 600, 633, 666, 1500, 1533]  # a phone pausing, then catching up
+    _write_with_pyav(tmp_path / "car" / "vfr.mkv", textured_frames(len(pts)), pts)
+    (source,) = scan_data_root(tmp_path)
+    fs = sample_frames(source, FrameSamplingConfig(num_frames=20))
+    assert fs.names == [f"{i:06d}" for i in range(len(pts))]
+    np.testing.assert_allclose(fs.times, np.array(pts) / 1000, atol=2e-3)  # index / fps would be 0.03 * i
+
+
+def test_rotated_phone_video_comes_out_upright(tmp_path: Path) -> None:
+    (tmp_path / "car").mkdir()
+    stored = textured_frames(6)
+    for f in stored:
+        f[:40, :60] = (0, 0, 255)  # a red block in the stored top-left corner (BGR)
+    _write_with_pyav(tmp_path / "car" / "portrait.mp4", stored, [i * 33 for i in range(6)], rotation=-90)
+    (source,) = scan_data_root(tmp_path)
+    fs = sample_frames(source, FrameSamplingConfig(num_frames=6))
+    image = fs.images[0]
+    assert image.shape[:2] == (320, 240)  # stored 320x240 landscape, shown portrait
+    # the display rotation FFmpeg's players apply (OpenCV's automatic orientation is the reference)
+    cap = cv2.VideoCapture(str(source.path))
+    ok, reference = cap.read()
+    assert ok and reference.shape[:2] == (320, 240)
+    diff = np.abs(image.astype(int) - reference[..., ::-1].astype(int)).mean()
+    assert diff < 4.0, diff
+    red = (image[..., 0] > 200) & (image[..., 2] < 60)
+    ys, xs = np.nonzero(red)
+    assert xs.mean() > 240 - 40 and ys.mean() < 60  # -90 degrees: top-left of the stored frame is top-right
+
+
+def test_long_video_is_sampled_by_seeking(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from pipeline.reconstruction import frames as frames_module
+
+    root = _video(tmp_path, n=60)
+    (source,) = scan_data_root(root)
+    full = sample_frames(source, FrameSamplingConfig(num_frames=6, strategy="uniform"))
+    monkeypatch.setattr(frames_module, "FULL_PASS_FRAMES", 10)  # treat the 60-frame video as long
+    decoded = []
+    real_near = frames_module.decode_near
+    monkeypatch.setattr(frames_module, "decode_near", lambda *a: decoded.append(a) or real_near(*a))
+    for strategy in ("uniform", "sharpness", "random"):
+        fs = sample_frames(source, FrameSamplingConfig(num_frames=6, strategy=strategy))
+        assert len(fs) == 6 and fs.times == sorted(fs.times) and fs.images[0].shape[:2] == full.images[0].shape[:2]
+        bins = np.floor(np.array(fs.times) / (60 / 10) * 6).astype(int)  # the video is 6 s long at 10 fps
+        if strategy != "random":
+            assert sorted(set(bins)) == list(range(6)), (strategy, fs.times)  # one frame per time bin
+        for name, t in zip(fs.names, fs.times, strict=True):
+            assert abs(int(name) / 10 - t) < 0.051  # names are the frame index the time stands for
+    assert len(decoded) == 3
