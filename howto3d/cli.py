@@ -200,6 +200,18 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    from howto3d.view import build_view
+
+    save = Path(args.save) if args.save else None
+    counts = build_view(args.store, args.car, ground=args.ground or (), guide=Path(args.guide) if args.guide else None,
+                        save=save, spawn=save is None)
+    where = f"saved {save} (open it with: rerun {save})" if save else "sent to the rerun viewer"
+    print(f"{where}: {counts['videos']} video(s), {counts['cameras']} cameras, {counts['points']} points, "
+          f"{counts['edges']} alignment edge(s), {counts['grounded']} grounded instruction(s)")
+    return 0
+
+
 def cmd_transfer(args: argparse.Namespace) -> int:
     from howto3d.transfer import run_transfer
 
@@ -324,6 +336,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write the frames: OUT becomes a COLMAP project (images/, sparse/0/)")
     p.add_argument("--video", help="export this video's own model (in its own frame) instead of the merged one")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("view", help="show a car model's cameras, points, alignment graph and grounded steps in 3D")
+    p.add_argument("--store", required=True)
+    p.add_argument("--car", required=True)
+    p.add_argument("--ground", action="append", metavar="TEXT", help="ground this instruction and show it (repeatable)")
+    p.add_argument("--guide", help="a guide.json from 'howto3d guide': show its grounded steps")
+    p.add_argument("--save", metavar="FILE.rrd", help="write a rerun recording instead of opening the viewer")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("transfer", help="transfer 2D keypoint annotations from one video to another")
     p.add_argument("--store", required=True)

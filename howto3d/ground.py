@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.alignment.similarity import Sim3
-from pipeline.common.artifacts import write_json, write_png
+from pipeline.common.artifacts import write_atomic_bytes, write_json, write_png
 from pipeline.common.data_root import sanitise_key
 from pipeline.common.store import FRAMES, GROUNDING_DATA, GROUNDING_MODEL, MERGED_MODEL, SHARED, Store
 from pipeline.grounding.back_projection import CameraView, camera_views, project
@@ -146,4 +146,18 @@ def run_guide(grounder: CarGrounder, steps_file: Path, out_dir: Path, overlays: 
              "frame": f"reference ({grounder.data.reference})",
              "units": "model units (metres in point_m when ground truth is known)", "steps": entries}
     write_json(out_dir / "guide.json", guide)
+    write_steps_ply(out_dir / "guide.ply", entries)
     return guide
+
+
+def write_steps_ply(path: Path, entries: list[dict[str, object]]) -> None:
+    """The grounded steps as an ASCII PLY point cloud (MeshLab, CloudCompare, Blender): one vertex per step
+    with a point, its ``step`` number and confidence as properties, and its text in a ``comment`` line."""
+    located = [e for e in entries if e.get("point") is not None]
+    header = ["ply", "format ascii 1.0"]
+    header += [f"comment step {e['step']}: {' '.join(str(e['text']).split())}" for e in located]
+    header += [f"element vertex {len(located)}", "property float x", "property float y", "property float z",
+               "property float step", "property float confidence", "property uchar red", "property uchar green",
+               "property uchar blue", "end_header"]
+    rows = [f"{x} {y} {z} {e['step']} {e['confidence']} 255 200 0" for e in located for x, y, z in [e["point"]]]
+    write_atomic_bytes(path, ("\n".join(header + rows) + "\n").encode())

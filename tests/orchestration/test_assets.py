@@ -292,6 +292,13 @@ def _check_grounding_cli(data: Path, store: Path, car: str, capsys: pytest.Captu
     assert main(["guide", "--store", str(store), "--car", car, "--steps", str(steps), "--out", str(store / "g")]) == 0
     guide = json.loads((store / "g" / "guide.json").read_text())
     assert guide["steps"][0]["point"] and "no words" in guide["steps"][1]["error"]
+    import pycolmap  # the PLY of the grounded steps opens in point-cloud tools: one vertex per located step
+
+    cloud = pycolmap.Reconstruction()
+    cloud.import_PLY(str(store / "g" / "guide.ply"))
+    assert cloud.num_points3D() == 1
+    np.testing.assert_allclose(next(iter(cloud.points3D.values())).xyz, guide["steps"][0]["point"], atol=1e-3)
+    assert "comment step 1: remove the dipstick" in (store / "g" / "guide.ply").read_text()
     capsys.readouterr()
     assert main(["eval", "ground", "--data", str(data), "--store", str(store), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)["summary"]
