@@ -16,7 +16,7 @@ import pycolmap
 
 from pipeline.alignment.similarity import Sim3
 from pipeline.common.artifacts import write_json, write_parquet, write_png
-from pipeline.common.pictures import draw_cloud_top_view
+from pipeline.common.plots import top_view_image
 
 
 def to_pycolmap(sim: Sim3) -> pycolmap.Sim3d:
@@ -80,7 +80,8 @@ def top_view_by_video(merged: pycolmap.Reconstruction, size: int = 560) -> np.nd
     by_video: dict[str, list[np.ndarray]] = {}
     for image in sorted(merged.images.values(), key=lambda im: im.name):
         by_video.setdefault(image.name.split("/")[0], []).append(np.asarray(image.projection_center()))
-    return draw_cloud_top_view(pts, cols, [np.array(v) for v in by_video.values()], size=size)
+    return top_view_image(pts, cols, {video: np.array(v) for video, v in by_video.items()},
+                          "merged model, reference frame", size_px=size)
 
 
 @dataclass

@@ -21,3 +21,19 @@ def test_curves_are_plotted_with_axes_legend_and_units_as_png_and_svg(tmp_path: 
         assert text in svg, text
     with pytest.raises(ValueError, match="plots are written as .png or .svg"):
         plot_curves(tmp_path / "pck.jpg", x, curves, "t", "x")
+
+
+def test_top_view_draws_points_and_one_labelled_path_per_video() -> None:
+    from pipeline.common.plots import top_view_image
+
+    rng = np.random.default_rng(0)
+    points = rng.normal(size=(3000, 3)) * [1.0, 1.0, 0.05]  # a flat scene: the view looks down its normal
+    colours = np.tile(np.array([[0, 0, 0]], np.uint8), (3000, 1))
+    paths = {"v01": np.c_[np.linspace(-2, 2, 10), np.full(10, 1.5), np.zeros(10)],
+             "v02": np.c_[np.linspace(-2, 2, 10), np.full(10, -1.5), np.zeros(10)]}
+    image = top_view_image(points, colours, paths, "merged model", size_px=500)
+    assert image.shape == (500, 500, 3) and image.dtype == np.uint8
+    # both videos' palette colours are drawn (their paths and legend entries), the points in black
+    for colour in ([230, 25, 75], [60, 180, 75]):
+        assert (np.abs(image.astype(int) - colour).sum(axis=2) < 30).sum() > 200, colour
+    assert (image.sum(axis=2) < 60).sum() > 500
