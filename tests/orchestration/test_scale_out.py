@@ -113,3 +113,17 @@ def test_missing_postgres_variables_and_an_unreachable_scheduler_are_one_clear_e
     with pytest.raises(OSError, match=f"cannot reach the Dask scheduler at {address}"), \
             dask_settings(config, print):
         pass
+
+
+def test_the_code_location_runs_ui_runs_on_the_configured_executor(tiny_data: Path, tmp_path: Path) -> None:
+    from assets.definitions import build_definitions
+
+    cars = [scan_data_root(tiny_data)[0].car_key]
+    remote = tiny_run_settings(tiny_data, tmp_path, executor="dask", dask_scheduler="tcp://10.1.2.3:8786", workers=3)
+    executor = build_definitions(remote, cars).resolve_job_def(f"{cars[0]}__car_reports").executor_def
+    assert executor.name == "howto3d_dask"
+    assert executor.apply_config_mapping({}).value == {"config": {"address": "tcp://10.1.2.3:8786",
+                                                                  "local_workers": 3}}
+    local = build_definitions(tiny_run_settings(tiny_data, tmp_path, workers=3), cars)
+    executor = local.resolve_job_def(f"{cars[0]}__car_reports").executor_def
+    assert executor.name == "multiprocess" and executor.apply_config_mapping({}).value["config"]["max_concurrent"] == 3
