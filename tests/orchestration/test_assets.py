@@ -329,7 +329,10 @@ def test_bad_inputs_fail_only_their_partition_and_recover(tiny_data: Path, tiny_
     (car_dir / "bad_subtitles.srt").write_bytes(b"\x00\xff\x00 not subtitles" * 20)
     _write_bad_inputs(car_dir)
     lines: list[str] = []
-    outcomes = {o.label: o for o in run_pipeline(_config(data, store), out=lines.append)}
+    # failure isolation needs neither many frames nor every grounding backend, nor the shared model's training
+    config = dataclasses.replace(_config(data, store), num_frames=10, grounding_backends=("centre",))
+    stages = ("videos", "pairs", "cars")
+    outcomes = {o.label: o for o in run_pipeline(config, out=lines.append, stages=stages)}
     car = good.car_model
     assert outcomes[good.label].success
     expected = {"empty": ("frames", "empty"), "corrupt": ("frames", "corrupt"),
@@ -354,7 +357,7 @@ def test_bad_inputs_fail_only_their_partition_and_recover(tiny_data: Path, tiny_
     (car_dir / "empty.mp4").unlink()
     _copy_video(tiny_data, data, good.video_id, "empty")
     (car_dir / "bad_subtitles.srt").write_text("1\n00:00:01,000 --> 00:00:02,000\ncheck the dipstick\n")
-    outcomes = {o.label: o for o in run_pipeline(_config(data, store), out=lambda _s: None)}
+    outcomes = {o.label: o for o in run_pipeline(config, out=lambda _s: None, stages=stages)}
     assert outcomes[f"{car}/empty"].success and outcomes[f"{car}/bad_subtitles"].success
     assert list(outcomes[f"{car}/bad_subtitles"].failures) == []
     assert good.label not in outcomes  # untouched
