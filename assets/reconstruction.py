@@ -145,7 +145,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
                   stamps: StampsResource, frames: FrameSet, local_features: VideoFeatures,
                   feature_matches: VideoMatches) -> Iterator[Output[SfmModel] | AssetCheckResult]:
         source = data_root.video(car_key, context.partition_key)
-        images = dict(zip(frames.names, frames.images, strict=True))
+        images = frames.by_name()
         model = _fail_cleanly(source.label, lambda: reconstruct_video(
             source.label, frames.names, local_features.features, feature_matches.pairs, images,
             settings.sfm_config(), progress=context.log.info))

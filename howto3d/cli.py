@@ -15,7 +15,7 @@ from howto3d.tables import format_table
 from pipeline.alignment.cross_matching import MATCH_MODES
 from pipeline.grounding.supervision import SUPERVISION_BACKENDS
 from pipeline.reconstruction.frames import SAMPLING_STRATEGIES
-from pipeline.settings import STAGES, Settings, resolve_settings
+from pipeline.settings import DAGSTER_STORAGES, EXECUTORS, STAGES, Settings, resolve_settings
 
 
 def _add_pipeline_options(p: argparse.ArgumentParser, data_required: bool = True) -> None:
@@ -274,12 +274,12 @@ def build_parser() -> argparse.ArgumentParser:
                         f"<video>.srt, then any (default {d.subtitle_language})")
     p.add_argument("--workers", type=int, help="video / pair partitions run at once, each in its own process "
                    f"(default: the number of cores, {d.workers} here; 1 runs everything in this process)")
-    p.add_argument("--executor", choices=["local", "dask"],
+    p.add_argument("--executor", choices=list(EXECUTORS),
                    help=f"where steps execute: local processes or a Dask cluster (default {d.executor})")
     p.add_argument("--dask-scheduler", metavar="tcp://HOST:PORT",
                    help="the Dask scheduler to run on (implies --executor dask; without it a local cluster of "
                         "--workers processes is started for the command)")
-    p.add_argument("--dagster-storage", choices=["sqlite", "postgres"],
+    p.add_argument("--dagster-storage", choices=list(DAGSTER_STORAGES),
                    help="where the Dagster instance keeps runs and events: SQLite in the store, or PostgreSQL "
                         f"from DAGSTER_PG_HOST/PORT/USERNAME/PASSWORD/DB (default {d.dagster_storage})")
     p.add_argument("--force", action="store_true", help="re-materialise up-to-date videos too")

@@ -22,10 +22,9 @@ from dataclasses import replace
 
 from dagster import DagsterInstance, RunsFilter, execute_job
 
-from assets.partitions import STAGE_TAG
 from assets.remote import reconstructable_job
 from howto3d.progress import RunOutcome, progress_line, run_outcome
-from howto3d.safety import run_tags
+from howto3d.safety import launch_tags
 from pipeline.settings import Settings
 
 TOKEN_TAG = "howto3d/launch"  # finds the run execute_job creates, to follow its events
@@ -43,10 +42,9 @@ def dask_settings(config: Settings, out: Printer) -> Iterator[Settings]:
         _check_reachable(config.dask_scheduler)
         yield config
         return
-    from dask.distributed import LocalCluster
+    from resources.dask_executor import local_cluster
 
-    with LocalCluster(n_workers=config.workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster:
+    with local_cluster(config.workers) as cluster:
         out(f"started a local Dask cluster of {config.workers} worker process(es) at {cluster.scheduler_address}")
         yield replace(config, dask_scheduler=cluster.scheduler_address)
 
@@ -70,7 +68,7 @@ class DaskRuns:
     def one(self, job_name: str, label: str, partition_key: str | None = None, asset_selection: list | None = None,
             stage: str = "car") -> RunOutcome:
         token = uuid.uuid4().hex
-        tags = {"howto3d/video": label, STAGE_TAG: stage, TOKEN_TAG: token, **run_tags()}
+        tags = {**launch_tags(label, stage), TOKEN_TAG: token}
         if partition_key is not None:
             tags["dagster/partition"] = partition_key
         recon = reconstructable_job(self.config, self.cars, job_name)

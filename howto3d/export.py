@@ -9,6 +9,7 @@ COLMAP GUI and nerfstudio-style COLMAP loaders expect.
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import pandas as pd
@@ -17,7 +18,6 @@ import pycolmap
 from pipeline.common.artifacts import write_png
 from pipeline.common.data_root import VideoSource, sanitise_key, scan_data_root
 from pipeline.common.store import FRAMES, MERGED_MODEL, SFM_MODEL, Store
-from pipeline.reconstruction.frames import FrameSet
 from pipeline.settings import stored_settings
 
 
@@ -55,9 +55,10 @@ def export_model(store_root: str | Path, car: str, out: Path, images: bool = Fal
     rec.export_PLY(str(out / "points.ply"))
     if sim3 is not None:
         sim3.assign(video_id=sim3["video"].map(ids)).to_parquet(out / "sim3.parquet", index=False)
-    table = pd.DataFrame([{"video_key": key, "video_id": ids[key], "car_model": known[key].car_model if key in
-                           known else car, "file": str(known[key].path) if key in known else "",
-                           "images": sum(im.name.startswith(ids[key] + "/") for im in rec.images.values())}
+    images_of = Counter(image.name.split("/", 1)[0] for image in rec.images.values())
+    table = pd.DataFrame([{"video_key": key, "video_id": ids[key],
+                           "car_model": known[key].car_model if key in known else car,
+                           "file": str(known[key].path) if key in known else "", "images": images_of[ids[key]]}
                           for key in keys])
     table.to_csv(out / "videos.csv", index=False)
     written = _write_images(store, car_key, rec, ids, out) if images else 0
@@ -77,8 +78,7 @@ def _write_images(store: Store, car_key: str, rec: pycolmap.Reconstruction, ids:
     for image in rec.images.values():
         video_id, frame = image.name.split("/", 1)
         if video_id not in frames:
-            stored = FrameSet.load(store.folder(car_key, FRAMES, by_id[video_id]))
-            frames[video_id] = dict(zip(stored.names, stored.images, strict=True))
+            frames[video_id] = store.load(car_key, FRAMES, by_id[video_id]).by_name()
         # the stored frames are PNG: 000123 -> 000123.png, img7.jpg -> img7.png
         stem = Path(frame).stem if Path(frame).suffix.lower() in (".png", ".jpg", ".jpeg") else frame
         image.name = f"{video_id}/{stem}.png"

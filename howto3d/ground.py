@@ -49,8 +49,7 @@ class CarGrounder:
         """Stored image of ``video/frame`` (each video's frames are read once per grounder)."""
         video, frame = name.split("/", 1)
         if video not in self._images:
-            frames = self.store.load(self.car, FRAMES, video)
-            self._images[video] = dict(zip(frames.names, frames.images, strict=True))
+            self._images[video] = self.store.load(self.car, FRAMES, video).by_name()
         return self._images[video].get(frame)
 
 

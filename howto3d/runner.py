@@ -30,7 +30,7 @@ from assets.partitions import (
 )
 from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
 from howto3d.progress import Printer, RunOutcome, progress_logger, run_outcome
-from howto3d.safety import run_tags, store_lock, sweep_dead_runs, sweep_scratch
+from howto3d.safety import launch_tags, store_lock, sweep_dead_runs, sweep_scratch
 from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.data_root import VideoSource, car_models, scan_data_root, scan_report
 from pipeline.common.store import GROUNDING_DATA, NARRATION, SFM_MODEL, Store
@@ -90,12 +90,13 @@ def store_instance(store_root: str | Path, settings: Settings | None = None) -> 
     home = Store(store_root).dagster_home
     home.mkdir(parents=True, exist_ok=True)
     yaml = home / "dagster.yaml"
-    if settings is not None or not yaml.exists():
+    text = yaml.read_text() if yaml.exists() else None
+    if settings is not None or text is None:
         wanted = instance_yaml(settings)
-        current = yaml.read_text() if yaml.exists() else None
-        if current is None or (current.startswith(MANAGED_HEADER) and current != wanted):
+        if text is None or (text.startswith(MANAGED_HEADER) and text != wanted):
             write_atomic_bytes(yaml, wanted.encode())
-    if "env: DAGSTER_PG_" in yaml.read_text():
+            text = wanted
+    if "env: DAGSTER_PG_" in text:
         check_postgres_env()
     return DagsterInstance.from_config(str(home))
 
@@ -106,7 +107,7 @@ def _execute(defs: Definitions, instance: DagsterInstance, job_name: str, label:
     t0 = time.perf_counter()
     result = job.execute_in_process(instance=instance, partition_key=partition_key, asset_selection=asset_selection,
                                     raise_on_error=False, run_config={"loggers": {"progress": {}}},
-                                    tags={"howto3d/video": label, STAGE_TAG: stage, **run_tags()})
+                                    tags=launch_tags(label, stage))
     return run_outcome(label, job_name, result.success, result.all_events, time.perf_counter() - t0)
 
 
@@ -152,10 +153,11 @@ def _engine(config: Settings, cars: list[str], instance: DagsterInstance,
     if config.executor == "dask":
         from howto3d.dask_runs import dask_settings
 
-        with dask_settings(config, out) as remote:
-            yield remote, make_engine(remote, cars, instance, out)
+        settings = dask_settings(config, out)
     else:
-        yield config, make_engine(config, cars, instance, out)
+        settings = contextlib.nullcontext(config)
+    with settings as run_config:
+        yield run_config, make_engine(run_config, cars, instance, out)
 
 
 def _plan_and_run(config: Settings, videos: list[VideoSource], cars: list[str], instance: DagsterInstance,

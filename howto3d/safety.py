@@ -21,6 +21,7 @@ from pathlib import Path
 
 from dagster import DagsterInstance, DagsterRunStatus, RunsFilter
 
+from assets.partitions import STAGE_TAG
 from pipeline.common.scratch import host_name, pid_alive, stale_scratch
 from pipeline.common.store import Store
 
@@ -31,6 +32,12 @@ LOCK_FILE = ".lock"
 def run_tags() -> dict[str, str]:
     """Tags that name the process executing a run in process (what :func:`sweep_dead_runs` checks)."""
     return {PID_TAG: str(os.getpid()), HOST_TAG: host_name()}
+
+
+def launch_tags(label: str, stage: str) -> dict[str, str]:
+    """The tags of every run ``howto3d run`` launches, whichever engine executes it: what it is (the UI lists
+    it), its stage (the run queue's limits key on it) and the launching process (:func:`run_tags`)."""
+    return {"howto3d/video": label, STAGE_TAG: stage, **run_tags()}
 
 
 @contextlib.contextmanager

@@ -39,7 +39,7 @@ def run_transfer(store: str, car: str, source: str, target: str, keypoints: Path
                                            "source_keypoints": {k: v.tolist() for k, v in points.items()}})
     proj.to_csv(out / "projections.csv", index=False)
     frames = artifacts.load(car_key, FRAMES, tgt)
-    images = dict(zip(frames.names, frames.images, strict=True))
+    images = frames.by_name()
     visible = proj[proj["inside"]].groupby("frame").size().sort_values(ascending=False)
     for name in list(visible.index[:max_overlays]):
         write_png(out / f"overlay_{name}.png", draw_overlay(images[name], proj[proj["frame"] == name]))

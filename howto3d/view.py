@@ -75,8 +75,7 @@ def _log_cameras(rr, rec, store: Store, car_key: str, merged) -> dict[str, list[
     for image in sorted(merged.images.values(), key=lambda im: im.name):
         video, frame = image.name.split("/", 1)
         if video not in frames:
-            stored = store.load(car_key, FRAMES, video)
-            frames[video] = dict(zip(stored.names, stored.images, strict=True))
+            frames[video] = store.load(car_key, FRAMES, video).by_name()
         camera = merged.cameras[image.camera_id]
         pose = image.cam_from_world()
         world_from_cam_r = pose.rotation.matrix().T

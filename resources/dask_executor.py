@@ -17,6 +17,7 @@ succeed is not run (its inputs do not exist); the run then fails on the upstream
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -65,6 +66,13 @@ class StepEvents:
         return any(e.is_step_success for e in self.events)
 
 
+def local_cluster(workers: int):  # noqa: ANN201 (a dask.distributed.LocalCluster, imported lazily)
+    """A cluster of ``workers`` single-threaded worker processes on this machine (Dagster is not thread-safe)."""
+    import dask.distributed as dd
+
+    return dd.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+
+
 def run_step(task: StepTask, upstream: list[StepEvents]) -> StepEvents:
     """On a Dask worker: execute one step of the run against the run's instance."""
     if not all(u.succeeded for u in upstream):
@@ -92,22 +100,20 @@ class DaskStepExecutor(Executor):
         import dask.distributed as dd
 
         check.invariant(plan_context.instance.is_persistent, "the Dask executor needs a persistent Dagster instance")
-        cluster = self.address or dd.LocalCluster(n_workers=self.local_workers, threads_per_worker=1,
-                                                  processes=True, dashboard_address=None)
-        run = plan_context.dagster_run
-        with dd.Client(cluster) as client:
+        cluster = contextlib.nullcontext(self.address) if self.address else local_cluster(self.local_workers)
+        run, run_config = plan_context.dagster_run, dict(plan_context.run_config)
+        instance_ref = plan_context.instance.get_ref()  # the same for every step: taken once
+        with cluster as scheduler, dd.Client(scheduler) as client:
             futures: dict[str, dd.Future] = {}
             for level in execution_plan.get_steps_to_execute_by_level():
                 for step in level:
                     upstream = [futures[key] for step_input in step.step_inputs for key in step_input.dependency_keys]
-                    task = StepTask(plan_context.reconstructable_job, run, dict(plan_context.run_config), step.key,
-                                    plan_context.instance.get_ref(), execution_plan.known_state)
+                    task = StepTask(plan_context.reconstructable_job, run, run_config, step.key, instance_ref,
+                                    execution_plan.known_state)
                     futures[step.key] = client.submit(run_step, task, upstream, key=f"{run.run_id}.{step.key}",
                                                       pure=False)
             for _future, result in dd.as_completed(list(futures.values()), with_results=True):
                 yield from result.events
-        if not isinstance(cluster, str):
-            cluster.close()
 
 
 @executor(

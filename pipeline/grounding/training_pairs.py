@@ -90,7 +90,7 @@ def video_training_points(narration: Narration, frames: FrameSet, rec: pycolmap.
     """
     views = camera_views(rec)
     points = model_points(rec)
-    images = dict(zip(frames.names, frames.images, strict=True))
+    images = frames.by_name()
     rows: list[dict] = []
     for i, seg in enumerate(narration.segments):
         if not looks_english(seg.text):

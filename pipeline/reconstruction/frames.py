@@ -65,6 +65,10 @@ class FrameSet:
     def __len__(self) -> int:
         return len(self.names)
 
+    def by_name(self) -> dict[str, np.ndarray]:
+        """Source frame name -> stored image."""
+        return dict(zip(self.names, self.images, strict=True))
+
     def table(self) -> pd.DataFrame:
         return pd.DataFrame(
             {
@@ -128,8 +132,12 @@ def choose_indices(num_available: int, config: FrameSamplingConfig, key: str,
         return sorted(np.random.default_rng(seed).choice(num_available, size=n, replace=False).tolist())
     if sharpness is None:
         raise ValueError("the sharpness strategy needs per-frame sharpness values")
-    bins = np.array_split(np.arange(num_available), n)
-    return [int(b[np.argmax(sharpness[b])]) for b in bins if len(b)]
+    return [int(b[np.argmax(sharpness[b])]) for b in time_bins(num_available, n) if len(b)]
+
+
+def time_bins(num_available: int, n: int) -> list[np.ndarray]:
+    """The ``n`` equal bins of consecutive frame indices the sharpness strategy keeps one frame of."""
+    return np.array_split(np.arange(num_available), n)
 
 
 def _downscale(image: np.ndarray, max_long_side: int) -> tuple[np.ndarray, float]:
@@ -207,10 +215,9 @@ def _one_pass(source: VideoSource, info: VideoInfo, config: FrameSamplingConfig)
     """Decode every frame once; keep the chosen indices (random, uniform) or each bin's sharpest."""
     n = min(config.num_frames, info.frames)
     if config.strategy != "sharpness" or n == info.frames:
-        wanted = set(choose_indices(info.frames, config, source.video_key))
-        return [f for f in decode_all(source.path, info) if f.index in wanted]
+        return list(decode_all(source.path, info, set(choose_indices(info.frames, config, source.video_key))))
     bin_of = np.zeros(info.frames, np.int64)
-    for b, members in enumerate(np.array_split(np.arange(info.frames), n)):
+    for b, members in enumerate(time_bins(info.frames, n)):
         bin_of[members] = b
     best: dict[int, tuple[float, DecodedFrame]] = {}
     for frame in decode_all(source.path, info):

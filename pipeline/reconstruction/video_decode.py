@@ -85,11 +85,12 @@ def _seconds(frame: av.VideoFrame, index: int, fps: float, start: float) -> floa
     return index / fps if fps else float(index)
 
 
-def decode_all(path: Path, info: VideoInfo) -> Iterator[DecodedFrame]:
-    """Every frame in presentation order, once."""
+def decode_all(path: Path, info: VideoInfo, wanted: set[int] | None = None) -> Iterator[DecodedFrame]:
+    """Every frame in presentation order, once (only the ``wanted`` indices converted to RGB and yielded)."""
     with open_stream(path) as (container, stream):
         for index, frame in enumerate(container.decode(stream)):
-            yield DecodedFrame(index, _seconds(frame, index, info.fps, info.start_s), upright(frame))
+            if wanted is None or index in wanted:
+                yield DecodedFrame(index, _seconds(frame, index, info.fps, info.start_s), upright(frame))
 
 
 def decode_near(path: Path, info: VideoInfo, times: list[float], count: int) -> list[list[DecodedFrame]]:
