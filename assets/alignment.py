@@ -1,12 +1,12 @@
-"""Cross-video alignment assets of one car model (paper sections 3.2-3.5).
+"""Cross-video alignment assets (paper sections 3.2-3.5).
 
 global_descriptors [video] -> frame_pairs [video pair] -> matches_3d [pair] ->
 similarity_edge [pair] -> alignment_graph [car] -> merged_model [car].
 
-Pair partitions (``a~b``, a < b) read the two videos' artifacts through pair inputs (see
-resources.io_managers.PAIR_INPUT): the declared mapping is all video partitions, so the
-lineage is visible in the UI, while each step loads only its two videos. Adding a video
-adds only its pairs; the per-car graph is then re-derived from all edges.
+Pair partitions (``<car>/<a>~<b>``, a < b) read the two videos' artifacts through pair inputs (see
+resources.io_managers.PAIR_INPUT), and per-car partitions their car's videos and pairs: the declared
+mapping is all partitions, so the lineage is visible in the UI, while each step loads only its own.
+Adding a video adds only its pairs; the per-car graph is then re-derived from all its car's edges.
 """
 
 import time
@@ -56,14 +56,18 @@ from resources.models import (
 )
 
 from .checks import check_results, check_specs
-from .partitions import pair_partitions, video_partitions
+from .partitions import ALIGNMENT_GROUP, CARS, PAIRS, VIDEOS, split_partition
 from .registration import FINGERPRINT, descriptors_stamp, edge_fingerprint, match_fingerprint
 from .versions import VERSIONS
 
 
-def _pair_in(car_key: str, name: str) -> AssetIn:
-    return AssetIn(key=AssetKey([car_key, name]), partition_mapping=AllPartitionMapping(),
-                   metadata={PAIR_INPUT: True})
+def _pair_in(name: str) -> AssetIn:
+    return AssetIn(key=AssetKey(name), partition_mapping=AllPartitionMapping(), metadata={PAIR_INPUT: True})
+
+
+def _car_in(name: str) -> AssetIn:
+    """A per-car step's input from a video or pair asset: the IO manager passes exactly the car's own."""
+    return AssetIn(key=AssetKey(name), partition_mapping=AllPartitionMapping())
 
 
 def _views(frames: dict[str, FrameSet], features: dict[str, VideoFeatures], descriptors: dict[str, GlobalDescriptors],
@@ -72,33 +76,32 @@ def _views(frames: dict[str, FrameSet], features: dict[str, VideoFeatures], desc
                       models[k].reconstruction) for k in sorted(frames)]
 
 
-def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
-    videos, pairs = video_partitions(car_key), pair_partitions(car_key)
-    per_video = {"key_prefix": [car_key], "group_name": car_key, "partitions_def": videos}
-    per_pair = {"key_prefix": [car_key], "group_name": car_key, "partitions_def": pairs}
+def build_alignment_assets() -> list[AssetsDefinition]:
+    per_video = {"group_name": ALIGNMENT_GROUP, "partitions_def": VIDEOS}
+    per_pair = {"group_name": ALIGNMENT_GROUP, "partitions_def": PAIRS}
 
     @asset(name=GLOBAL_DESCRIPTORS, code_version=VERSIONS[GLOBAL_DESCRIPTORS], **per_video,
-           ins={"frames": AssetIn(key=AssetKey([car_key, FRAMES]))},
+           ins={"frames": AssetIn(key=AssetKey(FRAMES))},
            description="Image-level descriptor D of every sampled frame (for cross-video retrieval).")
     def global_descriptors(context: AssetExecutionContext, frames: FrameSet, descriptor: GlobalDescriptorResource,
                            data_root: DataRootResource, stamps: StampsResource) -> Output[GlobalDescriptors]:
         t0 = time.perf_counter()
-        stamp = descriptors_stamp(data_root.video(car_key, context.partition_key), stamps.tags)
+        stamp = descriptors_stamp(data_root.video_at(context.partition_key), stamps.tags)
         desc = describe_images(frames.images, descriptor.descriptor())
         return Output(GlobalDescriptors(frames.video, descriptor.backend, frames.names, desc), metadata={
             "backend": descriptor.backend, "dim": int(desc.shape[1]) if desc.ndim == 2 else 0,
             "seconds_per_frame": (time.perf_counter() - t0) / max(len(frames), 1), FINGERPRINT: stamp})
 
     @asset(name=MATCHES_3D, code_version=VERSIONS[MATCHES_3D], **per_pair,
-           ins={"frames": _pair_in(car_key, FRAMES), "local_features": _pair_in(car_key, LOCAL_FEATURES),
-                "global_descriptors": _pair_in(car_key, GLOBAL_DESCRIPTORS),
-                "sfm_model": _pair_in(car_key, SFM_MODEL)},
+           ins={"frames": _pair_in(FRAMES), "local_features": _pair_in(LOCAL_FEATURES),
+                "global_descriptors": _pair_in(GLOBAL_DESCRIPTORS), "sfm_model": _pair_in(SFM_MODEL)},
            description="Top-N_M frame pairs, flow-filtered 2D matches and their 3D-3D lifts for a video pair.")
     def matches_3d(context: AssetExecutionContext, frames: dict, local_features: dict, global_descriptors: dict,
                    sfm_model: dict, flow: DenseFlowResource, alignment: AlignmentSettings,
                    data_root: DataRootResource, stamps: StampsResource) -> Output[Matches3D]:
         t0 = time.perf_counter()
-        source, target = context.partition_key.split("~")
+        car_key, pair = split_partition(context.partition_key)
+        source, target = pair.split("~")
         stamp = match_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target), stamps.tags)
         a, b = _views(frames, local_features, global_descriptors, sfm_model)
         config = alignment.config()
@@ -110,15 +113,15 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
             "mode": config.match_mode, "seconds": time.perf_counter() - t0, FINGERPRINT: stamp,
             "pairs": MetadataValue.md(result.per_frame_pair.head(20).to_markdown(index=False))})
 
-    @asset(name=SIMILARITY_EDGE, check_specs=check_specs(car_key, SIMILARITY_EDGE),
+    @asset(name=SIMILARITY_EDGE, check_specs=check_specs(SIMILARITY_EDGE),
            code_version=VERSIONS[SIMILARITY_EDGE], **per_pair,
-           ins={"matches_3d": AssetIn(key=AssetKey([car_key, MATCHES_3D])),
-                "sfm_model": _pair_in(car_key, SFM_MODEL)},
+           ins={"matches_3d": AssetIn(key=AssetKey(MATCHES_3D)), "sfm_model": _pair_in(SFM_MODEL)},
            description="Sim(3) between the two models by RANSAC + Umeyama, or the reason it was rejected.")
     def similarity_edge(context: AssetExecutionContext, matches_3d: Matches3D, sfm_model: dict,
                         alignment: AlignmentSettings, data_root: DataRootResource,
                         stamps: StampsResource) -> Iterator[Output[SimilarityEdge] | AssetCheckResult]:
-        source, target = context.partition_key.split("~")
+        car_key, pair = split_partition(context.partition_key)
+        source, target = pair.split("~")
         stamp = edge_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target), stamps.tags)
         edge = estimate_similarity(matches_3d, source, target, model_extent(sfm_model[target].reconstruction),
                                    alignment.config())
@@ -129,22 +132,22 @@ def build_alignment_assets(car_key: str) -> list[AssetsDefinition]:
                                       "inliers": edge.num_inliers, "matches": edge.num_matches,
                                       "inlier_ratio": edge.inlier_ratio, FINGERPRINT: stamp,
                                       **{k: v for k, v in edge.stats.items() if k.startswith("verify_")}})
-        yield from check_results(car_key, SIMILARITY_EDGE, edge_gates(edge))
+        yield from check_results(SIMILARITY_EDGE, edge_gates(edge))
 
     return [global_descriptors, matches_3d, similarity_edge]
 
 
-def build_car_alignment_assets(car_key: str) -> list[AssetsDefinition]:
-    common = {"key_prefix": [car_key], "group_name": car_key}
+def build_car_alignment_assets() -> list[AssetsDefinition]:
+    common = {"group_name": ALIGNMENT_GROUP, "partitions_def": CARS}
 
-    @asset(name=ALIGNMENT_GRAPH, check_specs=check_specs(car_key, ALIGNMENT_GRAPH),
+    @asset(name=ALIGNMENT_GRAPH, check_specs=check_specs(ALIGNMENT_GRAPH),
            code_version=VERSIONS[ALIGNMENT_GRAPH], **common,
-           ins={"similarity_edge": AssetIn(key=AssetKey([car_key, SIMILARITY_EDGE])),
-                "sfm_model": AssetIn(key=AssetKey([car_key, SFM_MODEL]))},
+           ins={"similarity_edge": _car_in(SIMILARITY_EDGE), "sfm_model": _car_in(SFM_MODEL)},
            description="3D alignment graph: reference video, Sim(3) of every connected video, rejected edges.")
     def alignment_graph(context: AssetExecutionContext, similarity_edge: dict[str, SimilarityEdge],
                         sfm_model: dict[str, SfmModel],
                         ) -> Iterator[Output[AlignmentGraphArtifact] | AssetCheckResult]:
+        car_key = context.partition_key
         edges = [AlignmentEdge(e.source, e.target, e.sim, e.num_inliers, e.inlier_ratio, e.median_residual_rel)
                  for e in similarity_edge.values() if e.accepted and e.sim is not None]
         extents = {k: model_extent(m.reconstruction) for k, m in sfm_model.items()}
@@ -161,13 +164,14 @@ def build_car_alignment_assets(car_key: str) -> list[AssetsDefinition]:
                 rejected.get("pair", []), rejected.get("reason", []), strict=True)) or "(none)"),
             "dropped_by_cycle_check": ", ".join(dropped) or "(none)",
             "edge_verification": MetadataValue.md(_edges_markdown(similarity_edge))})
-        yield from check_results(car_key, ALIGNMENT_GRAPH, graph_gates(graph))
+        yield from check_results(ALIGNMENT_GRAPH, graph_gates(graph))
 
     @asset(name=MERGED_MODEL, code_version=VERSIONS[MERGED_MODEL], **common,
-           ins={"alignment_graph": AssetIn(key=AssetKey([car_key, ALIGNMENT_GRAPH])),
-                "sfm_model": AssetIn(key=AssetKey([car_key, SFM_MODEL]))},
+           ins={"alignment_graph": AssetIn(key=AssetKey(ALIGNMENT_GRAPH)), "sfm_model": _car_in(SFM_MODEL)},
            description="All connected videos' cameras and points in the reference frame (COLMAP + PLY).")
-    def merged_model(alignment_graph: AlignmentGraphArtifact, sfm_model: dict[str, SfmModel]) -> Output[MergedModel]:
+    def merged_model(context: AssetExecutionContext, alignment_graph: AlignmentGraphArtifact,
+                     sfm_model: dict[str, SfmModel]) -> Output[MergedModel]:
+        car_key = context.partition_key
         graph = alignment_graph.graph
         rec = merge_models({k: m.reconstruction for k, m in sfm_model.items()}, graph.to_reference)
         table = sim3_table(graph.reference or "", graph.to_reference, graph.paths)

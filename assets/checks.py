@@ -29,13 +29,13 @@ CHECKS: dict[str, dict[str, str]] = {
 }
 
 
-def check_specs(car_key: str, asset_name: str) -> list[AssetCheckSpec]:
-    key = AssetKey([car_key, asset_name])
+def check_specs(asset_name: str) -> list[AssetCheckSpec]:
+    key = AssetKey(asset_name)
     return [AssetCheckSpec(name, asset=key, description=text) for name, text in CHECKS[asset_name].items()]
 
 
-def check_results(car_key: str, asset_name: str, gates: Iterable[Gate]) -> list[AssetCheckResult]:
-    key = AssetKey([car_key, asset_name])
+def check_results(asset_name: str, gates: Iterable[Gate]) -> list[AssetCheckResult]:
+    key = AssetKey(asset_name)
     return [AssetCheckResult(check_name=g.name, asset_key=key, passed=g.passed,
                              severity=AssetCheckSeverity(g.severity), description=g.description,
                              metadata={k: v for k, v in g.figures.items() if isinstance(v, int | float | str)})

@@ -1,8 +1,10 @@
 """The Dagster ``Definitions`` of howto3d.
 
-Car models are found by scanning the data root when the code location loads; each car gets
-its own asset group, video partitions, jobs and re-scan schedule (a new *video* needs no
-reload: the sensor adds its partition; a new *car model* needs a code-location reload).
+One fixed asset graph serves the whole catalogue (``assets.partitions``): per-video assets partitioned
+by ``<car>/<video>``, pair assets by ``<car>/<a>~<b>``, per-car fan-ins by ``<car>``, and the shared
+grounding assets unpartitioned; five jobs, one sensor and one re-scan schedule. Nothing here depends on
+which car models the data root holds, so the code location loads in constant time however large the
+catalogue, and a new car model, like a new video, needs no reload: the sensor adds its partitions.
 
 ``dagster dev -w workspace.yaml`` (what ``howto3d ui`` runs) loads :mod:`assets.location`, which
 configures it from the store's recorded settings and ``HOWTO3D_*`` environment variables, one per
@@ -14,7 +16,6 @@ from __future__ import annotations
 
 from dagster import AssetSelection, Definitions, ExecutorDefinition, IOManager, define_asset_job, multiprocess_executor
 
-from pipeline.common.data_root import DEFAULT_LANGUAGE, car_models, scan_data_root
 from pipeline.settings import Settings
 from resources.models import build_resources, stamp_tags
 
@@ -27,56 +28,30 @@ from .grounding import (
     build_phrase_locations_asset,
     build_video_grounding_assets,
 )
-from .partitions import (
-    GROUNDING_JOB,
-    PHRASE_JOB,
-    car_job_name,
-    pair_job_name,
-    pair_partitions,
-    video_job_name,
-    video_partitions,
-)
+from .partitions import CAR_JOB, GROUNDING_JOB, PAIR_JOB, PHRASE_JOB, VIDEO_JOB
 from .reconstruction import build_car_assets, build_video_assets
 from .sensors import build_new_video_sensor, build_rescan_schedule
 
 
-def discover_cars(data_root: str, language: str = DEFAULT_LANGUAGE) -> list[str]:
-    """Car keys present in the data root (empty when the root does not exist yet)."""
-    try:
-        return list(car_models(scan_data_root(data_root, language=language)))
-    except FileNotFoundError:
-        return []
-
-
-def build_definitions(config: Settings, cars: list[str] | None = None,
-                      io_manager: IOManager | None = None) -> Definitions:
-    """Definitions for ``cars`` (default: every car model found in the data root)."""
-    cars = discover_cars(config.data_root, config.subtitle_language) if cars is None else cars
+def build_definitions(config: Settings, io_manager: IOManager | None = None) -> Definitions:
+    """The asset graph, jobs, sensor and schedule for ``config`` (the same for any catalogue)."""
     tags = stamp_tags(config)
-    assets, jobs, schedules = [], [], []
-    for car in cars:
-        descriptors, *pair_assets = build_alignment_assets(car)
-        video_assets = [*build_video_assets(car), descriptors, *build_video_grounding_assets(car)]
-        car_assets = build_car_assets(car) + build_car_alignment_assets(car) + build_car_grounding_assets(car)
-        assets += video_assets + pair_assets + car_assets
-        video_job = define_asset_job(video_job_name(car), selection=AssetSelection.assets(*video_assets),
-                                     partitions_def=video_partitions(car))
-        pair_job = define_asset_job(pair_job_name(car), selection=AssetSelection.assets(*pair_assets),
-                                    partitions_def=pair_partitions(car))
-        car_job = define_asset_job(car_job_name(car), selection=AssetSelection.assets(*car_assets))
-        jobs += [video_job, pair_job, car_job]
-        schedules.append(build_rescan_schedule(config.data_root, car, video_job, tags,
-                                               language=config.subtitle_language))
-    if cars:
-        assets += [build_phrase_locations_asset(cars), build_grounding_model_asset(cars)]
-        jobs.append(define_asset_job(PHRASE_JOB, selection=AssetSelection.assets(PHRASE_KEY)))
-        jobs.append(define_asset_job(GROUNDING_JOB, selection=AssetSelection.assets(GROUNDING_KEY)))
-    sensors = [build_new_video_sensor(config.data_root, cars, jobs, tags, language=config.subtitle_language)]
+    descriptors, *pair_assets = build_alignment_assets()
+    video_assets = [*build_video_assets(), descriptors, *build_video_grounding_assets()]
+    car_assets = build_car_assets() + build_car_alignment_assets() + build_car_grounding_assets()
+    jobs = [
+        define_asset_job(VIDEO_JOB, selection=AssetSelection.assets(*video_assets)),  # partitioned by videos
+        define_asset_job(PAIR_JOB, selection=AssetSelection.assets(*pair_assets)),  # by video pairs
+        define_asset_job(CAR_JOB, selection=AssetSelection.assets(*car_assets)),  # by cars
+        define_asset_job(PHRASE_JOB, selection=AssetSelection.assets(PHRASE_KEY)),
+        define_asset_job(GROUNDING_JOB, selection=AssetSelection.assets(GROUNDING_KEY)),
+    ]
+    shared = [build_phrase_locations_asset(), build_grounding_model_asset()]
     return Definitions(
-        assets=assets,
+        assets=video_assets + pair_assets + car_assets + shared,
         jobs=jobs,
-        schedules=schedules,
-        sensors=sensors if cars else [],
+        schedules=[build_rescan_schedule(config.data_root, jobs[0], tags, language=config.subtitle_language)],
+        sensors=[build_new_video_sensor(config.data_root, jobs, tags, language=config.subtitle_language)],
         resources=build_resources(config, io_manager),
         executor=build_executor(config),
     )

@@ -17,6 +17,7 @@ from collections.abc import Iterator
 import numpy as np
 import pandas as pd
 from dagster import (
+    AllPartitionMapping,
     AssetCheckResult,
     AssetExecutionContext,
     AssetIn,
@@ -40,7 +41,6 @@ from pipeline.common.store import (
     NARRATION,
     PHRASE_LOCATIONS,
     SFM_MODEL,
-    SHARED,
     TRAINING_POINTS,
 )
 from pipeline.evaluation.quality import grounding_data_gates
@@ -72,7 +72,7 @@ from resources.models import (
 )
 
 from .checks import check_results, check_specs
-from .partitions import GROUNDING_KEY, PHRASE_KEY, video_partitions
+from .partitions import CARS, GROUNDING_GROUP, GROUNDING_KEY, PHRASE_KEY, VIDEOS, split_partition
 from .registration import FINGERPRINT, training_fingerprint
 from .versions import VERSIONS
 
@@ -84,13 +84,11 @@ def _status_md(table: pd.DataFrame) -> str:
     return counts.to_markdown(index=False)
 
 
-def build_video_grounding_assets(car_key: str) -> list[AssetsDefinition]:
-    @asset(name=TRAINING_POINTS, key_prefix=[car_key], group_name=car_key, code_version=VERSIONS[TRAINING_POINTS],
-           partitions_def=video_partitions(car_key),
-           ins={"narration": AssetIn(key=AssetKey([car_key, NARRATION])),
-                "frames": AssetIn(key=AssetKey([car_key, FRAMES])),
-                "local_features": AssetIn(key=AssetKey([car_key, LOCAL_FEATURES])),
-                "sfm_model": AssetIn(key=AssetKey([car_key, SFM_MODEL]))},
+def build_video_grounding_assets() -> list[AssetsDefinition]:
+    @asset(name=TRAINING_POINTS, group_name=GROUNDING_GROUP, code_version=VERSIONS[TRAINING_POINTS],
+           partitions_def=VIDEOS,
+           ins={"narration": AssetIn(key=AssetKey(NARRATION)), "frames": AssetIn(key=AssetKey(FRAMES)),
+                "local_features": AssetIn(key=AssetKey(LOCAL_FEATURES)), "sfm_model": AssetIn(key=AssetKey(SFM_MODEL))},
            description="Per narration segment: registered frames, 2D supervision points, back-projected 3D points.")
     def training_points(context: AssetExecutionContext, narration: Narration, frames: FrameSet,
                         local_features: VideoFeatures, sfm_model: SfmModel, supervision: SupervisionResource,
@@ -114,26 +112,29 @@ def build_video_grounding_assets(car_key: str) -> list[AssetsDefinition]:
             **{f"rows_{k}": v for k, v in counts.items()}, "seconds": time.perf_counter() - t0,
             "backends": ", ".join(loc.name for loc in locators), "unavailable_backends": ", ".join(missing) or "(none)",
             "status": MetadataValue.md(_status_md(result.table)),
-            FINGERPRINT: training_fingerprint(data_root.video(car_key, context.partition_key), stamps.tags)})
+            FINGERPRINT: training_fingerprint(data_root.video_at(context.partition_key), stamps.tags)})
 
     return [training_points]
 
 
-def build_car_grounding_assets(car_key: str) -> list[AssetsDefinition]:
-    def key(name: str) -> AssetKey:
-        return AssetKey([car_key, name])
+def _all(name: str) -> AssetIn:
+    """Every partition of a video or car asset (a per-car step receives only its own car's)."""
+    return AssetIn(key=AssetKey(name), partition_mapping=AllPartitionMapping())
 
-    @asset(name=GROUNDING_DATA, check_specs=check_specs(car_key, GROUNDING_DATA),
-           key_prefix=[car_key], group_name=car_key, code_version=VERSIONS[GROUNDING_DATA],
-           ins={"training_points": AssetIn(key=key(TRAINING_POINTS)), "sfm_model": AssetIn(key=key(SFM_MODEL)),
+
+def build_car_grounding_assets() -> list[AssetsDefinition]:
+    @asset(name=GROUNDING_DATA, check_specs=check_specs(GROUNDING_DATA), partitions_def=CARS,
+           group_name=GROUNDING_GROUP, code_version=VERSIONS[GROUNDING_DATA],
+           ins={"training_points": _all(TRAINING_POINTS), "sfm_model": _all(SFM_MODEL),
                 "phrase_locations": AssetIn(key=PHRASE_KEY, metadata={OPTIONAL_INPUT: True}),
-                "alignment_graph": AssetIn(key=key(ALIGNMENT_GRAPH)),
-                "merged_model": AssetIn(key=key(MERGED_MODEL))},
+                "alignment_graph": AssetIn(key=AssetKey(ALIGNMENT_GRAPH)),
+                "merged_model": AssetIn(key=AssetKey(MERGED_MODEL))},
            description="Voxel grid (20^3, top 500) around the aligned model and (text, voxel) training pairs.")
     def grounding_data(context: AssetExecutionContext, training_points: dict[str, TrainingPoints],
                        sfm_model: dict[str, SfmModel], phrase_locations: PhraseLocations | None,
                        alignment_graph: AlignmentGraphArtifact, merged_model: MergedModel,
                        grounding_settings: GroundingSettings) -> Iterator[Output[GroundingData] | AssetCheckResult]:
+        car_key = context.partition_key
         graph = alignment_graph.graph
         points = {v: t.table for v, t in training_points.items() if v in sfm_model}
         if phrase_locations is not None and "phrase_mil" in grounding_settings.backends:
@@ -156,22 +157,22 @@ def build_car_grounding_assets(car_key: str) -> list[AssetsDefinition]:
             "missing_videos": ", ".join(sorted(set(sfm_model) - set(points))) or "(none)",
             **gates[0].figures,  # pairs_<backend>: usable pairs per trained backend
             "status": MetadataValue.md(_status_md(pairs))})
-        yield from check_results(car_key, GROUNDING_DATA, gates)
+        yield from check_results(GROUNDING_DATA, gates)
 
     return [grounding_data]
 
 
-def build_phrase_locations_asset(cars: list[str]) -> AssetsDefinition:
+def build_phrase_locations_asset() -> AssetsDefinition:
     """The ``phrase_mil`` backend compares narrated frames across every video of every car model."""
 
-    @asset(key=PHRASE_KEY, group_name=SHARED, code_version=VERSIONS[PHRASE_LOCATIONS],
-           ins={f"points_{car}": AssetIn(key=AssetKey([car, TRAINING_POINTS])) for car in cars},
+    @asset(key=PHRASE_KEY, group_name=GROUNDING_GROUP, code_version=VERSIONS[PHRASE_LOCATIONS],
+           ins={"training_points": _all(TRAINING_POINTS)},
            description="phrase_mil supervision: per narrated frame, the content that recurs with the same "
                        "phrase in other videos (multiple-instance learning over local features).")
     def phrase_locations(context: AssetExecutionContext, text_encoder: TextEncoderResource,
-                         **points: dict[str, TrainingPoints]) -> Output[PhraseLocations]:
+                         training_points: dict[str, TrainingPoints]) -> Output[PhraseLocations]:
         t0 = time.perf_counter()
-        videos = {(car, video): tp for car in cars for video, tp in (points.get(f"points_{car}") or {}).items()}
+        videos = {split_partition(key): tp for key, tp in sorted(training_points.items())}
         located = locate_phrases(videos, text_encoder.encoder().embed)
         counts = located["status"].value_counts().to_dict()
         context.log.info(f"phrase_mil over {len(videos)} videos: {counts}")
@@ -182,17 +183,17 @@ def build_phrase_locations_asset(cars: list[str]) -> AssetsDefinition:
     return phrase_locations
 
 
-def build_grounding_model_asset(cars: list[str]) -> AssetsDefinition:
+def build_grounding_model_asset() -> AssetsDefinition:
     """One asset over every car model: the shared encoder must see all of their narrations."""
 
-    @asset(key=GROUNDING_KEY, group_name=SHARED, code_version=VERSIONS[GROUNDING_MODEL],
-           ins={f"data_{car}": AssetIn(key=AssetKey([car, GROUNDING_DATA]), metadata={OPTIONAL_INPUT: True})
-                for car in cars},
+    @asset(key=GROUNDING_KEY, group_name=GROUNDING_GROUP, code_version=VERSIONS[GROUNDING_MODEL],
+           ins={"grounding_data": _all(GROUNDING_DATA)},
            description="Shared text encoder B + one linear head C per car model, one model per supervision backend.")
     def grounding_model(context: AssetExecutionContext, grounding_settings: GroundingSettings,
-                        **data: GroundingData | None) -> Output[GroundingModels]:
+                        grounding_data: dict[str, GroundingData]) -> Output[GroundingModels]:
         limit_torch_threads(grounding_settings.torch_threads)
-        available = {d.car: d for d in data.values() if d is not None}
+        available = {d.car: d for d in grounding_data.values()}
+        cars = context.instance.get_dynamic_partitions(CARS.name)
         missing = sorted(c for c in cars if c not in available)
         if not available:
             raise Failure(description="no car model has grounding data yet", metadata={"missing": ", ".join(missing)})

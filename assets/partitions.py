@@ -1,51 +1,59 @@
-"""Partitioning: one dynamic partitions definition of videos *per car model*.
+"""Partitioning: one fixed asset graph, partitioned by video, by video pair and by car model.
 
-Why not ``MultiPartitionsDefinition(car x video)``: it is a full cross product, so most
-(car, video) combinations would not exist, the UI would show them, IO managers would fail
-on the holes and per-car fan-in would request them (see docs/orchestration.md). With a
-per-car definition every partition is a real video and a per-car asset reads exactly its
-car's videos through the default all-partitions mapping.
+Three dynamic partitions definitions serve every car model of the catalogue:
+
+- ``videos``: ``<car>/<video>``, the per-video assets (frames ... sfm_model, descriptors, training points);
+- ``video_pairs``: ``<car>/<a>~<b>`` (a < b), the pair assets (3D-3D matches, similarity edge);
+- ``cars``: ``<car>``, the per-car fan-ins (report, alignment graph, merged model, grounding data).
+
+Why not one asset group per car model (what howto3d had before): Dagster's ``@asset`` costs about 10 ms per
+definition and each job resolves its selection over the whole graph, so 13 assets and 3 jobs per car made a
+1000-car catalogue take minutes to load; now the definitions do not depend on the catalogue at all and a new
+car model needs no code-location reload. Why not ``MultiPartitionsDefinition(car x video)``: a full cross
+product, so almost every (car, video) combination would be a hole. The price (docs/orchestration.md):
+Dagster cannot express "a car's videos" as a partition mapping (custom mappings are unsupported), so a
+per-car asset declares all video partitions (lineage) and the IO manager hands it exactly its own car's.
+Keys are built from sanitised names (``[A-Za-z0-9_]``), so ``/`` and ``~`` never occur inside a car or video key.
 """
 
 from __future__ import annotations
 
 from dagster import AssetKey, DynamicPartitionsDefinition
 
-from pipeline.common.store import GROUNDING_MODEL, PHRASE_LOCATIONS, SHARED
+from pipeline.common.store import CAR_SEPARATOR, GROUNDING_MODEL, PHRASE_LOCATIONS, SHARED
 
+VIDEOS = DynamicPartitionsDefinition(name="videos")
+PAIRS = DynamicPartitionsDefinition(name="video_pairs")
+CARS = DynamicPartitionsDefinition(name="cars")
+
+VIDEO_JOB = "reconstruct_videos"
+PAIR_JOB = "align_pairs"
+CAR_JOB = "car_reports"
 GROUNDING_JOB = "grounding__train"  # the shared grounding model over every car model
 PHRASE_JOB = "grounding__phrase_mil"  # cross-video phrase localisation, before the per-car assets
 GROUNDING_KEY = AssetKey([SHARED, GROUNDING_MODEL])
 PHRASE_KEY = AssetKey([SHARED, PHRASE_LOCATIONS])
 
-
-def video_partitions_name(car_key: str) -> str:
-    return f"{car_key}__videos"
-
-
-def video_partitions(car_key: str) -> DynamicPartitionsDefinition:
-    return DynamicPartitionsDefinition(name=video_partitions_name(car_key))
-
-
-def video_job_name(car_key: str) -> str:
-    return f"{car_key}__reconstruct_videos"
-
+# asset groups: one per paper stage
+RECONSTRUCTION_GROUP, ALIGNMENT_GROUP, GROUNDING_GROUP = "reconstruction", "alignment", "grounding"
 
 STAGE_TAG = "howto3d/stage"  # run tag: video | pair | car | grounding (the run queue's tag limits key on it)
 
 
-def car_job_name(car_key: str) -> str:
-    return f"{car_key}__car_reports"
+def partition_key(car_key: str, key: str) -> str:
+    """The partition key of video (or pair) ``key`` of car model ``car_key``: ``<car>/<key>``."""
+    return f"{car_key}{CAR_SEPARATOR}{key}"
 
 
-def pair_partitions_name(car_key: str) -> str:
-    return f"{car_key}__video_pairs"
+def split_partition(partition: str) -> tuple[str, str]:
+    """``<car>/<video or pair>`` -> (car, video or pair)."""
+    car, sep, key = partition.partition(CAR_SEPARATOR)
+    if not sep or not car or not key:
+        raise ValueError(f"partition key {partition!r} is not <car>/<video>")
+    return car, key
 
 
-def pair_partitions(car_key: str) -> DynamicPartitionsDefinition:
-    """Unordered video pairs ``a~b`` (a < b) of one car model."""
-    return DynamicPartitionsDefinition(name=pair_partitions_name(car_key))
-
-
-def pair_job_name(car_key: str) -> str:
-    return f"{car_key}__align_pairs"
+def car_partitions(keys: list[str] | set[str], car_key: str) -> list[str]:
+    """The keys (video or pair, without the car) of ``car_key`` among ``<car>/<key>`` partition keys."""
+    prefix = car_key + CAR_SEPARATOR
+    return sorted(k[len(prefix):] for k in keys if k.startswith(prefix))

@@ -1,9 +1,9 @@
-"""Per-video reconstruction assets of one car model (paper section 3.1).
+"""Per-video reconstruction assets (paper section 3.1).
 
 video file -> frames -> local_features -> feature_matches -> sfm_model, plus the
-independent narration asset, all partitioned by the car's videos; and the per-car
-``sfm_report`` that fans in over every video of that car. The assets are thin: they
-resolve the partition to a video, call ``pipeline`` functions and attach metadata.
+independent narration asset, all partitioned by video (``<car>/<video>``); and the per-car
+``sfm_report`` (partition ``<car>``) that fans in over every video of that car. The assets are thin:
+they resolve the partition to a video, call ``pipeline`` functions and attach metadata.
 """
 
 
@@ -13,12 +13,12 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pandas as pd
 from dagster import (
+    AllPartitionMapping,
     AssetCheckResult,
     AssetExecutionContext,
     AssetIn,
     AssetKey,
     AssetsDefinition,
-    AutomationCondition,
     Failure,
     MetadataValue,
     Output,
@@ -44,7 +44,7 @@ from resources.models import (
 )
 
 from .checks import check_results, check_specs
-from .partitions import video_partitions, video_partitions_name
+from .partitions import CARS, RECONSTRUCTION_GROUP, VIDEOS, car_partitions
 from .registration import FINGERPRINT, chain_stamps, model_fingerprint, narration_fingerprint
 from .versions import VERSIONS
 
@@ -65,16 +65,15 @@ def _fail_cleanly(label: str, fn: Callable[[], object]) -> object:
         raise RetryRequested(max_retries=TRANSIENT_RETRIES, seconds_to_wait=1.0) from exc
 
 
-def build_video_assets(car_key: str) -> list[AssetsDefinition]:
-    """The per-video assets of car model ``car_key`` (asset keys ``[car_key, name]``)."""
-    parts = video_partitions(car_key)
-    common = {"key_prefix": [car_key], "partitions_def": parts, "group_name": car_key}
+def build_video_assets() -> list[AssetsDefinition]:
+    """The per-video assets (partitioned by ``<car>/<video>``)."""
+    common = {"partitions_def": VIDEOS, "group_name": RECONSTRUCTION_GROUP}
 
     @asset(name=FRAMES, code_version=VERSIONS[FRAMES], kinds={"python"}, **common,
            description="N frames sampled from the video (PNG + frames.parquet with source names and times).")
     def frames(context: AssetExecutionContext, data_root: DataRootResource, settings: ReconstructionSettings,
                stamps: StampsResource) -> Output[FrameSet]:
-        source = data_root.video(car_key, context.partition_key)
+        source = data_root.video_at(context.partition_key)
         t0 = time.perf_counter()
         result = _fail_cleanly(source.label, lambda: sample_frames(source, settings.sampling_config()))
         assert isinstance(result, FrameSet)
@@ -89,7 +88,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
     @asset(name=NARRATION, code_version=VERSIONS[NARRATION], **common,
            description="Narration segments parsed from the .srt/.vtt beside the video (empty without one).")
     def narration(context: AssetExecutionContext, data_root: DataRootResource) -> Output[Narration]:
-        source = data_root.video(car_key, context.partition_key)
+        source = data_root.video_at(context.partition_key)
         result = _fail_cleanly(source.label, lambda: load_narration(source.label, source.narration))
         assert isinstance(result, Narration)
         return Output(result, metadata={
@@ -100,7 +99,7 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
         })
 
     @asset(name=LOCAL_FEATURES, code_version=VERSIONS[LOCAL_FEATURES], **common,
-           ins={"frames": AssetIn(key=AssetKey([car_key, FRAMES]))},
+           ins={"frames": AssetIn(key=AssetKey(FRAMES))},
            description="Local features L of every sampled frame (features.parquet).")
     def local_features(context: AssetExecutionContext, frames: FrameSet, features: LocalFeaturesResource,
                        data_root: DataRootResource, stamps: StampsResource) -> Output[VideoFeatures]:
@@ -113,14 +112,14 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
         return Output(VideoFeatures(frames.video, features.backend, frames.names, feats), metadata={
             "backend": features.backend, "median_keypoints": int(np.median(counts)),
             "min_keypoints": int(min(counts)), "seconds": time.perf_counter() - t0,
-            FINGERPRINT: chain_stamps(data_root.video(car_key, context.partition_key), stamps.tags)[1],
+            FINGERPRINT: chain_stamps(data_root.video_at(context.partition_key), stamps.tags)[1],
             "seconds_per_frame": (time.perf_counter() - t0) / max(len(feats), 1),
             "keypoints_picture": MetadataValue.md(png_markdown(
                 draw_keypoints(frames.images[middle], feats[middle].keypoints), "keypoints")),
         })
 
     @asset(name=FEATURE_MATCHES, code_version=VERSIONS[FEATURE_MATCHES], **common,
-           ins={"local_features": AssetIn(key=AssetKey([car_key, LOCAL_FEATURES]))},
+           ins={"local_features": AssetIn(key=AssetKey(LOCAL_FEATURES))},
            description="Exhaustive in-video matching (mutual nearest neighbours by default).")
     def feature_matches(context: AssetExecutionContext, local_features: VideoFeatures, matcher: MatcherResource,
                         data_root: DataRootResource, stamps: StampsResource) -> Output[VideoMatches]:
@@ -132,19 +131,19 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
         return Output(result, metadata={
             "matcher": matcher.name, "pairs": len(pairs), "matches": result.num_matches(),
             "median_matches_per_pair": float(np.median(sizes)), "seconds": time.perf_counter() - t0,
-            FINGERPRINT: chain_stamps(data_root.video(car_key, context.partition_key), stamps.tags)[2],
+            FINGERPRINT: chain_stamps(data_root.video_at(context.partition_key), stamps.tags)[2],
         })
 
-    @asset(name=SFM_MODEL, check_specs=check_specs(car_key, SFM_MODEL),
+    @asset(name=SFM_MODEL, check_specs=check_specs(SFM_MODEL),
            code_version=VERSIONS[SFM_MODEL], **common,
-           ins={"frames": AssetIn(key=AssetKey([car_key, FRAMES])),
-                "local_features": AssetIn(key=AssetKey([car_key, LOCAL_FEATURES])),
-                "feature_matches": AssetIn(key=AssetKey([car_key, FEATURE_MATCHES]))},
+           ins={"frames": AssetIn(key=AssetKey(FRAMES)),
+                "local_features": AssetIn(key=AssetKey(LOCAL_FEATURES)),
+                "feature_matches": AssetIn(key=AssetKey(FEATURE_MATCHES))},
            description="Per-video COLMAP model (largest one kept; model/ binary, points.ply).")
     def sfm_model(context: AssetExecutionContext, data_root: DataRootResource, settings: ReconstructionSettings,
                   stamps: StampsResource, frames: FrameSet, local_features: VideoFeatures,
                   feature_matches: VideoMatches) -> Iterator[Output[SfmModel] | AssetCheckResult]:
-        source = data_root.video(car_key, context.partition_key)
+        source = data_root.video_at(context.partition_key)
         images = frames.by_name()
         model = _fail_cleanly(source.label, lambda: reconstruct_video(
             source.label, frames.names, local_features.features, feature_matches.pairs, images,
@@ -166,21 +165,20 @@ def build_video_assets(car_key: str) -> list[AssetsDefinition]:
                                                   "geometries)"),
             "top_view": MetadataValue.md(png_markdown(draw_top_view(model.reconstruction), "top view")),
         })
-        yield from check_results(car_key, SFM_MODEL, model_gates(model))
+        yield from check_results(SFM_MODEL, model_gates(model))
 
     return [frames, narration, local_features, feature_matches, sfm_model]
 
 
-def build_car_assets(car_key: str) -> list[AssetsDefinition]:
-    """Per-car assets that fan in over all of the car's videos."""
+def build_car_assets() -> list[AssetsDefinition]:
+    """Per-car assets (partitioned by ``<car>``) that fan in over all of the car's videos."""
 
-    @asset(name=SFM_REPORT, key_prefix=[car_key], group_name=car_key,
+    @asset(name=SFM_REPORT, partitions_def=CARS, group_name=RECONSTRUCTION_GROUP,
            code_version=VERSIONS[SFM_REPORT],
-           ins={"sfm_model": AssetIn(key=AssetKey([car_key, SFM_MODEL]))},
-           automation_condition=AutomationCondition.eager(),
+           ins={"sfm_model": AssetIn(key=AssetKey(SFM_MODEL), partition_mapping=AllPartitionMapping())},
            description="One row per video of the car: registration and model statistics; lists failures.")
     def sfm_report(context: AssetExecutionContext, sfm_model: dict[str, SfmModel]) -> Output[ReportTable]:
-        known = context.instance.get_dynamic_partitions(video_partitions_name(car_key))
+        known = car_partitions(context.instance.get_dynamic_partitions(VIDEOS.name), context.partition_key)
         rows = [{"video": key, "status": "ok", **sfm_model[key].stats} if key in sfm_model
                 else {"video": key, "status": "missing"} for key in known]
         table = pd.DataFrame(rows)

@@ -1,8 +1,8 @@
 """Registration of the data root's videos as partitions, and what each one still needs.
 
 One function plans for all three callers — the new-video sensor, the re-scan schedule and
-``howto3d run`` — so they always agree: a video gets a partition of its car's dynamic
-partitions definition; its reconstruction chain is (re)requested when ``sfm_model`` has no
+``howto3d run`` — so they always agree: a video gets a ``<car>/<video>`` partition (and its car a
+``<car>`` partition); its reconstruction chain is (re)requested when ``sfm_model`` has no
 materialisation for the video file's current fingerprint, its narration when
 ``narration`` has none for the subtitle file's fingerprint. Unchanged videos are left
 alone, so adding a video runs only that video (and the per-car assets that depend on it).
@@ -10,14 +10,15 @@ alone, so adding a video runs only that video (and the per-car assets that depen
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
-from dagster import AssetKey, AssetRecordsFilter, DagsterInstance
+from dagster import AssetKey, AssetRecordsFilter, DagsterEventType, DagsterInstance
 
 from pipeline.common.data_root import VideoSource
 from pipeline.common.store import (
     ALIGNMENT_GRAPH,
+    CAR_SEPARATOR,
     FEATURE_MATCHES,
     FRAMES,
     GLOBAL_DESCRIPTORS,
@@ -32,7 +33,19 @@ from pipeline.common.store import (
 )
 from pipeline.settings import settings_tag
 
-from .partitions import pair_job_name, pair_partitions_name, video_job_name, video_partitions_name
+from .partitions import (
+    CAR_JOB,
+    CARS,
+    GROUNDING_JOB,
+    GROUNDING_KEY,
+    PAIR_JOB,
+    PAIRS,
+    PHRASE_JOB,
+    PHRASE_KEY,
+    VIDEO_JOB,
+    VIDEOS,
+    partition_key,
+)
 from .versions import VERSIONS
 
 RECONSTRUCTION_CHAIN = (FRAMES, LOCAL_FEATURES, FEATURE_MATCHES, SFM_MODEL, GLOBAL_DESCRIPTORS)
@@ -55,53 +68,76 @@ class PlannedRun:
     asset_names: tuple[str, ...]
     reason: str
     run_key: str
-    kind: str = "video"  # "video": partition is a video key; "pair": an ``a~b`` pair key
+    kind: str = "video"  # "video": video_key is a video key; "pair": an ``a~b`` pair key
 
     def asset_keys(self) -> list[AssetKey]:
-        return [AssetKey([self.car_key, name]) for name in self.asset_names]
+        return [AssetKey(name) for name in self.asset_names]
 
     @property
     def job_name(self) -> str:
-        return video_job_name(self.car_key) if self.kind == "video" else pair_job_name(self.car_key)
+        return VIDEO_JOB if self.kind == "video" else PAIR_JOB
+
+    @property
+    def partition_key(self) -> str:
+        return partition_key(self.car_key, self.video_key)
 
 
 @dataclass
 class RegistrationPlan:
     new_partitions: dict[str, list[str]] = field(default_factory=dict)  # partitions def name -> keys
     runs: list[PlannedRun] = field(default_factory=list)
-    unknown_cars: list[str] = field(default_factory=list)  # car folders the loaded definitions lack
 
     def merged(self, other: RegistrationPlan) -> RegistrationPlan:
         new = {k: list(v) for k, v in self.new_partitions.items()}
         for k, v in other.new_partitions.items():
             new.setdefault(k, []).extend(v)
-        return RegistrationPlan(new, self.runs + other.runs, sorted(set(self.unknown_cars + other.unknown_cars)))
+        return RegistrationPlan(new, self.runs + other.runs)
 
     def apply_partitions(self, instance: DagsterInstance) -> None:
         for name, keys in self.new_partitions.items():
             instance.add_dynamic_partitions(name, keys)
 
 
-def latest_fingerprint(instance: DagsterInstance, key: AssetKey, partition: str) -> str | None:
-    """The source fingerprint recorded by the latest materialisation of ``key[partition]``."""
-    result = instance.fetch_materializations(AssetRecordsFilter(asset_key=key, asset_partitions=[partition]),
-                                             limit=1)
-    if not result.records:
-        return None
-    meta = result.records[0].asset_materialization.metadata
-    value = meta.get(FINGERPRINT)
-    return None if value is None else str(value.value)
+RECORDS_PER_QUERY = 500
 
 
-def _needs(instance: DagsterInstance, video: VideoSource, tags: Tags) -> tuple[tuple[str, ...], str]:
+class RecordedStamps:
+    """The stamp (``FINGERPRINT`` metadata) of the latest materialisation of each asset partition, read from
+    the instance in a few queries per asset for the whole catalogue (the latest storage id of every partition,
+    then those records in batches) instead of one query per partition: a sensor tick over thousands of
+    videos stays a few seconds. One plan's snapshot: make a new one to see later materialisations."""
+
+    def __init__(self, instance: DagsterInstance) -> None:
+        self.instance = instance
+        self._by_asset: dict[str, dict[str, str | None]] = {}
+
+    def get(self, name: str, car: str, key: str) -> str | None:
+        """The stamp of asset ``name`` at partition ``<car>/<key>``; None when never materialised."""
+        if name not in self._by_asset:
+            self._by_asset[name] = self._load(name)
+        return self._by_asset[name].get(partition_key(car, key))
+
+    def _load(self, name: str) -> dict[str, str | None]:
+        latest = self.instance.get_latest_storage_id_by_partition(AssetKey(name),
+                                                                  DagsterEventType.ASSET_MATERIALIZATION)
+        partition_of = {storage_id: partition for partition, storage_id in latest.items()}
+        ids, stamps = sorted(partition_of), {}
+        for i in range(0, len(ids), RECORDS_PER_QUERY):
+            batch = ids[i:i + RECORDS_PER_QUERY]
+            result = self.instance.fetch_materializations(AssetRecordsFilter(asset_key=AssetKey(name),
+                                                                             storage_ids=batch), limit=len(batch))
+            for record in result.records:
+                value = record.asset_materialization.metadata.get(FINGERPRINT)
+                stamps[partition_of[record.storage_id]] = None if value is None else str(value.value)
+        return stamps
+
+
+def _needs(records: RecordedStamps, video: VideoSource, tags: Tags) -> tuple[tuple[str, ...], str]:
     """The video's assets to (re)materialise and why. When the model is stale, the chain restarts at its first
     step whose stamp differs (a new matcher re-matches and re-maps, but keeps the frames and the features)."""
-    seen: dict[str, str | None] = {}
 
-    def recorded(name: str) -> str | None:  # each asset's latest stamp, read from the instance once
-        if name not in seen:
-            seen[name] = latest_fingerprint(instance, AssetKey([video.car_key, name]), video.video_key)
-        return seen[name]
+    def recorded(name: str) -> str | None:
+        return records.get(name, video.car_key, video.video_key)
 
     names: tuple[str, ...] = ()
     reasons = []
@@ -165,28 +201,27 @@ def training_fingerprint(video: VideoSource, tags: Tags = NO_TAGS) -> str:
     return f"t{VERSIONS[TRAINING_POINTS]}-{model_fingerprint(video, tags)}-{narration_fingerprint(video)}"
 
 
-def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
-                      known_cars: set[str] | None = None, tags: Tags = NO_TAGS) -> RegistrationPlan:
-    """Partitions to add and runs to request so every video in ``videos`` is up to date under the settings
-    whose ``tags`` are given (``resources.models.stamp_tags``).
+def _add_new(plan: RegistrationPlan, existing: dict[str, set[str]], instance: DagsterInstance, name: str,
+             key: str) -> None:
+    """Request partition ``key`` of the dynamic partitions definition ``name`` unless it exists."""
+    if name not in existing:
+        existing[name] = set(instance.get_dynamic_partitions(name))
+    if key not in existing[name]:
+        plan.new_partitions.setdefault(name, []).append(key)
+        existing[name].add(key)
 
-    ``known_cars`` are the car keys the loaded definitions have assets for; videos of other
-    cars are reported in ``unknown_cars`` (a new car model needs a code-location reload).
-    """
+
+def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
+                      tags: Tags = NO_TAGS) -> RegistrationPlan:
+    """Partitions to add and runs to request so every video in ``videos`` is up to date under the settings
+    whose ``tags`` are given (``resources.models.stamp_tags``)."""
     plan = RegistrationPlan()
     existing: dict[str, set[str]] = {}
+    stamps = RecordedStamps(instance)
     for video in videos:
-        if known_cars is not None and video.car_key not in known_cars:
-            if video.car_model not in plan.unknown_cars:
-                plan.unknown_cars.append(video.car_model)
-            continue
-        name = video_partitions_name(video.car_key)
-        if name not in existing:
-            existing[name] = set(instance.get_dynamic_partitions(name))
-        if video.video_key not in existing[name]:
-            plan.new_partitions.setdefault(name, []).append(video.video_key)
-            existing[name].add(video.video_key)
-        assets, reason = _needs(instance, video, tags)
+        _add_new(plan, existing, instance, CARS.name, video.car_key)
+        _add_new(plan, existing, instance, VIDEOS.name, partition_key(video.car_key, video.video_key))
+        assets, reason = _needs(stamps, video, tags)
         if assets:
             # the run's target state: the model, narration and descriptor stamps it will record
             stamp = training_fingerprint(video, tags) + _chain_tag(tags, (FRAMES, GLOBAL_DESCRIPTORS), "")
@@ -195,43 +230,38 @@ def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
     return plan
 
 
-def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], known_cars: set[str] | None = None,
-               tags: Tags = NO_TAGS) -> RegistrationPlan:
+def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], tags: Tags = NO_TAGS) -> RegistrationPlan:
     """Pair partitions and runs: a pair ``a~b`` of one car is (re)aligned once both videos have
     an up-to-date model and its edge was not computed from these two models (and these settings) yet."""
     plan = RegistrationPlan()
     by_car: dict[str, list[VideoSource]] = {}
     for video in videos:
-        if known_cars is None or video.car_key in known_cars:
-            by_car.setdefault(video.car_key, []).append(video)
+        by_car.setdefault(video.car_key, []).append(video)
+    existing: dict[str, set[str]] = {}
+    stamps = RecordedStamps(instance)
     for car, car_videos in by_car.items():
-        ready = [v for v in car_videos if latest_fingerprint(
-            instance, AssetKey([car, SFM_MODEL]), v.video_key) == model_fingerprint(v, tags)
-            and latest_fingerprint(instance, AssetKey([car, GLOBAL_DESCRIPTORS]), v.video_key)
-            == descriptors_stamp(v, tags)]
-        name = pair_partitions_name(car)
-        existing = set(instance.get_dynamic_partitions(name))
+        ready = [v for v in car_videos if stamps.get(SFM_MODEL, car, v.video_key) == model_fingerprint(v, tags)
+                 and stamps.get(GLOBAL_DESCRIPTORS, car, v.video_key) == descriptors_stamp(v, tags)]
         ready.sort(key=lambda v: v.video_key)
         for i, a in enumerate(ready):
             for b in ready[i + 1:]:
                 key = pair_key(a.video_key, b.video_key)
-                if key not in existing:
-                    plan.new_partitions.setdefault(name, []).append(key)
-                run = _pair_run(instance, car, key, a, b, tags)
+                _add_new(plan, existing, instance, PAIRS.name, partition_key(car, key))
+                run = _pair_run(stamps, car, key, a, b, tags)
                 if run is not None:
                     plan.runs.append(run)
     return plan
 
 
-def _pair_run(instance: DagsterInstance, car: str, key: str, a: VideoSource, b: VideoSource,
+def _pair_run(stamps: RecordedStamps, car: str, key: str, a: VideoSource, b: VideoSource,
               tags: Tags) -> PlannedRun | None:
     """The pair's run: both assets when the models or the matching changed, only the edge when just the
     similarity fit changed (a new acceptance rule re-fits every edge from the stored 3D-3D matches)."""
     edge_stamp = edge_fingerprint(a, b, tags)
-    recorded_edge = latest_fingerprint(instance, AssetKey([car, SIMILARITY_EDGE]), key)
+    recorded_edge = stamps.get(SIMILARITY_EDGE, car, key)
     if recorded_edge == edge_stamp:
         return None
-    if latest_fingerprint(instance, AssetKey([car, MATCHES_3D]), key) == match_fingerprint(a, b, tags):
+    if stamps.get(MATCHES_3D, car, key) == match_fingerprint(a, b, tags):
         names, reason = (SIMILARITY_EDGE,), "similarity fit changed"
     else:
         names, reason = PAIR_CHAIN, "new pair" if recorded_edge is None else "model or matching changed"
@@ -263,49 +293,61 @@ def pair_fingerprint(a: VideoSource, b: VideoSource, tags: Tags = NO_TAGS) -> st
 
 @dataclass(frozen=True)
 class FanInRun:
-    """A run of an unpartitioned (fan-in) job: ``job`` is a car job or the phrase / grounding job."""
+    """A run of a fan-in job: the car job at one car's partition, or the phrase / grounding job."""
 
     job: str
     label: str
     reason: str
     run_key: str
     stage: str = "grounding"  # the run's howto3d/stage tag: "car" for a car job
+    partition_key: str | None = None  # the car, for a car job
 
 
-def _latest_time(instance: DagsterInstance, key: AssetKey) -> float | None:
-    """Timestamp of the latest materialisation of ``key`` (any partition), None if never."""
-    event = instance.get_latest_materialization_event(key)
-    return None if event is None else float(event.timestamp)
+def _latest_ids(instance: DagsterInstance, name: str) -> dict[str, int]:
+    """Storage id (which grows with time) of the latest materialisation of each partition of asset ``name``."""
+    return dict(instance.get_latest_storage_id_by_partition(AssetKey(name), DagsterEventType.ASSET_MATERIALIZATION))
 
 
-def _newest(instance: DagsterInstance, keys: Iterable[AssetKey]) -> float:
-    return max((t for k in keys if (t := _latest_time(instance, k)) is not None), default=0.0)
+def _latest_id(instance: DagsterInstance, key: AssetKey) -> int | None:
+    """Storage id of the latest materialisation of an unpartitioned asset; None if never."""
+    result = instance.fetch_materializations(AssetRecordsFilter(asset_key=key), limit=1)
+    return result.records[0].storage_id if result.records else None
 
 
-def plan_fan_in(instance: DagsterInstance, cars: Iterable[str], phrase_key: AssetKey, grounding_key: AssetKey,
-                car_job: Callable[[str], str], phrase_job: str, grounding_job: str) -> list[FanInRun]:
+def _newest_by_car(*latest: dict[str, int]) -> dict[str, int]:
+    """The newest of ``<car>/<key>`` partitions' storage ids, per car."""
+    newest: dict[str, int] = {}
+    for ids in latest:
+        for partition, storage_id in ids.items():
+            car = partition.partition(CAR_SEPARATOR)[0]
+            newest[car] = max(newest.get(car, 0), storage_id)
+    return newest
+
+
+def plan_fan_in(instance: DagsterInstance, cars: Iterable[str]) -> list[FanInRun]:
     """The fan-in runs a sensor should request once the per-video and pair runs are done, in dependency
     order one level at a time: phrase localisation when any video's training points are newer than it;
     then each car whose graph, report or grounding data is older than its newest video, pair or the phrase
     locations; then the grounding model when any car's grounding data is newer than it. The caller requests
-    these only when no video or pair run is pending; the run key holds the newest input's time, so an
-    evaluation that sees the same inputs requests nothing new."""
-    cars = sorted(cars)
-    points = _newest(instance, [AssetKey([c, TRAINING_POINTS]) for c in cars])
-    phrase = _latest_time(instance, phrase_key)
-    if points and (phrase is None or phrase < points):
-        return [FanInRun(phrase_job, "phrase_mil", "training points changed", f"phrase/{points:.6f}")]
+    these only when no video or pair run is pending; the run key holds the newest input's storage id (ids
+    grow with time), so an evaluation that sees the same inputs requests nothing new. A few queries for the
+    whole catalogue, not per car."""
+    points = _latest_ids(instance, TRAINING_POINTS)
+    newest_points = max(points.values(), default=0)
+    phrase = _latest_id(instance, PHRASE_KEY)
+    if newest_points and (phrase is None or phrase < newest_points):
+        return [FanInRun(PHRASE_JOB, "phrase_mil", "training points changed", f"phrase/{newest_points}")]
+    newest = _newest_by_car(_latest_ids(instance, SFM_MODEL), _latest_ids(instance, SIMILARITY_EDGE), points)
+    graphs, data = _latest_ids(instance, ALIGNMENT_GRAPH), _latest_ids(instance, GROUNDING_DATA)
     runs = []
-    for car in cars:
-        inputs = _newest(instance, [AssetKey([car, n]) for n in (SFM_MODEL, SIMILARITY_EDGE, TRAINING_POINTS)]
-                         + [phrase_key])
-        outputs = [_latest_time(instance, AssetKey([car, n])) for n in (ALIGNMENT_GRAPH, GROUNDING_DATA)]
-        if inputs and any(t is None or t < inputs for t in outputs):
-            runs.append(FanInRun(car_job(car), car, "videos or pairs changed", f"{car}/car/{inputs:.6f}", "car"))
+    for car in sorted(cars):
+        inputs = max(newest.get(car, 0), phrase or 0)
+        if inputs and any(outputs.get(car, 0) < inputs for outputs in (graphs, data)):
+            runs.append(FanInRun(CAR_JOB, car, "videos or pairs changed", f"{car}/car/{inputs}", "car", car))
     if runs:
         return runs
-    data = _newest(instance, [AssetKey([c, GROUNDING_DATA]) for c in cars])
-    model = _latest_time(instance, grounding_key)
-    if data and (model is None or model < data):
-        return [FanInRun(grounding_job, "grounding", "grounding data changed", f"grounding/{data:.6f}")]
+    newest_data = max(data.values(), default=0)
+    model = _latest_id(instance, GROUNDING_KEY)
+    if newest_data and (model is None or model < newest_data):
+        return [FanInRun(GROUNDING_JOB, "grounding", "grounding data changed", f"grounding/{newest_data}")]
     return []

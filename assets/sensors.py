@@ -22,16 +22,9 @@ from dagster import (
     sensor,
 )
 
-from pipeline.common.data_root import DEFAULT_LANGUAGE, scan_data_root
+from pipeline.common.data_root import DEFAULT_LANGUAGE, car_models, scan_data_root
 
-from .partitions import (
-    GROUNDING_JOB,
-    GROUNDING_KEY,
-    PHRASE_JOB,
-    PHRASE_KEY,
-    STAGE_TAG,
-    car_job_name,
-)
+from .partitions import STAGE_TAG
 from .registration import (
     NO_TAGS,
     PlannedRun,
@@ -48,7 +41,7 @@ def _run_requests(plan: RegistrationPlan) -> list[RunRequest]:
         RunRequest(
             run_key=run.run_key,
             job_name=run.job_name,
-            partition_key=run.video_key,
+            partition_key=run.partition_key,
             asset_selection=run.asset_keys(),
             tags={"howto3d/video": run.label, "howto3d/reason": run.reason, STAGE_TAG: run.kind},
         )
@@ -64,16 +57,15 @@ def _pending(instance: DagsterInstance, run: PlannedRun) -> bool:
     return not failed
 
 
-def _plan(instance: DagsterInstance, data_root: str, cars: set[str], tags: Tags, language: str) -> RegistrationPlan:
-    """New/changed videos, plus the video pairs whose two models are both up to date."""
+def _plan(instance: DagsterInstance, data_root: str, tags: Tags, language: str) -> tuple[RegistrationPlan, list[str]]:
+    """New/changed videos, plus the video pairs whose two models are both up to date; and the car models."""
     videos = scan_data_root(data_root, language=language)
-    pairs = plan_pairs(instance, videos, known_cars=cars, tags=tags)
-    return plan_registration(instance, videos, known_cars=cars, tags=tags).merged(pairs)
+    pairs = plan_pairs(instance, videos, tags=tags)
+    return plan_registration(instance, videos, tags=tags).merged(pairs), list(car_models(videos))
 
 
-def build_new_video_sensor(data_root: str, cars: Sequence[str], jobs: Sequence[JobDefinition],
-                           tags: Tags = NO_TAGS, minimum_interval_seconds: int = 60,
-                           language: str = DEFAULT_LANGUAGE) -> SensorDefinition:
+def build_new_video_sensor(data_root: str, jobs: Sequence[JobDefinition], tags: Tags = NO_TAGS,
+                           minimum_interval_seconds: int = 60, language: str = DEFAULT_LANGUAGE) -> SensorDefinition:
     """Adds partitions for videos dropped into the data root and requests their runs (``tags``: the
     code location's settings tags, ``resources.models.stamp_tags``, the same the assets record)."""
 
@@ -83,20 +75,15 @@ def build_new_video_sensor(data_root: str, cars: Sequence[str], jobs: Sequence[J
                         "runs are done, re-derives the per-car assets and the shared grounding model.")
     def new_video_sensor(context: SensorEvaluationContext) -> SensorResult | SkipReason:
         try:
-            plan = _plan(context.instance, data_root, set(cars), tags, language)
+            plan, cars = _plan(context.instance, data_root, tags, language)
         except FileNotFoundError as exc:
             return SkipReason(str(exc))
-        if plan.unknown_cars:
-            context.log.warning(f"new car model folder(s) {plan.unknown_cars}: reload the code location to add "
-                                "their assets")
         requests = _run_requests(plan)
         if not any(_pending(context.instance, run) for run in plan.runs):
             # Per-video and pair work is done (or failed for good): re-derive what fans in over it.
-            requests += [RunRequest(run_key=r.run_key, job_name=r.job, tags={
-                "howto3d/video": r.label, "howto3d/reason": r.reason,
-                STAGE_TAG: r.stage})
-                         for r in plan_fan_in(context.instance, cars, PHRASE_KEY, GROUNDING_KEY, car_job_name,
-                                              PHRASE_JOB, GROUNDING_JOB)]
+            requests += [RunRequest(run_key=r.run_key, job_name=r.job, partition_key=r.partition_key, tags={
+                "howto3d/video": r.label, "howto3d/reason": r.reason, STAGE_TAG: r.stage})
+                         for r in plan_fan_in(context.instance, cars)]
         if not requests and not plan.new_partitions:
             return SkipReason("no new or changed videos, and every per-car and grounding asset is current")
         return SensorResult(
@@ -108,16 +95,19 @@ def build_new_video_sensor(data_root: str, cars: Sequence[str], jobs: Sequence[J
     return new_video_sensor
 
 
-def build_rescan_schedule(data_root: str, car_key: str, job: JobDefinition, tags: Tags = NO_TAGS,
+def build_rescan_schedule(data_root: str, job: JobDefinition, tags: Tags = NO_TAGS,
                           cron: str = "0 3 * * *", language: str = DEFAULT_LANGUAGE) -> ScheduleDefinition:
-    """Nightly full re-scan of one car model's folder: catches anything the sensor missed
-    (e.g. while it was stopped). One schedule per car because a schedule targets one job."""
+    """Nightly full re-scan of the data root: catches anything the sensor missed (e.g. while it was
+    stopped) and re-ingests new or changed videos of every car model."""
 
-    @schedule(name=f"{car_key}__rescan", cron_schedule=cron, job=job,
-              description=f"Re-scans {car_key} in the data root and re-ingests new or changed videos.")
+    @schedule(name="rescan", cron_schedule=cron, job=job,
+              description="Re-scans the data root and re-ingests new or changed videos.")
     def rescan(context: ScheduleEvaluationContext) -> Iterator[RunRequest]:
-        videos = scan_data_root(data_root, car=car_key, language=language)
-        plan = plan_registration(context.instance, videos, known_cars={car_key}, tags=tags)
+        try:
+            videos = scan_data_root(data_root, language=language)
+        except FileNotFoundError:
+            return
+        plan = plan_registration(context.instance, videos, tags=tags)
         plan.runs = [r for r in plan.runs if r.kind == "video"]  # pairs follow through the sensor
         plan.apply_partitions(context.instance)  # schedules cannot return partition requests
         yield from _run_requests(plan)

@@ -4,9 +4,12 @@
 
 For each N it writes a data root of N car models with one (empty) video each, then measures in a fresh
 process what ``dagster dev`` / ``dagster definitions validate`` pay when the code location loads:
-building the ``Definitions`` (``assets.definitions.build_definitions``: the data-root scan plus every
-asset, job, schedule and sensor) and resolving the repository (``Definitions.get_repository_def()``,
-which validates the asset graph and builds the jobs). Prints a table; ``--json`` writes it.
+building the ``Definitions`` (``assets.definitions.build_definitions``: every asset, job, schedule and
+sensor) and resolving the repository (``Definitions.get_repository_def()``, which validates the asset
+graph and builds the jobs); then where the catalogue's size went instead: the new-video sensor's first
+tick on a fresh store (the data-root scan, N car and N video partitions to add, N runs to request), and
+one car's ``sfm_report`` run once those N video partitions exist (Dagster maps all N partitions of the
+input, the IO manager keeps the car's own). Prints a table; ``--json`` writes it.
 """
 
 from __future__ import annotations
@@ -35,9 +38,25 @@ t_build = time.perf_counter() - t1
 t2 = time.perf_counter()
 repo = defs.get_repository_def()
 t_resolve = time.perf_counter() - t2
+from dagster import build_sensor_context
+from howto3d.runner import store_instance
+instance = store_instance(sys.argv[2])
+t3 = time.perf_counter()
+tick = defs.get_sensor_def("new_video_sensor")(build_sensor_context(instance=instance))
+t_tick = time.perf_counter() - t3
+for request in tick.dynamic_partitions_requests:
+    instance.add_dynamic_partitions(request.partitions_def_name, list(request.partition_keys))
+from dagster import AssetKey, materialize
+t4 = time.perf_counter()  # one car's sfm_report: Dagster maps all N video partitions, the IO manager keeps 1
+result = materialize(list(defs.assets), selection=[AssetKey("sfm_report")], partition_key="car_00000",
+                     instance=instance, resources=defs.resources)
+t_fan_in = time.perf_counter() - t4
+table = result.output_for_node("sfm_report").table
+assert result.success and list(table["video"]) == ["v01"], table
 print(json.dumps({"import_s": t_import, "build_s": t_build, "resolve_s": t_resolve,
                   "assets": len(repo.assets_defs_by_key), "jobs": len(repo.get_all_jobs()),
-                  "schedules": len(repo.schedule_defs), "sensors": len(repo.sensor_defs)}))
+                  "schedules": len(repo.schedule_defs), "sensors": len(repo.sensor_defs),
+                  "sensor_tick_s": t_tick, "requested_runs": len(tick.run_requests), "car_fan_in_s": t_fan_in}))
 """
 
 

@@ -62,8 +62,8 @@ def _check_reachable(address: str) -> None:
 class DaskRuns:
     """Executes runs through the Dask executor; the same interface as the local engine in the runner."""
 
-    def __init__(self, config: Settings, cars: list[str], instance: DagsterInstance, out: Printer) -> None:
-        self.config, self.cars, self.instance, self.out = config, cars, instance, out
+    def __init__(self, config: Settings, instance: DagsterInstance, out: Printer) -> None:
+        self.config, self.instance, self.out = config, instance, out
 
     def one(self, job_name: str, label: str, partition_key: str | None = None, asset_selection: list | None = None,
             stage: str = "car") -> RunOutcome:
@@ -71,7 +71,7 @@ class DaskRuns:
         tags = {**launch_tags(label, stage), TOKEN_TAG: token}
         if partition_key is not None:
             tags["dagster/partition"] = partition_key
-        recon = reconstructable_job(self.config, self.cars, job_name)
+        recon = reconstructable_job(self.config, job_name)
         t0 = time.perf_counter()
         with ThreadPoolExecutor(1) as pool:
             future = pool.submit(execute_job, recon, self.instance, tags=tags, asset_selection=asset_selection,

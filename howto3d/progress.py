@@ -12,7 +12,7 @@ Printer = Callable[[str], None]
 
 
 def step_name(step_key: str) -> str:
-    """``honda_civic_8g__frames`` -> ``frames`` (asset step keys carry the car prefix)."""
+    """``frames`` -> ``frames``, ``grounding__grounding_model`` -> ``grounding_model`` (prefixed asset keys)."""
     return step_key.split(".")[-1].split("__")[-1]
 
 

@@ -18,16 +18,10 @@ from pathlib import Path
 from typing import Protocol
 
 import pandas as pd
-from dagster import AssetKey, DagsterInstance, Definitions
+from dagster import AssetKey, AssetRecordsFilter, DagsterInstance, Definitions
 
 from assets.definitions import build_definitions
-from assets.partitions import (
-    GROUNDING_JOB,
-    GROUNDING_KEY,
-    PHRASE_JOB,
-    STAGE_TAG,
-    car_job_name,
-)
+from assets.partitions import CAR_JOB, GROUNDING_JOB, GROUNDING_KEY, PHRASE_JOB, STAGE_TAG
 from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
 from howto3d.progress import Printer, RunOutcome, progress_logger, run_outcome
 from howto3d.safety import launch_tags, store_lock, sweep_dead_runs, sweep_scratch
@@ -141,13 +135,12 @@ def _run_locked(config: Settings, videos: list[VideoSource], force: bool, out: P
     instance = store_instance(config.store_root, config)
     sweep_dead_runs(instance, out)
     sweep_scratch(config.store_root, out)
-    with _engine(config, cars, instance, out) as (run_config, engine):
+    with _engine(config, instance, out) as (run_config, engine):
         return _plan_and_run(run_config, videos, cars, instance, engine, force, out, stages)
 
 
 @contextlib.contextmanager
-def _engine(config: Settings, cars: list[str], instance: DagsterInstance,
-            out: Printer) -> Iterator[tuple[Settings, Engine]]:
+def _engine(config: Settings, instance: DagsterInstance, out: Printer) -> Iterator[tuple[Settings, Engine]]:
     """Where this command's runs execute (here, or their steps on a Dask cluster), with the settings the
     runs use (for Dask, with the address of the scheduler: the configured one or a local cluster's)."""
     if config.executor == "dask":
@@ -157,34 +150,34 @@ def _engine(config: Settings, cars: list[str], instance: DagsterInstance,
     else:
         settings = contextlib.nullcontext(config)
     with settings as run_config:
-        yield run_config, make_engine(run_config, cars, instance, out)
+        yield run_config, make_engine(run_config, instance, out)
 
 
 def _plan_and_run(config: Settings, videos: list[VideoSource], cars: list[str], instance: DagsterInstance,
                   engine: Engine, force: bool, out: Printer, stages: tuple[str, ...]) -> list[RunOutcome]:
     tags = stamp_tags(config)
-    plan = plan_registration(instance, videos, known_cars=set(cars), tags=tags)
+    plan = plan_registration(instance, videos, tags=tags)
     plan.apply_partitions(instance)
     runs = _force_runs(videos) if force else plan.runs
     out(f"{len(videos)} video(s) of {len(cars)} car model(s); {len(runs)} need work "
         f"({len(videos) - len(runs)} up to date)")
-    outcomes = _run_many(engine, config, cars, runs, out) if "videos" in stages else []
+    outcomes = _run_many(engine, config, runs, out) if "videos" in stages else []
     if "pairs" in stages:  # pairs become ready once both of their videos have an up-to-date model
-        pairs = plan_pairs(instance, videos, known_cars=set(cars), tags=tags)
+        pairs = plan_pairs(instance, videos, tags=tags)
         pairs.apply_partitions(instance)
         _report_blocked_pairs(videos, outcomes, out)
         if pairs.runs:
             out(f"{len(pairs.runs)} video pair(s) to align")
-        outcomes += _run_many(engine, config, cars, pairs.runs, out)
+        outcomes += _run_many(engine, config, pairs.runs, out)
     # The per-car and shared assets are re-derived only when a video or pair changed (or they are missing).
     changed = force or bool(outcomes)
-    todo_cars = [c for c in cars if changed or not _materialised(instance, AssetKey([c, GROUNDING_DATA]))]
+    todo_cars = [c for c in cars if changed or not _materialised(instance, AssetKey(GROUNDING_DATA), c)]
     if "cars" in stages and todo_cars:
         out("[grounding] phrase_mil: localising narrated phrases across all videos")
         outcomes.append(engine.one(PHRASE_JOB, "phrase_mil", stage="grounding"))
     for car_key in todo_cars if "cars" in stages else []:
         out(f"[car] {car_key}: per-car assets")
-        outcomes.append(engine.one(car_job_name(car_key), car_key))
+        outcomes.append(engine.one(CAR_JOB, car_key, partition_key=car_key))
     if "grounding" in stages and (changed or todo_cars or not _grounding_current(instance, config)):
         out(f"[grounding] training the shared grounding model over {len(cars)} car model(s)")
         outcomes.append(engine.one(GROUNDING_JOB, "grounding", stage="grounding"))
@@ -217,8 +210,9 @@ def _record(config: Settings, out: Printer) -> None:
         out(f"settings recorded in {Path(config.store_root) / SETTINGS_FILE}")
 
 
-def _materialised(instance: DagsterInstance, key: AssetKey) -> bool:
-    return instance.get_latest_materialization_event(key) is not None
+def _materialised(instance: DagsterInstance, key: AssetKey, partition: str) -> bool:
+    return bool(instance.fetch_materializations(AssetRecordsFilter(asset_key=key, asset_partitions=[partition]),
+                                                limit=1).records)
 
 
 def _grounding_current(instance: DagsterInstance, config: Settings) -> bool:
@@ -241,37 +235,36 @@ class Engine(Protocol):
 class LocalRuns:
     """Runs in this process (the job's own executor runs its steps)."""
 
-    def __init__(self, config: Settings, cars: list[str], instance: DagsterInstance, out: Printer) -> None:
+    def __init__(self, config: Settings, instance: DagsterInstance, out: Printer) -> None:
         self.instance, self.out = instance, out
-        self.defs = build_definitions(config, cars)
+        self.defs = build_definitions(config)
 
     def one(self, job_name: str, label: str, partition_key: str | None = None, asset_selection: list | None = None,
             stage: str = "car") -> RunOutcome:
         return _execute(self.defs, self.instance, job_name, label, self.out, partition_key, asset_selection, stage)
 
 
-def make_engine(config: Settings, cars: list[str], instance: DagsterInstance, out: Printer) -> Engine:
+def make_engine(config: Settings, instance: DagsterInstance, out: Printer) -> Engine:
     """The engine for ``config.executor`` (for ``dask``, ``config`` names a running scheduler)."""
     if config.executor == "dask":
         from howto3d.dask_runs import DaskRuns
 
-        return DaskRuns(config, cars, instance, out)
-    return LocalRuns(config, cars, instance, out)
+        return DaskRuns(config, instance, out)
+    return LocalRuns(config, instance, out)
 
 
-def _run_many(engine: Engine, config: Settings, cars: list[str], runs: list[PlannedRun],
-              out: Printer) -> list[RunOutcome]:
+def _run_many(engine: Engine, config: Settings, runs: list[PlannedRun], out: Printer) -> list[RunOutcome]:
     """The planned partition runs: one after another, or ``config.workers`` at a time from worker processes
     (each stays its own Dagster run, so a bad video still fails only its own)."""
     workers = min(config.workers, len(runs))
     if workers > 1:
-        return _run_parallel(config, cars, runs, out, workers)
+        return _run_parallel(config, runs, out, workers)
     return [_run_one(engine, run, f"[{i}/{len(runs)}]", out) for i, run in enumerate(runs, 1)]
 
 
 def _run_one(engine: Engine, run: PlannedRun, counter: str, out: Printer) -> RunOutcome:
     out(f"{counter} {run.label}: {run.reason}")
-    return engine.one(run.job_name, run.label, run.video_key, run.asset_keys(), run.kind)
+    return engine.one(run.job_name, run.label, run.partition_key, run.asset_keys(), run.kind)
 
 
 # Worker processes of a parallel ``howto3d run``: each builds its own engine and instance once (models load
@@ -280,22 +273,21 @@ def _run_one(engine: Engine, run: PlannedRun, counter: str, out: Printer) -> Run
 _WORKER: dict[str, object] = {}
 
 
-def _worker_init(config: Settings, cars: list[str], lines: object) -> None:
+def _worker_init(config: Settings, lines: object) -> None:
     out = lines.put  # type: ignore[attr-defined]
-    _WORKER.update(engine=make_engine(config, cars, store_instance(config.store_root), out), out=out)
+    _WORKER.update(engine=make_engine(config, store_instance(config.store_root), out), out=out)
 
 
 def _worker_run(counter: str, run: PlannedRun) -> RunOutcome:
     return _run_one(_WORKER["engine"], run, counter, _WORKER["out"])  # type: ignore[arg-type]
 
 
-def _run_parallel(config: Settings, cars: list[str], runs: list[PlannedRun], out: Printer,
-                  workers: int) -> list[RunOutcome]:
+def _run_parallel(config: Settings, runs: list[PlannedRun], out: Printer, workers: int) -> list[RunOutcome]:
     ctx = multiprocessing.get_context("spawn")  # fork would copy the parent's torch and SQLite state
     with ctx.Manager() as manager:
         lines = manager.Queue()
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
-                                 initargs=(config, cars, lines)) as pool:
+                                 initargs=(config, lines)) as pool:
             futures = [pool.submit(_worker_run, f"[{i}/{len(runs)}]", run) for i, run in enumerate(runs, 1)]
             pending = set(futures)
             while pending:

@@ -1,11 +1,16 @@
 """IO managers: the artifact store on a (shared) filesystem, and an in-memory twin for tests.
 
-Both key artifacts by asset key and partition (never by run id), so a later run — in any
-process, on any machine that mounts the store — loads what an earlier one wrote. Fan-in
-inputs (an unpartitioned per-car asset reading all video partitions) arrive as a dict
-``{partition_key: value}`` that simply omits partitions that failed or were never
-materialised; the downstream asset reports them instead of crashing. Inputs flagged ``PAIR_INPUT`` of a
-step partitioned by video pair ``a~b`` receive ``{a: value, b: value}``.
+Both key artifacts by asset and partition (never by run id), so a later run — in any
+process, on any machine that mounts the store — loads what an earlier one wrote. The store key of
+``frames`` at partition ``<car>/<video>`` is ``(car, frames, video)``, of a per-car asset at ``<car>``
+``(car, asset, _)``, of a shared asset ``(grounding, asset, _)`` (``pipeline.common.store``'s layout).
+
+Fan-in inputs arrive as a dict that simply omits partitions that failed or were never materialised; the
+downstream asset reports them instead of crashing. A per-car step (partition ``<car>``) reading a video or
+pair asset gets exactly its own car's, ``{video or pair key: value}`` (the declared mapping is all
+partitions: Dagster has no "this car's videos" mapping); a shared step gets every partition,
+``{partition key: value}``. Inputs flagged ``PAIR_INPUT`` of a step partitioned by video pair
+``<car>/<a>~<b>`` receive ``{a: value, b: value}``.
 """
 
 from __future__ import annotations
@@ -18,13 +23,17 @@ from typing import Any, TypeVar
 from dagster import ConfigurableIOManager, InputContext, IOManager, OutputContext
 
 from pipeline.common.artifacts import Artifact, load_artifact, save_artifact
-from pipeline.common.store import MANIFEST, PAIR_SEPARATOR, UNPARTITIONED, Store
+from pipeline.common.store import CAR_SEPARATOR, MANIFEST, PAIR_SEPARATOR, UNPARTITIONED, Store
 
 T = TypeVar("T")
 
 
-def _asset_parts(context: OutputContext | InputContext) -> tuple[str, ...]:
-    return tuple(context.asset_key.path)
+def store_key(asset_path: tuple[str, ...] | list[str], partition: str | None) -> tuple[str, str, str]:
+    """(car or ``grounding``, asset, partition folder) of an asset key path and partition key."""
+    if partition is None:
+        return (*asset_path, UNPARTITIONED)  # type: ignore[return-value]  # shared: ("grounding", asset)
+    car, sep, key = partition.partition(CAR_SEPARATOR)
+    return car, asset_path[-1], key if sep else UNPARTITIONED
 
 
 PAIR_INPUT = "howto3d/pair_input"  # AssetIn metadata flag: load only the two videos of a pair partition
@@ -32,10 +41,21 @@ OPTIONAL_INPUT = "howto3d/optional_input"  # AssetIn metadata flag: a missing un
 
 
 def _pair_keys(context: InputContext) -> list[str] | None:
-    """For a pair-partitioned step (``a~b``) reading a video-partitioned asset: [a, b]."""
+    """For a pair-partitioned step (``<car>/a~b``) reading a video-partitioned asset: [<car>/a, <car>/b]."""
     if not (context.definition_metadata or {}).get(PAIR_INPUT) or not context.has_partition_key:
         return None
-    return context.partition_key.split(PAIR_SEPARATOR)
+    car, _, pair = context.partition_key.partition(CAR_SEPARATOR)
+    return [f"{car}{CAR_SEPARATOR}{video}" for video in pair.split(PAIR_SEPARATOR)]
+
+
+def _fan_in_keys(context: InputContext) -> dict[str, str]:
+    """The upstream partitions a fan-in reads, by the key its dict uses: a per-car step (``<car>``) gets its
+    own car's videos or pairs keyed without the car; a shared (unpartitioned) step every partition."""
+    keys = context.asset_partition_keys
+    if not context.has_partition_key or CAR_SEPARATOR in context.partition_key:
+        return {k: k for k in keys}
+    prefix = context.partition_key + CAR_SEPARATOR
+    return {k[len(prefix):]: k for k in keys if k.startswith(prefix)}
 
 
 def _wants_single(context: InputContext) -> bool:
@@ -61,28 +81,30 @@ class _KeyedIOManager:
     def handle_output(self, context: OutputContext, obj: Any) -> None:
         if obj is None:
             return
-        partition = context.partition_key if context.has_asset_partitions else UNPARTITIONED
-        self._write((*_asset_parts(context), partition), obj)
+        partition = context.partition_key if context.has_asset_partitions else None
+        self._write(store_key(context.asset_key.path, partition), obj)
 
     def load_input(self, context: InputContext) -> Any:
-        parts = _asset_parts(context)
+        path = context.asset_key.path
+        name = "/".join(path)
         if not context.has_asset_partitions:
-            key = (*parts, UNPARTITIONED)
+            key = store_key(path, None)
             if (context.definition_metadata or {}).get(OPTIONAL_INPUT) and not self._exists(key):
-                context.log.warning(f"{'/'.join(parts)} has no materialisation; left out")
+                context.log.warning(f"{name} has no materialisation; left out")
                 return None
             return self._read(key)
         pair = _pair_keys(context)
         if pair is not None:  # the declared mapping is all partitions (lineage); read just the two
-            return {key: self._read((*parts, key)) for key in pair}
+            return {p.partition(CAR_SEPARATOR)[2]: self._read(store_key(path, p)) for p in pair}
         if _wants_single(context):
-            return self._read((*parts, context.asset_partition_keys[0]))
+            return self._read(store_key(path, context.asset_partition_keys[0]))
         loaded = {}
-        for key in context.asset_partition_keys:
-            if self._exists((*parts, key)):
-                loaded[key] = self._read((*parts, key))
+        for label, partition in _fan_in_keys(context).items():
+            key = store_key(path, partition)
+            if self._exists(key):
+                loaded[label] = self._read(key)
             else:
-                context.log.warning(f"{'/'.join(parts)}[{key}] has no materialisation; left out")
+                context.log.warning(f"{name}[{partition}] has no materialisation; left out")
         return loaded
 
 

@@ -20,7 +20,8 @@ from typing import Any
 from pipeline.common.artifacts import MANIFEST, Artifact, load_artifact, save_artifact
 
 UNPARTITIONED = "_"  # the partition folder of an unpartitioned (per-car or shared) asset
-PAIR_SEPARATOR = "~"  # video pair partition keys: ``a~b`` with a < b
+PAIR_SEPARATOR = "~"  # video pair keys: ``a~b`` with a < b
+CAR_SEPARATOR = "/"  # Dagster partition keys ``<car>/<video>`` and ``<car>/<a>~<b>`` (assets.partitions)
 SHARED = "grounding"  # key prefix of the assets over every car model
 
 # Per video (partitioned by the car's videos).

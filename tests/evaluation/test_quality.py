@@ -42,11 +42,10 @@ def test_grounding_gate_is_an_error_for_a_backend_without_pairs() -> None:
 
 
 def test_checks_carry_the_gates_severity_and_figures() -> None:
-    specs = check_specs("car", GROUNDING_DATA)
-    assert [s.name for s in specs] == list(CHECKS[GROUNDING_DATA]) and specs[0].asset_key == AssetKey(["car",
-                                                                                                         GROUNDING_DATA])
+    specs = check_specs(GROUNDING_DATA)
+    assert [s.name for s in specs] == list(CHECKS[GROUNDING_DATA]) and specs[0].asset_key == AssetKey(GROUNDING_DATA)
     broken = build_alignment_graph(["a", "b"], [], {"a": 1.0, "b": 1.0})
-    (result,) = check_results("car", ALIGNMENT_GRAPH, graph_gates(broken))
+    (result,) = check_results(ALIGNMENT_GRAPH, graph_gates(broken))
     assert result.passed is False and result.severity == AssetCheckSeverity.WARN
     assert result.metadata["disconnected"].value == 1
     table = gates_table([("car", g) for g in graph_gates(broken)])

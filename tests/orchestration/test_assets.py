@@ -12,7 +12,7 @@ import pytest
 from dagster import AssetKey, DagsterInstance, Definitions, SensorResult, build_sensor_context, materialize
 
 from assets.definitions import build_definitions
-from assets.partitions import GROUNDING_JOB, STAGE_TAG, car_job_name, pair_partitions_name, video_partitions_name
+from assets.partitions import CAR_JOB, CARS, GROUNDING_JOB, PAIRS, STAGE_TAG, VIDEOS, partition_key
 from assets.registration import plan_pairs, plan_registration
 from assets.versions import VERSIONS
 from howto3d.runner import run_pipeline, store_instance
@@ -47,7 +47,7 @@ def _materialisations(instance: DagsterInstance, car: str, asset: str, partition
     from dagster import AssetRecordsFilter
 
     records = instance.fetch_materializations(
-        AssetRecordsFilter(asset_key=AssetKey([car, asset]), asset_partitions=[partition]), limit=100)
+        AssetRecordsFilter(asset_key=AssetKey(asset), asset_partitions=[partition_key(car, partition)]), limit=100)
     return len(records.records)
 
 
@@ -66,13 +66,15 @@ def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos:
     first, second = tiny_videos[0], tiny_videos[1]
     car = first.car_key
     memory = InMemoryIOManager()
-    defs = build_definitions(_config(tiny_data, tmp_path), [car], io_manager=memory)
+    defs = build_definitions(_config(tiny_data, tmp_path), io_manager=memory)
     instance = DagsterInstance.ephemeral()
-    instance.add_dynamic_partitions(video_partitions_name(car), [first.video_key])
+    # another car's video in the same partitions definition: the fan-ins below must leave it out
+    instance.add_dynamic_partitions(VIDEOS.name, [partition_key(car, first.video_key), "other_car/v01"])
+    instance.add_dynamic_partitions(CARS.name, [car, "other_car"])
     all_assets = list(defs.assets)
-    video_keys = [AssetKey([car, n]) for n in VIDEO_ASSETS]
-    result = materialize(all_assets, selection=video_keys, partition_key=first.video_key, instance=instance,
-                         resources=defs.resources)
+    video_keys = [AssetKey(n) for n in VIDEO_ASSETS]
+    result = materialize(all_assets, selection=video_keys, partition_key=partition_key(car, first.video_key),
+                         instance=instance, resources=defs.resources)
     assert result.success
     frames = memory.values[(car, "frames", first.video_key)]
     feats = memory.values[(car, "local_features", first.video_key)]
@@ -90,15 +92,15 @@ def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos:
     assert row["registered_fraction"] >= 0.95
     assert row["median_centre_error_cm"] < 1.0
     assert row["median_rotation_error_deg"] < 0.5
-    mat = result.asset_materializations_for_node(f"{car}__sfm_model")[0]
+    mat = result.asset_materializations_for_node("sfm_model")[0]
     assert mat.metadata["frames_registered"].value == row["registered"]
     assert "data:image/png;base64" in mat.metadata["top_view"].value
     checks = {(e.asset_key.path[-1], e.check_name): e.passed for e in result.get_asset_check_evaluations()}
     assert checks == {("sfm_model", "registered"): True, ("sfm_model", "sanity"): True}  # good data passes
 
     # The per-car fan-in sees exactly this car's partitions and reports the one not yet built.
-    instance.add_dynamic_partitions(video_partitions_name(car), [second.video_key])
-    result = materialize(all_assets, selection=[AssetKey([car, "sfm_report"])], instance=instance,
+    instance.add_dynamic_partitions(VIDEOS.name, [partition_key(car, second.video_key)])
+    result = materialize(all_assets, selection=[AssetKey("sfm_report")], partition_key=car, instance=instance,
                          resources=defs.resources)
     assert result.success
     table = memory.values[(car, "sfm_report", "_")].table
@@ -106,19 +108,19 @@ def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos:
         first.video_key: "ok", second.video_key: "missing"}
 
     # Second video, then its pair with the first, then the per-car graph and merged model.
-    assert materialize(all_assets, selection=video_keys, partition_key=second.video_key, instance=instance,
-                       resources=defs.resources).success
+    assert materialize(all_assets, selection=video_keys, partition_key=partition_key(car, second.video_key),
+                       instance=instance, resources=defs.resources).success
     pair = "~".join(sorted([first.video_key, second.video_key]))
-    instance.add_dynamic_partitions(pair_partitions_name(car), [pair])
-    result = materialize(all_assets, selection=[AssetKey([car, "matches_3d"]), AssetKey([car, "similarity_edge"])],
-                         partition_key=pair, instance=instance, resources=defs.resources)
+    instance.add_dynamic_partitions(PAIRS.name, [partition_key(car, pair), "other_car/v01~v02"])
+    result = materialize(all_assets, selection=[AssetKey("matches_3d"), AssetKey("similarity_edge")],
+                         partition_key=partition_key(car, pair), instance=instance, resources=defs.resources)
     assert result.success
     edge = memory.values[(car, "similarity_edge", pair)]
     assert edge.reason and (edge.accepted == (edge.sim is not None))
     (check,) = result.get_asset_check_evaluations()
     assert check.check_name == "edge_accepted" and check.passed == edge.accepted
-    assert materialize(all_assets, selection=[AssetKey([car, "alignment_graph"]), AssetKey([car, "merged_model"])],
-                       instance=instance, resources=defs.resources).success
+    assert materialize(all_assets, selection=[AssetKey("alignment_graph"), AssetKey("merged_model")],
+                       partition_key=car, instance=instance, resources=defs.resources).success
     graph = memory.values[(car, "alignment_graph", "_")].graph
     merged = memory.values[(car, "merged_model", "_")]
     assert graph.reference in (first.video_key, second.video_key)
@@ -141,8 +143,9 @@ def _check_grounding_assets(all_assets: list, defs: Definitions, instance: Dagst
     """training_points per video -> grounding_data per car -> the shared grounding model."""
     errors = []
     for video in videos:
-        assert materialize(all_assets, selection=[AssetKey([car, "training_points"])], partition_key=video.video_key,
-                           instance=instance, resources=defs.resources).success
+        assert materialize(all_assets, selection=[AssetKey("training_points")],
+                           partition_key=partition_key(car, video.video_key), instance=instance,
+                           resources=defs.resources).success
         table = memory.values[(car, "training_points", video.video_key)].table
         assert len(table) and set(table["backend"]) >= {"centre"}
         gt = load_ground_truth(video.ground_truth)
@@ -154,9 +157,12 @@ def _check_grounding_assets(all_assets: list, defs: Definitions, instance: Dagst
                 p = truth.model_to_world.apply(np.array([[row.X, row.Y, row.Z]]))[0]
                 errors.append(min(np.linalg.norm(p - gt.objects[o]) for o in mentioned) * 100)
     assert errors and np.median(errors) < 30.0, errors
-    selection = [AssetKey(["grounding", "phrase_locations"]), AssetKey([car, "grounding_data"]),
-                 AssetKey(["grounding", "grounding_model"])]
-    assert materialize(all_assets, selection=selection, instance=instance, resources=defs.resources).success
+    assert materialize(all_assets, selection=[AssetKey(["grounding", "phrase_locations"])], instance=instance,
+                       resources=defs.resources).success
+    assert materialize(all_assets, selection=[AssetKey("grounding_data")], partition_key=car, instance=instance,
+                       resources=defs.resources).success
+    assert materialize(all_assets, selection=[AssetKey(["grounding", "grounding_model"])], instance=instance,
+                       resources=defs.resources).success
     located = memory.values[("grounding", "phrase_locations", "_")].table
     assert len(located) and set(located["status"]) <= {"ok", "not_located"}
     data = memory.values[(car, "grounding_data", "_")]
@@ -182,14 +188,15 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
 
     _copy_video(tiny_data, data, second.video_id)
     # The sensor sees the new video only: one partition to add, one run to request.
-    defs = build_definitions(config, [car])
+    defs = build_definitions(config)
     instance = store_instance(store)
     sensor = defs.get_sensor_def("new_video_sensor")
     tick = sensor(build_sensor_context(instance=instance))
     assert isinstance(tick, SensorResult)
-    assert [r.partition_key for r in tick.run_requests] == [second.video_key]
+    assert [r.partition_key for r in tick.run_requests] == [partition_key(car, second.video_key)]
     assert tick.run_requests[0].tags[STAGE_TAG] == "video"  # what the run queue's tag limits key on
-    assert [req.partition_keys for req in tick.dynamic_partitions_requests] == [[second.video_key]]
+    assert [(req.partitions_def_name, req.partition_keys) for req in tick.dynamic_partitions_requests] == [
+        (VIDEOS.name, [partition_key(car, second.video_key)])]  # the car's own partition exists already
 
     outcomes = run_pipeline(config, out=lambda _s: None)
     pair = "~".join(sorted([first.video_key, second.video_key]))
@@ -209,12 +216,13 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
     assert _materialisations(instance, car, "matches_3d", pair) == 1
     assert run_pipeline(config, out=lambda _s: None, stages=("pairs",)) == []
     # The sensor then re-derives what fans in over the new edge: the car's graph, then the grounding model.
-    defs = build_definitions(config, [car])
+    defs = build_definitions(config)
     sensor = defs.get_sensor_def("new_video_sensor")
-    for expected in (car_job_name(car), GROUNDING_JOB):
+    for expected, partition in ((CAR_JOB, car), (GROUNDING_JOB, None)):
         tick = sensor(build_sensor_context(instance=instance))
-        assert isinstance(tick, SensorResult) and [r.job_name for r in tick.run_requests] == [expected]
-        assert defs.resolve_job_def(expected).execute_in_process(instance=instance).success
+        assert isinstance(tick, SensorResult)
+        assert [(r.job_name, r.partition_key) for r in tick.run_requests] == [(expected, partition)]
+        assert defs.resolve_job_def(expected).execute_in_process(instance=instance, partition_key=partition).success
     assert not isinstance(sensor(build_sensor_context(instance=instance)), SensorResult)  # all current
     # Other matching settings re-match the pair (and re-fit its edge); the videos are left alone.
     local = dataclasses.replace(config, match_mode="local")
@@ -247,11 +255,11 @@ def _check_setting_changes(config: Settings, instance: DagsterInstance, videos: 
     car = videos[0].car_key
     for name, value, video_assets, pair_changes in SETTING_CHANGES:
         tags = stamp_tags(dataclasses.replace(config, **{name: value}))
-        plan = plan_registration(instance, videos, known_cars={car}, tags=tags)
+        plan = plan_registration(instance, videos, tags=tags)
         assert sorted(r.video_key for r in plan.runs) == ([] if not video_assets else
                                                           sorted(v.video_key for v in videos)), name
         assert all(set(r.asset_names) == video_assets for r in plan.runs), (name, plan.runs)
-        pairs = plan_pairs(instance, videos, known_cars={car}, tags=tags)
+        pairs = plan_pairs(instance, videos, tags=tags)
         assert [r.video_key for r in pairs.runs] == ([pair] if pair_changes else []), name
     other = dataclasses.replace(config, global_descriptor="gem_aliked", workers=2)  # two worker processes
     lines: list[str] = []
@@ -267,7 +275,7 @@ def _check_setting_changes(config: Settings, instance: DagsterInstance, videos: 
                           "global_descriptors": 2, "training_points": 1}, counts
     assert stored_settings(config.store_root).global_descriptor == "gem_aliked"
     assert run_pipeline(other, out=lambda _s: None, stages=("videos",)) == []
-    assert [r.video_key for r in plan_pairs(instance, videos, known_cars={car}, tags=stamp_tags(other)).runs] == [pair]
+    assert [r.video_key for r in plan_pairs(instance, videos, tags=stamp_tags(other)).runs] == [pair]
     # A copied data root (cp -r: new paths, new modification times) keeps every fingerprint: nothing re-runs.
     copy = Path(config.data_root).parent / "copied_data"
     shutil.copytree(config.data_root, copy, copy_function=shutil.copyfile)

@@ -17,7 +17,7 @@ from dagster import AssetKey, DagsterInstance, RunsFilter, materialize
 
 import assets.reconstruction as reconstruction_assets
 from assets.definitions import build_definitions
-from assets.partitions import video_partitions_name
+from assets.partitions import VIDEOS, partition_key
 from howto3d.runner import run_pipeline, store_instance
 from pipeline.common.data_root import scan_data_root
 from pipeline.common.scratch import owned_prefix, stale_scratch
@@ -97,9 +97,10 @@ def test_transient_io_errors_are_retried_and_bad_input_is_not(tiny_data: Path, t
     video = scan_data_root(tiny_data)[0]
     car = video.car_key
     memory = InMemoryIOManager()
-    defs = build_definitions(_settings(tiny_data, tmp_path), [car], io_manager=memory)
+    defs = build_definitions(_settings(tiny_data, tmp_path), io_manager=memory)
     instance = DagsterInstance.ephemeral()
-    instance.add_dynamic_partitions(video_partitions_name(car), [video.video_key])
+    partition = partition_key(car, video.video_key)
+    instance.add_dynamic_partitions(VIDEOS.name, [partition])
     real, calls = reconstruction_assets.sample_frames, []
 
     def flaky(*args: object, **kwargs: object) -> object:
@@ -109,8 +110,8 @@ def test_transient_io_errors_are_retried_and_bad_input_is_not(tiny_data: Path, t
         return real(*args, **kwargs)
 
     monkeypatch.setattr(reconstruction_assets, "sample_frames", flaky)
-    frames = [AssetKey([car, "frames"])]
-    result = materialize(list(defs.assets), selection=frames, partition_key=video.video_key, instance=instance,
+    frames = [AssetKey("frames")]
+    result = materialize(list(defs.assets), selection=frames, partition_key=partition, instance=instance,
                          resources=defs.resources)
     assert result.success and len(calls) == 2
     assert any(e.event_type_value == "STEP_UP_FOR_RETRY" for e in result.all_events)
@@ -121,7 +122,7 @@ def test_transient_io_errors_are_retried_and_bad_input_is_not(tiny_data: Path, t
 
     calls.clear()
     monkeypatch.setattr(reconstruction_assets, "sample_frames", corrupt)
-    result = materialize(list(defs.assets), selection=frames, partition_key=video.video_key, instance=instance,
+    result = materialize(list(defs.assets), selection=frames, partition_key=partition, instance=instance,
                          resources=defs.resources, raise_on_error=False)
     assert not result.success and len(calls) == 1  # bad input: one attempt, the reason names the video
     failure = next(e for e in result.all_events if e.is_step_failure)

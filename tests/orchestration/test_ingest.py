@@ -9,7 +9,7 @@ from pathlib import Path
 from dagster import AssetKey, DagsterInstance, materialize
 
 from assets.definitions import build_definitions
-from assets.partitions import video_partitions_name
+from assets.partitions import VIDEOS, partition_key
 from pipeline.common.data_root import scan_data_root
 from pipeline.common.store import FRAMES, NARRATION, Store
 from tests.conftest import tiny_run_settings
@@ -26,12 +26,12 @@ def test_a_250_character_video_name_materialises_under_a_short_key(tiny_data: Pa
     (video,) = scan_data_root(tmp_path / "data")
     assert video.video_id == long_id and len(video.video_key) <= 64
     config = tiny_run_settings(tmp_path / "data", tmp_path / "store")
-    defs = build_definitions(config, [video.car_key])
+    defs = build_definitions(config)
     instance = DagsterInstance.ephemeral()
-    instance.add_dynamic_partitions(video_partitions_name(video.car_key), [video.video_key])
-    result = materialize(list(defs.assets), selection=[AssetKey([video.car_key, FRAMES]),
-                                                       AssetKey([video.car_key, NARRATION])],
-                         partition_key=video.video_key, instance=instance, resources=defs.resources)
+    partition = partition_key(video.car_key, video.video_key)
+    instance.add_dynamic_partitions(VIDEOS.name, [partition])
+    result = materialize(list(defs.assets), selection=[AssetKey(FRAMES), AssetKey(NARRATION)],
+                         partition_key=partition, instance=instance, resources=defs.resources)
     assert result.success
     store = Store(config.store_root)
     frames = store.load(video.car_key, FRAMES, video.video_key)

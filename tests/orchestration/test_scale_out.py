@@ -92,7 +92,9 @@ def test_a_postgres_instance_holds_runs_partitions_and_materialisations(tiny_run
             assert cur.fetchone()[0] == len(outcomes)
             cur.execute("SELECT partition FROM dynamic_partitions")
             partitions = {row[0] for row in cur.fetchall()}
-            assert {v.video_key for v in videos} | {"~".join(sorted(v.video_key for v in videos))} <= partitions
+            car = videos[0].car_key
+            pair = f"{car}/" + "~".join(sorted(v.video_key for v in videos))
+            assert {f"{car}/{v.video_key}" for v in videos} | {pair, car} <= partitions
             cur.execute("SELECT count(*) FROM event_logs WHERE dagster_event_type = 'ASSET_MATERIALIZATION'")
             assert cur.fetchone()[0] == sum(_materialisation_counts(store_instance(tiny_run.store_root)).values())
         # a second run plans against the records in PostgreSQL: nothing to do
@@ -117,13 +119,13 @@ def test_missing_postgres_variables_and_an_unreachable_scheduler_are_one_clear_e
 
 def test_the_code_location_runs_ui_runs_on_the_configured_executor(tiny_data: Path, tmp_path: Path) -> None:
     from assets.definitions import build_definitions
+    from assets.partitions import CAR_JOB
 
-    cars = [scan_data_root(tiny_data)[0].car_key]
     remote = tiny_run_settings(tiny_data, tmp_path, executor="dask", dask_scheduler="tcp://10.1.2.3:8786", workers=3)
-    executor = build_definitions(remote, cars).resolve_job_def(f"{cars[0]}__car_reports").executor_def
+    executor = build_definitions(remote).resolve_job_def(CAR_JOB).executor_def
     assert executor.name == "howto3d_dask"
     assert executor.apply_config_mapping({}).value == {"config": {"address": "tcp://10.1.2.3:8786",
                                                                   "local_workers": 3}}
-    local = build_definitions(tiny_run_settings(tiny_data, tmp_path, workers=3), cars)
-    executor = local.resolve_job_def(f"{cars[0]}__car_reports").executor_def
+    local = build_definitions(tiny_run_settings(tiny_data, tmp_path, workers=3))
+    executor = local.resolve_job_def(CAR_JOB).executor_def
     assert executor.name == "multiprocess" and executor.apply_config_mapping({}).value["config"]["max_concurrent"] == 3

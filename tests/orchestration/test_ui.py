@@ -1,5 +1,5 @@
-"""The Dagster UI that ``howto3d ui`` serves, driven in a real headless Chromium: the car model's asset
-group, an asset's partitions and metadata picture, one partition materialised from the UI, and a
+"""The Dagster UI that ``howto3d ui`` serves, driven in a real headless Chromium: the stage asset
+groups, an asset's partitions and metadata picture, one partition materialised from the UI, and a
 SIGTERM that stops every process the command started."""
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def test_the_ui_shows_the_store_and_materialises_a_partition(tiny_run: Settings,
     store = tmp_path / "store"  # a copy: the run launched below must not touch the shared finished store
     shutil.copytree(tiny_run.store_root, store)
     video = scan_data_root(tiny_run.data_root)[0]
-    car, port = video.car_key, free_port()
+    partition, port = f"{video.car_key}/{video.video_key}", free_port()
     ui = _start_ui(store, port, tmp_path / "ui.log")
     tree = [p.pid for p in psutil.Process(ui.pid).children(recursive=True)]
     driver = _browser()
@@ -81,19 +81,20 @@ def test_the_ui_shows_the_store_and_materialises_a_partition(tiny_run: Settings,
 
     try:
         driver.get(f"{base}/asset-groups")
-        WebDriverWait(driver, 90).until(lambda d: car in text() and "grounding" in text())
+        groups = ("reconstruction", "alignment", "grounding")  # one asset group per paper stage
+        WebDriverWait(driver, 90).until(lambda d: all(g in text() for g in groups))
         with contextlib.suppress(Exception):
             click("Skip")  # Dagster's community newsletter dialog on a new browser profile
-        driver.get(f"{base}/assets/{car}/frames?view=partitions")
+        driver.get(f"{base}/assets/frames?view=partitions")
         WebDriverWait(driver, 60).until(lambda d: "Materialized (2)" in text())
-        click(video.video_key)
+        click(partition)
         WebDriverWait(driver, 60).until(lambda d: "Latest materialization" in text() and "preview" in text())
         click("[Show Markdown]")  # the middle frame, embedded in the materialisation's metadata
         image = WebDriverWait(driver, 30).until(ec.presence_of_element_located(
             (By.XPATH, "//img[starts-with(@src, 'data:image/png')]")))
         assert image.size["width"] > 50 and image.size["height"] > 30
-        driver.get(f"{base}/assets/{car}/frames?view=partitions")
-        click(video.video_key)
+        driver.get(f"{base}/assets/frames?view=partitions")
+        click(partition)
         WebDriverWait(driver, 60).until(lambda d: "Latest materialization" in text())
         click("Materialize…")
         WebDriverWait(driver, 30).until(lambda d: "Launch 1 run" in text())
@@ -101,7 +102,7 @@ def test_the_ui_shows_the_store_and_materialises_a_partition(tiny_run: Settings,
         instance = store_instance(store)
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline:
-            launched = [r for r in instance.get_runs() if r.tags.get("dagster/partition") == video.video_key
+            launched = [r for r in instance.get_runs() if r.tags.get("dagster/partition") == partition
                         and "howto3d/pid" not in r.tags]  # launched by the UI, not by howto3d run
             if launched and launched[0].is_finished:
                 break
