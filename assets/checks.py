@@ -14,7 +14,7 @@ from collections.abc import Iterable
 
 from dagster import AssetCheckResult, AssetCheckSeverity, AssetCheckSpec, AssetKey
 
-from pipeline.common.store import ALIGNMENT_GRAPH, GROUNDING_DATA, SFM_MODEL, SIMILARITY_EDGE
+from pipeline.common.store import ALIGNMENT_GRAPH, GROUNDING_DATA, GROUNDING_MODEL, SFM_MODEL, SHARED, SIMILARITY_EDGE
 from pipeline.evaluation.quality import Gate
 
 CHECKS: dict[str, dict[str, str]] = {
@@ -26,16 +26,19 @@ CHECKS: dict[str, dict[str, str]] = {
                                    "dropped by the cycle check."},
     GROUNDING_DATA: {"usable_pairs": "Every trained supervision backend has enough (text, voxel) pairs for this "
                                      "car (ERROR when one has none)."},
+    GROUNDING_MODEL: {"held_out": "Every trained backend beats the uniform prior on the narration texts held out "
+                                  "of its training (cross-entropy and hits within 2 voxels; WARN otherwise)."},
 }
+KEYS = {GROUNDING_MODEL: AssetKey([SHARED, GROUNDING_MODEL])}  # the shared assets' keys carry a prefix
 
 
 def check_specs(asset_name: str) -> list[AssetCheckSpec]:
-    key = AssetKey(asset_name)
+    key = KEYS.get(asset_name, AssetKey(asset_name))
     return [AssetCheckSpec(name, asset=key, description=text) for name, text in CHECKS[asset_name].items()]
 
 
 def check_results(asset_name: str, gates: Iterable[Gate]) -> list[AssetCheckResult]:
-    key = AssetKey(asset_name)
+    key = KEYS.get(asset_name, AssetKey(asset_name))
     return [AssetCheckResult(check_name=g.name, asset_key=key, passed=g.passed,
                              severity=AssetCheckSeverity(g.severity), description=g.description,
                              metadata={k: v for k, v in g.figures.items() if isinstance(v, int | float | str)})

@@ -43,7 +43,7 @@ from pipeline.common.store import (
     SFM_MODEL,
     TRAINING_POINTS,
 )
-from pipeline.evaluation.quality import grounding_data_gates
+from pipeline.evaluation.quality import grounding_data_gates, grounding_model_gates
 from pipeline.grounding.back_projection import model_points
 from pipeline.grounding.model import GroundingModels, train_backend
 from pipeline.grounding.narration import Narration
@@ -187,10 +187,11 @@ def build_grounding_model_asset() -> AssetsDefinition:
     """One asset over every car model: the shared encoder must see all of their narrations."""
 
     @asset(key=GROUNDING_KEY, group_name=GROUNDING_GROUP, code_version=VERSIONS[GROUNDING_MODEL],
-           ins={"grounding_data": _all(GROUNDING_DATA)},
+           ins={"grounding_data": _all(GROUNDING_DATA)}, check_specs=check_specs(GROUNDING_MODEL),
            description="Shared text encoder B + one linear head C per car model, one model per supervision backend.")
     def grounding_model(context: AssetExecutionContext, grounding_settings: GroundingSettings,
-                        grounding_data: dict[str, GroundingData]) -> Output[GroundingModels]:
+                        grounding_data: dict[str, GroundingData],
+                        ) -> Iterator[Output[GroundingModels] | AssetCheckResult]:
         limit_torch_threads(grounding_settings.torch_threads)
         available = {d.car: d for d in grounding_data.values()}
         cars = context.instance.get_dynamic_partitions(CARS.name)
@@ -207,9 +208,12 @@ def build_grounding_model_asset() -> AssetsDefinition:
             trained[backend] = result
             meta[f"{backend}_train_seconds"] = result.manifest["train_seconds"]
             meta[f"{backend}_final_loss"] = result.manifest["loss_history"][-1]
-        return Output(GroundingModels(trained), metadata={
+        gates = grounding_model_gates({b: r.manifest["held_out"] for b, r in trained.items()})
+        yield Output(GroundingModels(trained), metadata={
             "cars": ", ".join(sorted(available)), "missing_cars": ", ".join(missing) or "(none)",
             "backends": ", ".join(trained), "requested_backends": ", ".join(grounding_settings.backends),
-            "epochs": config.epochs, "freeze_encoder": config.freeze_encoder, **meta})
+            "epochs": config.epochs, "freeze_encoder": config.freeze_encoder, "holdout": config.holdout,
+            **meta, **gates[0].figures})
+        yield from check_results(GROUNDING_MODEL, gates)
 
     return grounding_model

@@ -24,6 +24,7 @@ from dagster import (
 
 from pipeline.common.data_root import DEFAULT_LANGUAGE, car_models, scan_data_root
 
+from .migrate import migrate_per_car_keys
 from .partitions import STAGE_TAG
 from .registration import (
     NO_TAGS,
@@ -74,6 +75,7 @@ def build_new_video_sensor(data_root: str, jobs: Sequence[JobDefinition], tags: 
             description="Registers new or changed videos of the data root and reconstructs them; once their "
                         "runs are done, re-derives the per-car assets and the shared grounding model.")
     def new_video_sensor(context: SensorEvaluationContext) -> SensorResult | SkipReason:
+        migrate_per_car_keys(context.instance, context.log.info)  # a store made before the shared asset graph
         try:
             plan, cars = _plan(context.instance, data_root, tags, language)
         except FileNotFoundError as exc:

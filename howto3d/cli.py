@@ -31,6 +31,7 @@ _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "match
                   "global_descriptor": "global_descriptor", "dense_flow": "dense_flow", "match_mode": "match_mode",
                   "num_frame_pairs": "num_frame_pairs", "supervision": "grounding_backends",
                   "grounding_epochs": "grounding_epochs", "freeze_encoder": "freeze_encoder", "workers": "workers",
+                  "grounding_holdout": "grounding_holdout",
                   "executor": "executor", "dask_scheduler": "dask_scheduler", "dagster_storage": "dagster_storage",
                   "subtitle_language": "subtitle_language"}
 
@@ -291,6 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grounding-epochs", type=int, help=f"default {d.grounding_epochs}")
     p.add_argument("--freeze-encoder", action="store_true", default=None,
                    help="train only the per-car heads, not the encoder")
+    p.add_argument("--grounding-holdout", type=float, help="fraction of each car model's narration texts held out "
+                   f"of training for the grounding model's held_out check (0: none; default {d.grounding_holdout})")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("eval", help="score results against ground truth")

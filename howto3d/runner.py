@@ -21,6 +21,7 @@ import pandas as pd
 from dagster import AssetKey, AssetRecordsFilter, DagsterInstance, Definitions
 
 from assets.definitions import build_definitions
+from assets.migrate import migrate_per_car_keys
 from assets.partitions import CAR_JOB, GROUNDING_JOB, GROUNDING_KEY, PHRASE_JOB, STAGE_TAG
 from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
 from howto3d.progress import Printer, RunOutcome, progress_logger, run_outcome
@@ -135,6 +136,7 @@ def _run_locked(config: Settings, videos: list[VideoSource], force: bool, out: P
     instance = store_instance(config.store_root, config)
     sweep_dead_runs(instance, out)
     sweep_scratch(config.store_root, out)
+    migrate_per_car_keys(instance, out)
     with _engine(config, instance, out) as (run_config, engine):
         return _plan_and_run(run_config, videos, cars, instance, engine, force, out, stages)
 
@@ -222,7 +224,8 @@ def _grounding_current(instance: DagsterInstance, config: Settings) -> bool:
         return False
     meta = {k: v.value for k, v in event.asset_materialization.metadata.items()}
     return (meta.get("requested_backends") == ", ".join(config.grounding_backends)
-            and meta.get("epochs") == config.grounding_epochs and meta.get("freeze_encoder") == config.freeze_encoder)
+            and meta.get("epochs") == config.grounding_epochs and meta.get("freeze_encoder") == config.freeze_encoder
+            and meta.get("holdout", 0.0) == config.grounding_holdout)
 
 
 class Engine(Protocol):

@@ -55,7 +55,7 @@ ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     names.SFM_MODEL: ("seed",),
     names.GLOBAL_DESCRIPTORS: ("global_descriptor",),
     names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs"),
-    names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder"),
+    names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder", "grounding_holdout"),
 }
 
 
@@ -79,6 +79,8 @@ class Settings:
     grounding_backends: tuple[str, ...] = SUPERVISION_BACKENDS  # supervision backends trained, one model each
     grounding_epochs: int = TrainConfig.epochs
     freeze_encoder: bool = TrainConfig.freeze_encoder  # train only the per-car heads
+    # fraction of each car model's narration texts held out of training for the model's `held_out` check
+    grounding_holdout: float = TrainConfig.holdout
     workers: int = min(os.cpu_count() or 1, 8)  # partitions `howto3d run` runs at once; the executor's steps
     max_concurrent_runs: int = 2  # runs the Dagster daemon starts at once (UI and sensor runs are queued)
     executor: str = "local"  # where a run's steps execute: local (worker processes here) or dask
@@ -103,6 +105,8 @@ class Settings:
         if self.dask_scheduler and "://" not in self.dask_scheduler:
             raise ValueError(f"dask_scheduler: {self.dask_scheduler!r} is not an address like tcp://HOST:PORT")
         _at_least("num_frames", self.num_frames, 2)
+        if not 0 <= self.grounding_holdout <= 0.5:
+            raise ValueError(f"grounding_holdout: {self.grounding_holdout} is not a fraction between 0 and 0.5")
         for name in ("max_keypoints", "max_long_side", "num_frame_pairs", "grounding_epochs", "workers",
                      "max_concurrent_runs"):
             _at_least(name, getattr(self, name), 1)

@@ -205,11 +205,12 @@ class GroundingSettings(ConfigurableResource):
     freeze_encoder: bool = TrainConfig.freeze_encoder
     label_sigma_voxels: float = TrainConfig.label_sigma_voxels
     seed: int = TrainConfig.seed
+    holdout: float = TrainConfig.holdout
     torch_threads: int = 1
 
     def train_config(self) -> TrainConfig:
         return TrainConfig(epochs=self.epochs, batch_size=self.batch_size, freeze_encoder=self.freeze_encoder,
-                           label_sigma_voxels=self.label_sigma_voxels, seed=self.seed)
+                           label_sigma_voxels=self.label_sigma_voxels, seed=self.seed, holdout=self.holdout)
 
 
 def alignment_settings(settings: Settings) -> AlignmentSettings:
@@ -266,5 +267,6 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
         "text_encoder": TextEncoderResource(),
         "grounding_settings": GroundingSettings(backends=list(settings.grounding_backends),
                                                 epochs=settings.grounding_epochs,
-                                                freeze_encoder=settings.freeze_encoder),
+                                                freeze_encoder=settings.freeze_encoder,
+                                                holdout=settings.grounding_holdout),
     }

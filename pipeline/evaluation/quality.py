@@ -10,7 +10,7 @@ unconnected).
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 import pandas as pd
@@ -87,6 +87,23 @@ def grounding_data_gates(pairs: pd.DataFrame, backends: Iterable[str]) -> list[G
     return [Gate("usable_pairs", not short, ERROR if any(n == 0 for n in short.values()) else WARN,
                  "usable grounding pairs per backend: " + ", ".join(f"{b} {n}" for b, n in counts.items())
                  + (f" (gate: {MIN_USABLE_PAIRS})" if short else ""), {f"pairs_{b}": n for b, n in counts.items()})]
+
+
+def grounding_model_gates(held_out: Mapping[str, Mapping[str, float]]) -> list[Gate]:
+    """``held_out``: every trained backend beats the uniform prior on the texts held out of its training (lower
+    cross-entropy and more hits than chance; WARN otherwise). ``held_out`` maps backend -> the figures of
+    ``pipeline.grounding.model.held_out_figures`` (empty when no car model had enough texts to hold some out)."""
+    checked = {b: f for b, f in held_out.items() if f}
+    worse = [b for b, f in checked.items() if f["held_out_loss"] >= f["uniform_loss"] or f["hit_rate"] <= f["chance"]]
+    if not checked:
+        return [Gate("held_out", True, WARN, "no held-out texts: no car model has enough distinct texts to hold "
+                     "some out of training (or the hold-out fraction is 0)", {})]
+    text = "; ".join(f"{b}: loss {f['held_out_loss']:.2f} vs uniform {f['uniform_loss']:.2f}, hits "
+                     f"{f['hit_rate']:.0%} vs chance {f['chance']:.0%} over {int(f['held_out_texts'])} texts"
+                     for b, f in checked.items())
+    figures = {f"{b}_{k}": v for b, f in checked.items() for k, v in f.items()}
+    return [Gate("held_out", not worse, WARN, ("no better than chance on held-out texts: " + ", ".join(worse) + ". "
+                                               if worse else "") + text, figures)]
 
 
 def gates_table(rows: Iterable[tuple[str, Gate]]) -> pd.DataFrame:

@@ -16,3 +16,5 @@ class TrainConfig:
     label_sigma_voxels: float = 1.0
     max_length: int = 48
     seed: int = 0
+    # fraction of each car model's distinct texts held out of training to check the model on (0: none)
+    holdout: float = 0.15

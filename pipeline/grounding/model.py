@@ -139,6 +139,53 @@ def training_set(car: str, texts: Sequence[str], labels: Sequence[int], centres:
     return CarTrainingSet(car, names, targets.astype(np.float32), np.array([counts[t] for t in names], np.float32))
 
 
+MIN_TEXTS_TO_HOLD_OUT = 6  # fewer distinct texts and a car model keeps them all for training
+HIT_LEVEL = float(np.exp(-0.5 * 2.0**2))  # a hit: the predicted voxel within 2 sigma of a labelled one
+
+
+def split_holdout(s: CarTrainingSet, fraction: float, seed: int = 0) -> tuple[CarTrainingSet, CarTrainingSet | None]:
+    """(training, held-out) parts of one car model's texts: about ``fraction`` of its distinct texts, chosen by a
+    stable hash of the text (the same texts whatever else changes), at least one; no held-out part when
+    ``fraction`` is 0 or the car has fewer than MIN_TEXTS_TO_HOLD_OUT texts."""
+    if fraction <= 0 or len(s.texts) < MIN_TEXTS_TO_HOLD_OUT:
+        return s, None
+    import hashlib
+
+    rank = sorted(range(len(s.texts)), key=lambda i: hashlib.blake2b(f"{seed}:{s.texts[i]}".encode(),
+                                                                       digest_size=8).digest())
+    held = set(rank[:max(1, round(fraction * len(s.texts)))])
+
+    def part(rows: list[int]) -> CarTrainingSet:
+        return CarTrainingSet(s.car, [s.texts[i] for i in rows], s.targets[rows], s.weights[rows])
+
+    return part([i for i in range(len(s.texts)) if i not in held]), part(sorted(held))
+
+
+@torch.no_grad()
+def held_out_figures(model: GroundingModel, held: Sequence[CarTrainingSet]) -> dict[str, float]:
+    """How the trained model does on texts it never saw, against the uniform prior: weighted cross-entropy
+    (``held_out_loss`` vs ``uniform_loss`` = mean log K) and the fraction of texts whose top voxel lies where
+    their label distribution is at least HIT_LEVEL of its peak (``hit_rate`` vs ``chance``, the fraction of
+    voxels that would count as a hit)."""
+    model.eval()
+    loss = uniform = hits = chance = weight = 0.0
+    texts = 0
+    for s in held:
+        log_p = torch.log_softmax(model.logits(s.car, s.texts), -1).numpy()
+        w = s.weights
+        near = s.targets >= HIT_LEVEL * s.targets.max(axis=1, keepdims=True)
+        loss += float((-(s.targets * log_p).sum(-1) * w).sum())
+        uniform += float(np.log(s.targets.shape[1]) * w.sum())
+        hits += float(near[np.arange(len(s.texts)), log_p.argmax(-1)].sum())
+        chance += float(near.mean(axis=1).sum())
+        weight += float(w.sum())
+        texts += len(s.texts)
+    if not texts:
+        return {}
+    return {"held_out_texts": texts, "held_out_loss": loss / weight, "uniform_loss": uniform / weight,
+            "hit_rate": hits / texts, "chance": chance / texts}
+
+
 def _schedule(sets: Sequence[CarTrainingSet], batch_size: int,
               rng: np.random.Generator) -> list[tuple[int, np.ndarray]]:
     """One epoch of (car index, row indices) batches, car models interleaved at random."""
@@ -249,18 +296,21 @@ def train_backend(data: Mapping[str, GroundingData], backend: str, config: Train
     car's :class:`GroundingData`; None when no car has a usable pair. The manifest says what it saw."""
     sets = [training_set(car, list(d.usable(backend)["text"]), list(d.usable(backend)["voxel"]), d.grid.centres,
                          float(np.mean(d.grid.size)), config.label_sigma_voxels) for car, d in sorted(data.items())]
-    sets = [s for s in sets if len(s.texts)]
-    if not sets:
+    splits = [split_holdout(s, config.holdout, config.seed) for s in sets if len(s.texts)]
+    if not splits:
         return None
+    sets, held = [train for train, _ in splits], [h for _, h in splits if h is not None]
     if progress:
-        progress(f"training {backend}: {sum(len(s.texts) for s in sets)} texts over {len(sets)} car(s)")
+        progress(f"training {backend}: {sum(len(s.texts) for s in sets)} texts over {len(sets)} car(s), "
+                 f"{sum(len(h.texts) for h in held)} held out")
     t0 = time.perf_counter()
     model = GroundingModel(TextEncoder(max_length=config.max_length), {s.car: s.targets.shape[1] for s in sets})
     per_epoch = (lambda m: progress(f"{backend} {m}")) if progress else None
     history = train_grounding(model, sets, config, progress=per_epoch)
     sources = {car: sorted(set(d.usable(backend)["video"])) for car, d in data.items()}
-    return TrainedGrounding(backend, model, manifest_for(backend, sets, config, history, time.perf_counter() - t0,
-                                                         sources))
+    manifest = manifest_for(backend, sets, config, history, time.perf_counter() - t0, sources)
+    manifest["held_out"] = held_out_figures(model, held)
+    return TrainedGrounding(backend, model, manifest)
 
 
 def manifest_for(backend: str, sets: Sequence[CarTrainingSet], config: TrainConfig, history: list[float],

@@ -82,3 +82,36 @@ def test_soft_targets_group_pairs_by_text() -> None:
     np.testing.assert_allclose(s.weights, [2, 1])
     spread = training_set("c", ["b"], [1], centres, 0.1, sigma_voxels=1.0)
     assert spread.targets[0, 1] > spread.targets[0, 0] > spread.targets[0, 2]
+
+
+def test_held_out_texts_tell_a_model_that_learnt_from_one_that_did_not(encoder: TextEncoder) -> None:
+    """The grounding model's ``held_out`` check: texts kept out of training land near their own voxel when the
+    labels follow the words, and no better than chance when the labels are shuffled."""
+    from pipeline.evaluation.quality import grounding_model_gates
+    from pipeline.grounding.model import held_out_figures, split_holdout
+
+    centres = np.arange(12, dtype=float)[:, None] * np.array([[0.1, 0.0, 0.0]])
+    full = _sets(centres)[0]
+    train, held = split_holdout(full, 0.25, seed=0)
+    assert held is not None and len(held.texts) == 4 and not set(held.texts) & set(train.texts)
+    assert split_holdout(full, 0.25, seed=0)[1].texts == held.texts  # stable: the same texts every time
+    assert split_holdout(full, 0.0)[1] is None and split_holdout(training_set(
+        "c", TRAIN[0], [0] * 4, centres, 0.1), 0.25)[1] is None  # too few texts to hold any out
+    config = TrainConfig(epochs=60, freeze_encoder=True, head_lr=1e-2)
+    noise = training_set("car_a", train.texts, list(np.random.default_rng(0).integers(0, 12, len(train.texts))),
+                         centres, 0.1, sigma_voxels=0.0)  # labels that have nothing to do with the words
+    figures = {}
+    for name, training in (("words", train), ("shuffled", noise)):
+        model = GroundingModel(encoder, {"car_a": 12})
+        train_grounding(model, [training], config)
+        figures[name] = held_out_figures(model, [held])
+    good, bad = figures["words"], figures["shuffled"]
+    assert good["held_out_texts"] == 4 and good["uniform_loss"] == pytest.approx(np.log(12))
+    assert good["hit_rate"] >= 0.75 > good["chance"] and good["held_out_loss"] < good["uniform_loss"]
+    assert bad["held_out_loss"] > bad["uniform_loss"]  # a model that memorised noise is worse than the prior
+    (gate,) = grounding_model_gates({"centre": good})
+    assert gate.passed and f"hits {good['hit_rate']:.0%} vs chance" in gate.description
+    (gate,) = grounding_model_gates({"centre": good, "phrase_mil": bad})
+    assert not gate.passed and "phrase_mil" in gate.description.split(".")[0]
+    (gate,) = grounding_model_gates({"centre": {}})
+    assert gate.passed and "no held-out texts" in gate.description

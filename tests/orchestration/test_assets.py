@@ -161,8 +161,10 @@ def _check_grounding_assets(all_assets: list, defs: Definitions, instance: Dagst
                        resources=defs.resources).success
     assert materialize(all_assets, selection=[AssetKey("grounding_data")], partition_key=car, instance=instance,
                        resources=defs.resources).success
-    assert materialize(all_assets, selection=[AssetKey(["grounding", "grounding_model"])], instance=instance,
-                       resources=defs.resources).success
+    result = materialize(all_assets, selection=[AssetKey(["grounding", "grounding_model"])], instance=instance,
+                         resources=defs.resources)
+    (check,) = result.get_asset_check_evaluations()  # the held-out check, in the UI's Checks tab
+    assert result.success and check.check_name == "held_out" and check.description
     located = memory.values[("grounding", "phrase_locations", "_")].table
     assert len(located) and set(located["status"]) <= {"ok", "not_located"}
     data = memory.values[(car, "grounding_data", "_")]
