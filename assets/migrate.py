@@ -13,31 +13,25 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from dagster import AssetKey, AssetMaterialization, AssetRecordsFilter, DagsterEventType, DagsterInstance
+from dagster import AssetKey, AssetMaterialization, DagsterInstance
 
 from pipeline.common.store import CAR_ASSETS, PAIR_ASSETS, SHARED, VIDEO_ASSETS
 
 from .partitions import CARS, GROUNDING_KEY, PAIRS, PHRASE_KEY, VIDEOS, partition_key
+from .registration import latest_records
 
 MIGRATED_FROM = "howto3d/migrated_from"
-BATCH = 500  # records per query
+
+
+def _latest(instance: DagsterInstance, key: AssetKey) -> list[tuple[int, str | None, AssetMaterialization]]:
+    return [(r.storage_id, r.asset_materialization.partition, r.asset_materialization)
+            for r in latest_records(instance, key) if r.asset_materialization is not None]
 
 
 def old_keys(instance: DagsterInstance) -> list[AssetKey]:
     """Per-car asset keys of the layout before the fixed graph."""
     names = set(VIDEO_ASSETS + PAIR_ASSETS + CAR_ASSETS)
     return [k for k in instance.get_asset_keys() if len(k.path) == 2 and k.path[0] != SHARED and k.path[1] in names]
-
-
-def _latest(instance: DagsterInstance, key: AssetKey) -> list[tuple[int, str | None, AssetMaterialization]]:
-    """(storage id, partition, materialisation) of the latest materialisation of each partition of ``key``
-    (of the key itself when it was unpartitioned)."""
-    ids = sorted(instance.get_latest_storage_id_by_partition(key, DagsterEventType.ASSET_MATERIALIZATION).values())
-    batches = [AssetRecordsFilter(asset_key=key, storage_ids=ids[i:i + BATCH]) for i in range(0, len(ids), BATCH)]
-    records = [r for f in batches or [AssetRecordsFilter(asset_key=key)]
-               for r in instance.fetch_materializations(f, limit=BATCH if ids else 1).records]
-    return [(r.storage_id, r.asset_materialization.partition, r.asset_materialization) for r in records
-            if r.asset_materialization is not None]
 
 
 def migrate_per_car_keys(instance: DagsterInstance, out: Callable[[str], None]) -> int:

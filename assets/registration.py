@@ -13,7 +13,14 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
-from dagster import AssetKey, AssetRecordsFilter, DagsterEventType, DagsterInstance
+from dagster import (
+    AssetKey,
+    AssetMaterialization,
+    AssetRecordsFilter,
+    DagsterEventType,
+    DagsterInstance,
+    EventLogRecord,
+)
 
 from pipeline.common.data_root import VideoSource
 from pipeline.common.store import (
@@ -101,11 +108,22 @@ class RegistrationPlan:
 RECORDS_PER_QUERY = 500
 
 
+def latest_records(instance: DagsterInstance, key: AssetKey) -> list[EventLogRecord]:
+    """The latest materialisation record of every partition of ``key`` (of ``key`` itself when unpartitioned), in
+    a few queries for the whole catalogue: the latest storage id of each partition, then those records in
+    batches, instead of one query per partition."""
+    ids = sorted(instance.get_latest_storage_id_by_partition(key, DagsterEventType.ASSET_MATERIALIZATION).values())
+    if not ids:
+        return list(instance.fetch_materializations(AssetRecordsFilter(asset_key=key), limit=1).records)
+    return [record for i in range(0, len(ids), RECORDS_PER_QUERY)
+            for record in instance.fetch_materializations(AssetRecordsFilter(
+                asset_key=key, storage_ids=ids[i:i + RECORDS_PER_QUERY]), limit=RECORDS_PER_QUERY).records]
+
+
 class RecordedStamps:
-    """The stamp (``FINGERPRINT`` metadata) of the latest materialisation of each asset partition, read from
-    the instance in a few queries per asset for the whole catalogue (the latest storage id of every partition,
-    then those records in batches) instead of one query per partition: a sensor tick over thousands of
-    videos stays a few seconds. One plan's snapshot: make a new one to see later materialisations."""
+    """The stamp (``FINGERPRINT`` metadata) of the latest materialisation of each asset partition, read with
+    ``latest_records`` once per asset: a sensor tick over thousands of videos stays a few seconds. One plan's
+    snapshot: make a new one to see later materialisations."""
 
     def __init__(self, instance: DagsterInstance) -> None:
         self.instance = instance
@@ -114,22 +132,16 @@ class RecordedStamps:
     def get(self, name: str, car: str, key: str) -> str | None:
         """The stamp of asset ``name`` at partition ``<car>/<key>``; None when never materialised."""
         if name not in self._by_asset:
-            self._by_asset[name] = self._load(name)
+            self._by_asset[name] = {
+                r.asset_materialization.partition: _stamp(r.asset_materialization)
+                for r in latest_records(self.instance, AssetKey(name))
+                if r.asset_materialization is not None and r.asset_materialization.partition}
         return self._by_asset[name].get(partition_key(car, key))
 
-    def _load(self, name: str) -> dict[str, str | None]:
-        latest = self.instance.get_latest_storage_id_by_partition(AssetKey(name),
-                                                                  DagsterEventType.ASSET_MATERIALIZATION)
-        partition_of = {storage_id: partition for partition, storage_id in latest.items()}
-        ids, stamps = sorted(partition_of), {}
-        for i in range(0, len(ids), RECORDS_PER_QUERY):
-            batch = ids[i:i + RECORDS_PER_QUERY]
-            result = self.instance.fetch_materializations(AssetRecordsFilter(asset_key=AssetKey(name),
-                                                                             storage_ids=batch), limit=len(batch))
-            for record in result.records:
-                value = record.asset_materialization.metadata.get(FINGERPRINT)
-                stamps[partition_of[record.storage_id]] = None if value is None else str(value.value)
-        return stamps
+
+def _stamp(materialization: AssetMaterialization) -> str | None:
+    value = materialization.metadata.get(FINGERPRINT)
+    return None if value is None else str(value.value)
 
 
 def _needs(records: RecordedStamps, video: VideoSource, tags: Tags) -> tuple[tuple[str, ...], str]:

@@ -9,7 +9,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from dagster import AssetKey, DagsterInstance, Definitions, SensorResult, build_sensor_context, materialize
+from dagster import (
+    AssetKey,
+    DagsterInstance,
+    Definitions,
+    SensorResult,
+    build_schedule_context,
+    build_sensor_context,
+    materialize,
+)
 
 from assets.definitions import build_definitions
 from assets.partitions import CAR_JOB, CARS, GROUNDING_JOB, PAIRS, STAGE_TAG, VIDEOS, partition_key
@@ -199,6 +207,11 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
     assert tick.run_requests[0].tags[STAGE_TAG] == "video"  # what the run queue's tag limits key on
     assert [(req.partitions_def_name, req.partition_keys) for req in tick.dynamic_partitions_requests] == [
         (VIDEOS.name, [partition_key(car, second.video_key)])]  # the car's own partition exists already
+    # the nightly re-scan plans the very same run (and registers the partition itself: schedules cannot ask)
+    (nightly,) = list(defs.get_schedule_def("rescan")(build_schedule_context(instance=instance)))
+    assert (nightly.run_key, nightly.partition_key, nightly.asset_selection) == (
+        tick.run_requests[0].run_key, tick.run_requests[0].partition_key, tick.run_requests[0].asset_selection)
+    assert partition_key(car, second.video_key) in instance.get_dynamic_partitions(VIDEOS.name)
 
     outcomes = run_pipeline(config, out=lambda _s: None)
     pair = "~".join(sorted([first.video_key, second.video_key]))
