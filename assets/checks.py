@@ -26,8 +26,8 @@ CHECKS: dict[str, dict[str, str]] = {
                                    "dropped by the cycle check."},
     GROUNDING_DATA: {"usable_pairs": "Every trained supervision backend has enough (text, voxel) pairs for this "
                                      "car (ERROR when one has none)."},
-    GROUNDING_MODEL: {"held_out": "Every trained backend beats the uniform prior on the narration texts held out "
-                                  "of its training (cross-entropy and hits within 2 voxels; WARN otherwise)."},
+    GROUNDING_MODEL: {"held_out": "On the narration texts held out of its training, every trained backend's top "
+                                  "voxel lands within 2 voxels of a labelled one more often than chance."},
 }
 KEYS = {GROUNDING_MODEL: AssetKey([SHARED, GROUNDING_MODEL])}  # the shared assets' keys carry a prefix
 

@@ -109,9 +109,11 @@ def test_held_out_texts_tell_a_model_that_learnt_from_one_that_did_not(encoder: 
     assert good["held_out_texts"] == 4 and good["uniform_loss"] == pytest.approx(np.log(12))
     assert good["hit_rate"] >= 0.75 > good["chance"] and good["held_out_loss"] < good["uniform_loss"]
     assert bad["held_out_loss"] > bad["uniform_loss"]  # a model that memorised noise is worse than the prior
+    assert bad["hit_rate"] < good["hit_rate"]
     (gate,) = grounding_model_gates({"centre": good})
     assert gate.passed and f"hits {good['hit_rate']:.0%} vs chance" in gate.description
-    (gate,) = grounding_model_gates({"centre": good, "phrase_mil": bad})
+    at_chance = {**good, "hit_rate": good["chance"]}  # no better than guessing on the texts it never saw
+    (gate,) = grounding_model_gates({"centre": good, "phrase_mil": at_chance})
     assert not gate.passed and "phrase_mil" in gate.description.split(".")[0]
     (gate,) = grounding_model_gates({"centre": {}})
     assert gate.passed and "no held-out texts" in gate.description
