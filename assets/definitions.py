@@ -14,7 +14,15 @@ This module has no import-time side effects: Dask workers import it to rebuild a
 
 from __future__ import annotations
 
-from dagster import AssetSelection, Definitions, ExecutorDefinition, IOManager, define_asset_job, multiprocess_executor
+from dagster import (
+    AssetSelection,
+    Definitions,
+    ExecutorDefinition,
+    IOManager,
+    define_asset_job,
+    in_process_executor,
+    multiprocess_executor,
+)
 
 from pipeline.settings import Settings
 from resources.models import build_resources, stamp_tags
@@ -58,13 +66,16 @@ def build_definitions(config: Settings, io_manager: IOManager | None = None) -> 
 
 
 def build_executor(config: Settings) -> ExecutorDefinition:
-    """How a run's steps execute: ``workers`` processes on this machine, or tasks on a Dask cluster (the
-    configured scheduler, else a local cluster of ``workers`` single-threaded worker processes per run)."""
+    """How a run's steps execute: ``workers`` processes on this machine (with one worker, in the run's own
+    process: a process per step would only add its start-up, about 10 s of imports), or tasks on a Dask
+    cluster (the configured scheduler, else a local cluster of ``workers`` single-threaded worker processes)."""
     if config.executor == "dask":
         from resources.dask_executor import dask_step_executor
 
         address = {"address": config.dask_scheduler} if config.dask_scheduler else {}
         return dask_step_executor.configured({**address, "local_workers": config.workers})
+    if config.workers <= 1:
+        return in_process_executor
     return multiprocess_executor.configured({"max_concurrent": config.workers})
 
 

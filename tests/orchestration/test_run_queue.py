@@ -25,7 +25,7 @@ def test_the_daemon_runs_the_sensors_requests_within_the_queue_limit(tmp_path: P
     (data / "some_car").mkdir(parents=True)
     for name in VIDEOS:  # empty files: each run fails fast in `frames`, which is all the queue needs
         (data / "some_car" / f"{name}.mp4").write_bytes(b"")
-    settings = Settings(str(data), str(store), max_concurrent_runs=2)
+    settings = Settings(str(data), str(store), max_concurrent_runs=2, workers=1)  # each run in one process
     record_settings(settings)
     instance = store_instance(store, settings)
     env = {**os.environ, "DAGSTER_HOME": str(store / ".dagster"), "HOWTO3D_STORE": str(store),
