@@ -20,7 +20,14 @@ from __future__ import annotations
 
 from dagster import AssetKey, DynamicPartitionsDefinition
 
-from pipeline.common.store import CAR_SEPARATOR, GROUNDING_MODEL, PHRASE_LOCATIONS, SHARED
+from pipeline.common.store import (  # noqa: F401  (the partition-key helpers, re-exported for the asset layer)
+    GROUNDING_MODEL,
+    PHRASE_LOCATIONS,
+    SHARED,
+    car_partitions,
+    partition_key,
+    split_partition,
+)
 
 VIDEOS = DynamicPartitionsDefinition(name="videos")
 PAIRS = DynamicPartitionsDefinition(name="video_pairs")
@@ -38,22 +45,3 @@ PHRASE_KEY = AssetKey([SHARED, PHRASE_LOCATIONS])
 RECONSTRUCTION_GROUP, ALIGNMENT_GROUP, GROUNDING_GROUP = "reconstruction", "alignment", "grounding"
 
 STAGE_TAG = "howto3d/stage"  # run tag: video | pair | car | grounding (the run queue's tag limits key on it)
-
-
-def partition_key(car_key: str, key: str) -> str:
-    """The partition key of video (or pair) ``key`` of car model ``car_key``: ``<car>/<key>``."""
-    return f"{car_key}{CAR_SEPARATOR}{key}"
-
-
-def split_partition(partition: str) -> tuple[str, str]:
-    """``<car>/<video or pair>`` -> (car, video or pair)."""
-    car, sep, key = partition.partition(CAR_SEPARATOR)
-    if not sep or not car or not key:
-        raise ValueError(f"partition key {partition!r} is not <car>/<video>")
-    return car, key
-
-
-def car_partitions(keys: list[str] | set[str], car_key: str) -> list[str]:
-    """The keys (video or pair, without the car) of ``car_key`` among ``<car>/<key>`` partition keys."""
-    prefix = car_key + CAR_SEPARATOR
-    return sorted(k[len(prefix):] for k in keys if k.startswith(prefix))

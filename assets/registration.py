@@ -25,7 +25,6 @@ from dagster import (
 from pipeline.common.data_root import VideoSource
 from pipeline.common.store import (
     ALIGNMENT_GRAPH,
-    CAR_SEPARATOR,
     FEATURE_MATCHES,
     FRAMES,
     GLOBAL_DESCRIPTORS,
@@ -52,6 +51,7 @@ from .partitions import (
     VIDEO_JOB,
     VIDEOS,
     partition_key,
+    split_partition,
 )
 from .versions import VERSIONS
 
@@ -224,12 +224,12 @@ def _add_new(plan: RegistrationPlan, existing: dict[str, set[str]], instance: Da
 
 
 def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
-                      tags: Tags = NO_TAGS) -> RegistrationPlan:
+                      tags: Tags = NO_TAGS, stamps: RecordedStamps | None = None) -> RegistrationPlan:
     """Partitions to add and runs to request so every video in ``videos`` is up to date under the settings
-    whose ``tags`` are given (``resources.models.stamp_tags``)."""
+    whose ``tags`` are given (``resources.models.stamp_tags``); ``stamps`` when the caller has read them."""
     plan = RegistrationPlan()
     existing: dict[str, set[str]] = {}
-    stamps = RecordedStamps(instance)
+    stamps = stamps or RecordedStamps(instance)
     for video in videos:
         _add_new(plan, existing, instance, CARS.name, video.car_key)
         _add_new(plan, existing, instance, VIDEOS.name, partition_key(video.car_key, video.video_key))
@@ -242,7 +242,8 @@ def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
     return plan
 
 
-def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], tags: Tags = NO_TAGS) -> RegistrationPlan:
+def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], tags: Tags = NO_TAGS,
+               stamps: RecordedStamps | None = None) -> RegistrationPlan:
     """Pair partitions and runs: a pair ``a~b`` of one car is (re)aligned once both videos have
     an up-to-date model and its edge was not computed from these two models (and these settings) yet."""
     plan = RegistrationPlan()
@@ -250,7 +251,7 @@ def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], tags: T
     for video in videos:
         by_car.setdefault(video.car_key, []).append(video)
     existing: dict[str, set[str]] = {}
-    stamps = RecordedStamps(instance)
+    stamps = stamps or RecordedStamps(instance)
     for car, car_videos in by_car.items():
         ready = [v for v in car_videos if stamps.get(SFM_MODEL, car, v.video_key) == model_fingerprint(v, tags)
                  and stamps.get(GLOBAL_DESCRIPTORS, car, v.video_key) == descriptors_stamp(v, tags)]
@@ -315,7 +316,7 @@ class FanInRun:
     partition_key: str | None = None  # the car, for a car job
 
 
-def _latest_ids(instance: DagsterInstance, name: str) -> dict[str, int]:
+def latest_ids(instance: DagsterInstance, name: str) -> dict[str, int]:
     """Storage id (which grows with time) of the latest materialisation of each partition of asset ``name``."""
     return dict(instance.get_latest_storage_id_by_partition(AssetKey(name), DagsterEventType.ASSET_MATERIALIZATION))
 
@@ -331,7 +332,7 @@ def _newest_by_car(*latest: dict[str, int]) -> dict[str, int]:
     newest: dict[str, int] = {}
     for ids in latest:
         for partition, storage_id in ids.items():
-            car = partition.partition(CAR_SEPARATOR)[0]
+            car = split_partition(partition)[0]
             newest[car] = max(newest.get(car, 0), storage_id)
     return newest
 
@@ -344,13 +345,13 @@ def plan_fan_in(instance: DagsterInstance, cars: Iterable[str]) -> list[FanInRun
     these only when no video or pair run is pending; the run key holds the newest input's storage id (ids
     grow with time), so an evaluation that sees the same inputs requests nothing new. A few queries for the
     whole catalogue, not per car."""
-    points = _latest_ids(instance, TRAINING_POINTS)
+    points = latest_ids(instance, TRAINING_POINTS)
     newest_points = max(points.values(), default=0)
     phrase = _latest_id(instance, PHRASE_KEY)
     if newest_points and (phrase is None or phrase < newest_points):
         return [FanInRun(PHRASE_JOB, "phrase_mil", "training points changed", f"phrase/{newest_points}")]
-    newest = _newest_by_car(_latest_ids(instance, SFM_MODEL), _latest_ids(instance, SIMILARITY_EDGE), points)
-    graphs, data = _latest_ids(instance, ALIGNMENT_GRAPH), _latest_ids(instance, GROUNDING_DATA)
+    newest = _newest_by_car(latest_ids(instance, SFM_MODEL), latest_ids(instance, SIMILARITY_EDGE), points)
+    graphs, data = latest_ids(instance, ALIGNMENT_GRAPH), latest_ids(instance, GROUNDING_DATA)
     runs = []
     for car in sorted(cars):
         inputs = max(newest.get(car, 0), phrase or 0)

@@ -29,6 +29,7 @@ from .partitions import STAGE_TAG
 from .registration import (
     NO_TAGS,
     PlannedRun,
+    RecordedStamps,
     RegistrationPlan,
     Tags,
     plan_fan_in,
@@ -61,8 +62,9 @@ def _pending(instance: DagsterInstance, run: PlannedRun) -> bool:
 def _plan(instance: DagsterInstance, data_root: str, tags: Tags, language: str) -> tuple[RegistrationPlan, list[str]]:
     """New/changed videos, plus the video pairs whose two models are both up to date; and the car models."""
     videos = scan_data_root(data_root, language=language)
-    pairs = plan_pairs(instance, videos, tags=tags)
-    return plan_registration(instance, videos, tags=tags).merged(pairs), list(car_models(videos))
+    stamps = RecordedStamps(instance)  # one read of the recorded stamps serves both plans
+    pairs = plan_pairs(instance, videos, tags=tags, stamps=stamps)
+    return plan_registration(instance, videos, tags=tags, stamps=stamps).merged(pairs), list(car_models(videos))
 
 
 def build_new_video_sensor(data_root: str, jobs: Sequence[JobDefinition], tags: Tags = NO_TAGS,

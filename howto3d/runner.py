@@ -18,12 +18,12 @@ from pathlib import Path
 from typing import Protocol
 
 import pandas as pd
-from dagster import AssetKey, AssetRecordsFilter, DagsterInstance, Definitions
+from dagster import DagsterInstance, Definitions
 
 from assets.definitions import build_definitions
 from assets.migrate import migrate_per_car_keys
 from assets.partitions import CAR_JOB, GROUNDING_JOB, GROUNDING_KEY, PHRASE_JOB, STAGE_TAG
-from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, plan_pairs, plan_registration
+from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, latest_ids, plan_pairs, plan_registration
 from howto3d.progress import Printer, RunOutcome, progress_logger, run_outcome
 from howto3d.safety import launch_tags, store_lock, sweep_dead_runs, sweep_scratch
 from pipeline.common.artifacts import write_atomic_bytes
@@ -173,7 +173,8 @@ def _plan_and_run(config: Settings, videos: list[VideoSource], cars: list[str], 
         outcomes += _run_many(engine, config, pairs.runs, out)
     # The per-car and shared assets are re-derived only when a video or pair changed (or they are missing).
     changed = force or bool(outcomes)
-    todo_cars = [c for c in cars if changed or not _materialised(instance, AssetKey(GROUNDING_DATA), c)]
+    with_data = latest_ids(instance, GROUNDING_DATA)  # one query for the catalogue, not one per car
+    todo_cars = [c for c in cars if changed or c not in with_data]
     if "cars" in stages and todo_cars:
         out("[grounding] phrase_mil: localising narrated phrases across all videos")
         outcomes.append(engine.one(PHRASE_JOB, "phrase_mil", stage="grounding"))
@@ -210,11 +211,6 @@ def _record(config: Settings, out: Printer) -> None:
     record_settings(config)
     if before is None:
         out(f"settings recorded in {Path(config.store_root) / SETTINGS_FILE}")
-
-
-def _materialised(instance: DagsterInstance, key: AssetKey, partition: str) -> bool:
-    return bool(instance.fetch_materializations(AssetRecordsFilter(asset_key=key, asset_partitions=[partition]),
-                                                limit=1).records)
 
 
 def _grounding_current(instance: DagsterInstance, config: Settings) -> bool:

@@ -23,7 +23,16 @@ from typing import Any, TypeVar
 from dagster import ConfigurableIOManager, InputContext, IOManager, OutputContext
 
 from pipeline.common.artifacts import Artifact, load_artifact, save_artifact
-from pipeline.common.store import CAR_SEPARATOR, MANIFEST, PAIR_SEPARATOR, UNPARTITIONED, Store
+from pipeline.common.store import (
+    CAR_SEPARATOR,
+    MANIFEST,
+    UNPARTITIONED,
+    Store,
+    car_partitions,
+    partition_key,
+    split_pair,
+    split_partition,
+)
 
 T = TypeVar("T")
 
@@ -40,12 +49,12 @@ PAIR_INPUT = "howto3d/pair_input"  # AssetIn metadata flag: load only the two vi
 OPTIONAL_INPUT = "howto3d/optional_input"  # AssetIn metadata flag: a missing unpartitioned artifact loads as None
 
 
-def _pair_keys(context: InputContext) -> list[str] | None:
-    """For a pair-partitioned step (``<car>/a~b``) reading a video-partitioned asset: [<car>/a, <car>/b]."""
+def _pair_keys(context: InputContext) -> dict[str, str] | None:
+    """For a pair-partitioned step (``<car>/a~b``) reading a video-partitioned asset: {a: <car>/a, b: <car>/b}."""
     if not (context.definition_metadata or {}).get(PAIR_INPUT) or not context.has_partition_key:
         return None
-    car, _, pair = context.partition_key.partition(CAR_SEPARATOR)
-    return [f"{car}{CAR_SEPARATOR}{video}" for video in pair.split(PAIR_SEPARATOR)]
+    car, pair = split_partition(context.partition_key)
+    return {video: partition_key(car, video) for video in split_pair(pair)}
 
 
 def _fan_in_keys(context: InputContext) -> dict[str, str]:
@@ -54,8 +63,8 @@ def _fan_in_keys(context: InputContext) -> dict[str, str]:
     keys = context.asset_partition_keys
     if not context.has_partition_key or CAR_SEPARATOR in context.partition_key:
         return {k: k for k in keys}
-    prefix = context.partition_key + CAR_SEPARATOR
-    return {k[len(prefix):]: k for k in keys if k.startswith(prefix)}
+    car = context.partition_key
+    return {k: partition_key(car, k) for k in car_partitions(keys, car)}
 
 
 def _wants_single(context: InputContext) -> bool:
@@ -95,7 +104,7 @@ class _KeyedIOManager:
             return self._read(key)
         pair = _pair_keys(context)
         if pair is not None:  # the declared mapping is all partitions (lineage); read just the two
-            return {p.partition(CAR_SEPARATOR)[2]: self._read(store_key(path, p)) for p in pair}
+            return {video: self._read(store_key(path, p)) for video, p in pair.items()}
         if _wants_single(context):
             return self._read(store_key(path, context.asset_partition_keys[0]))
         loaded = {}

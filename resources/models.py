@@ -20,7 +20,7 @@ from pipeline.alignment.dense_flow import DenseFlow, create_dense_flow
 from pipeline.alignment.global_descriptors import GlobalDescriptor, create_global_descriptor
 from pipeline.common import store as names
 from pipeline.common.data_root import DEFAULT_LANGUAGE, VideoSource, find_video
-from pipeline.common.store import CAR_SEPARATOR, Store
+from pipeline.common.store import Store, split_partition
 from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.model import TextEncoder
 from pipeline.grounding.supervision import PER_VIDEO_BACKENDS, FrameLocator, create_locator
@@ -56,8 +56,7 @@ class DataRootResource(ConfigurableResource):
 
     def video_at(self, partition_key: str) -> VideoSource:
         """The video of a ``<car>/<video>`` partition key."""
-        car, _, video = partition_key.partition(CAR_SEPARATOR)
-        return self.video(car, video)
+        return self.video(*split_partition(partition_key))
 
 
 class _ModelResource(ConfigurableResource):

@@ -60,6 +60,25 @@ def split_pair(key: str) -> tuple[str, str]:
     return a, b
 
 
+def partition_key(car_key: str, key: str) -> str:
+    """The partition key of video (or pair) ``key`` of car model ``car_key``: ``<car>/<key>``."""
+    return f"{car_key}{CAR_SEPARATOR}{key}"
+
+
+def split_partition(partition: str) -> tuple[str, str]:
+    """``<car>/<video or pair>`` -> (car, video or pair)."""
+    car, sep, key = partition.partition(CAR_SEPARATOR)
+    if not sep or not car or not key:
+        raise ValueError(f"partition key {partition!r} is not <car>/<video>")
+    return car, key
+
+
+def car_partitions(keys: list[str] | set[str], car_key: str) -> list[str]:
+    """The keys (video or pair, without the car) of ``car_key`` among ``<car>/<key>`` partition keys."""
+    prefix = car_key + CAR_SEPARATOR
+    return sorted(k[len(prefix):] for k in keys if k.startswith(prefix))
+
+
 @dataclass(frozen=True)
 class Store:
     """One store root; artifacts are addressed by (car key or ``SHARED``, asset name, partition)."""

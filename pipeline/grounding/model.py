@@ -16,6 +16,7 @@ Weights are written as safetensors beside a JSON manifest (what it was trained o
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import time
@@ -149,8 +150,6 @@ def split_holdout(s: CarTrainingSet, fraction: float, seed: int = 0) -> tuple[Ca
     ``fraction`` is 0 or the car has fewer than MIN_TEXTS_TO_HOLD_OUT texts."""
     if fraction <= 0 or len(s.texts) < MIN_TEXTS_TO_HOLD_OUT:
         return s, None
-    import hashlib
-
     rank = sorted(range(len(s.texts)), key=lambda i: hashlib.blake2b(f"{seed}:{s.texts[i]}".encode(),
                                                                        digest_size=8).digest())
     held = set(rank[:max(1, round(fraction * len(s.texts)))])
