@@ -26,14 +26,23 @@ from dagster import (
     asset,
 )
 
+from pipeline.alignment.global_descriptors import GlobalDescriptors
 from pipeline.common.pictures import draw_keypoints, draw_top_view, png_markdown
 from pipeline.common.report import ReportTable
-from pipeline.common.store import FEATURE_MATCHES, FRAMES, LOCAL_FEATURES, NARRATION, SFM_MODEL, SFM_REPORT
+from pipeline.common.store import (
+    FEATURE_MATCHES,
+    FRAMES,
+    GLOBAL_DESCRIPTORS,
+    LOCAL_FEATURES,
+    NARRATION,
+    SFM_MODEL,
+    SFM_REPORT,
+)
 from pipeline.evaluation.quality import model_gates
 from pipeline.grounding.narration import Narration, NarrationError, load_narration
 from pipeline.reconstruction.frames import FrameSet, VideoDecodeError, sample_frames
 from pipeline.reconstruction.local_features import VideoFeatures
-from pipeline.reconstruction.matching import VideoMatches, match_exhaustive
+from pipeline.reconstruction.matching import VideoMatches, match_pairs
 from pipeline.reconstruction.sfm import ReconstructionError, SfmModel, reconstruct_video
 from resources.models import (
     DataRootResource,
@@ -119,17 +128,27 @@ def build_video_assets() -> list[AssetsDefinition]:
         })
 
     @asset(name=FEATURE_MATCHES, code_version=VERSIONS[FEATURE_MATCHES], **common,
-           ins={"local_features": AssetIn(key=AssetKey(LOCAL_FEATURES))},
-           description="Exhaustive in-video matching (mutual nearest neighbours by default).")
-    def feature_matches(context: AssetExecutionContext, local_features: VideoFeatures, matcher: MatcherResource,
-                        data_root: DataRootResource, stamps: StampsResource) -> Output[VideoMatches]:
+           ins={"local_features": AssetIn(key=AssetKey(LOCAL_FEATURES)),
+                "global_descriptors": AssetIn(key=AssetKey(GLOBAL_DESCRIPTORS))},
+           description="In-video matching (mutual nearest neighbours by default) of each frame with its temporal "
+                       "neighbours and its retrieved loop closures, or of every pair (video_pairing exhaustive).")
+    def feature_matches(context: AssetExecutionContext, local_features: VideoFeatures,
+                        global_descriptors: GlobalDescriptors, matcher: MatcherResource,
+                        settings: ReconstructionSettings, data_root: DataRootResource,
+                        stamps: StampsResource) -> Output[VideoMatches]:
         t0 = time.perf_counter()
-        pairs = match_exhaustive(local_features.features, matcher.matcher())
+        if list(global_descriptors.names) != list(local_features.names):
+            raise ValueError(f"{local_features.video}: global descriptors and local features cover different frames "
+                             "(a run stopped between them; re-run the video)")
+        wanted = settings.frame_pairs(global_descriptors.descriptors)
+        pairs = match_pairs(local_features.features, matcher.matcher(), wanted)
         result = VideoMatches(local_features.video, matcher.name, pairs)
         sizes = [len(m) for m in pairs.values()] or [0]
-        context.log.info(f"{local_features.video}: {len(pairs)} pairs, {result.num_matches()} matches")
+        context.log.info(f"{local_features.video}: {len(pairs)} of {len(wanted)} {settings.video_pairing} pairs "
+                         f"matched, {result.num_matches()} matches")
         return Output(result, metadata={
-            "matcher": matcher.name, "pairs": len(pairs), "matches": result.num_matches(),
+            "matcher": matcher.name, "pairing": settings.video_pairing, "pairs_tried": len(wanted),
+            "pairs": len(pairs), "matches": result.num_matches(),
             "median_matches_per_pair": float(np.median(sizes)), "seconds": time.perf_counter() - t0,
             FINGERPRINT: chain_stamps(data_root.video_at(context.partition_key), stamps.tags)[2],
         })

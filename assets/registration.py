@@ -55,7 +55,7 @@ from .partitions import (
 )
 from .versions import VERSIONS
 
-RECONSTRUCTION_CHAIN = (FRAMES, LOCAL_FEATURES, FEATURE_MATCHES, SFM_MODEL, GLOBAL_DESCRIPTORS)
+RECONSTRUCTION_CHAIN = (FRAMES, LOCAL_FEATURES, GLOBAL_DESCRIPTORS, FEATURE_MATCHES, SFM_MODEL)
 PAIR_CHAIN = (MATCHES_3D, SIMILARITY_EDGE)
 GROUNDING_CHAIN = (TRAINING_POINTS,)
 FINGERPRINT = "source_fingerprint"
@@ -182,7 +182,9 @@ def chain_stamps(video: VideoSource, tags: Tags = NO_TAGS) -> tuple[str, str, st
     of its input's stamp (recorded on those assets; they tell which step a stale model restarts at)."""
     frames = f"f{VERSIONS[FRAMES]}{tags.get(FRAMES, '')}-{video.fingerprint('video')}"
     features = f"l{VERSIONS[LOCAL_FEATURES]}{tags.get(LOCAL_FEATURES, '')}-{frames}"
-    return frames, features, f"k{VERSIONS[FEATURE_MATCHES]}{tags.get(FEATURE_MATCHES, '')}-{features}"
+    # the matched pairs include retrieved loop closures: the descriptors' settings reach the matches too
+    retrieval = _chain_tag(tags, (GLOBAL_DESCRIPTORS,), "")
+    return frames, features, f"k{VERSIONS[FEATURE_MATCHES]}{tags.get(FEATURE_MATCHES, '')}{retrieval}-{features}"
 
 
 def _chain_tag(tags: Tags, upstream: tuple[str, ...], own: str) -> str:
@@ -195,7 +197,8 @@ def model_fingerprint(video: VideoSource, tags: Tags = NO_TAGS) -> str:
     """What a video's model was computed from: the video file, the model step's version and, folded into one
     tag, the versions and settings of the steps before it (recorded on ``sfm_model``; pairs and training
     points build on it)."""
-    return f"r{VERSIONS[SFM_MODEL]}{_chain_tag(tags, CHAIN_STEPS, SFM_MODEL)}-{video.fingerprint('video')}"
+    chain = _chain_tag(tags, (*CHAIN_STEPS, GLOBAL_DESCRIPTORS), SFM_MODEL)
+    return f"r{VERSIONS[SFM_MODEL]}{chain}-{video.fingerprint('video')}"
 
 
 def descriptors_stamp(video: VideoSource, tags: Tags = NO_TAGS) -> str:

@@ -14,8 +14,8 @@ VERSIONS: dict[str, str] = {
     names.FRAMES: "2",  # 2: PyAV decoding (presentation times, display rotation, seeking)
     names.NARRATION: "2",
     names.LOCAL_FEATURES: "1",
-    names.FEATURE_MATCHES: "1",
-    names.SFM_MODEL: "2",  # 2: the model sanity check
+    names.FEATURE_MATCHES: "2",  # 2: sequential + retrieval pairs
+    names.SFM_MODEL: "3",  # 2: the model sanity check; 3: the bundle-adjustment schedule for video
     names.GLOBAL_DESCRIPTORS: "1",
     names.TRAINING_POINTS: "3",
     names.MATCHES_3D: "1",

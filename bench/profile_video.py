@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SPOTS = [
     ("frames", "decode + sharpness sampling", "reconstruction/frames.py", "sample_frames"),
     ("local_features", "XFeat / SIFT / ... per frame", "reconstruction/local_features.py", "extract"),
-    ("feature_matches", "exhaustive matching", "reconstruction/matching.py", "match_exhaustive"),
+    ("feature_matches", "matching the selected pairs", "reconstruction/matching.py", "match_pairs"),
     ("sfm_model", "whole step", "reconstruction/sfm.py", "reconstruct_video"),
     ("sfm_model", "database of keypoints and matches", "reconstruction/sfm.py", "build_database"),
     ("sfm_model", "two-view verification (COLMAP)", "", "verify_matches"),

@@ -15,6 +15,8 @@ from howto3d.tables import format_table
 from pipeline.alignment.cross_matching import MATCH_MODES
 from pipeline.grounding.supervision import SUPERVISION_BACKENDS
 from pipeline.reconstruction.frames import SAMPLING_STRATEGIES
+from pipeline.reconstruction.matching import PAIRINGS
+from pipeline.reconstruction.sfm import BA_SCHEDULES, MAPPERS
 from pipeline.settings import DAGSTER_STORAGES, EXECUTORS, STAGES, Settings, resolve_settings
 
 
@@ -27,6 +29,8 @@ def _add_pipeline_options(p: argparse.ArgumentParser, data_required: bool = True
 
 # `howto3d run` flag -> Settings field; a flag not given keeps the store's recorded value (or the default)
 _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "matcher", "max_keypoints": "max_keypoints",
+                  "video_pairing": "video_pairing", "pair_window": "pair_window", "pair_retrieval": "pair_retrieval",
+                  "mapper": "mapper", "ba_schedule": "ba_schedule",
                   "num_frames": "num_frames", "sampling": "sampling", "seed": "seed",
                   "global_descriptor": "global_descriptor", "dense_flow": "dense_flow", "match_mode": "match_mode",
                   "num_frame_pairs": "num_frame_pairs", "supervision": "grounding_backends",
@@ -262,6 +266,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--features", help=f"local features: sift, xfeat, aliked, disk (default {d.features})")
     p.add_argument("--matcher", help=f"in-video matcher: mnn or lightglue (default {d.matcher})")
     p.add_argument("--max-keypoints", type=int, help=f"keypoints per frame (default {d.max_keypoints})")
+    p.add_argument("--video-pairing", choices=list(PAIRINGS),
+                   help="in-video frame pairs matched: sequential (each frame with its --pair-window next frames "
+                        "and its --pair-retrieval most similar ones) or exhaustive, the paper's "
+                        f"(default {d.video_pairing})")
+    p.add_argument("--pair-window", type=int, help=f"sequential pairing's temporal window (default {d.pair_window})")
+    p.add_argument("--pair-retrieval", type=int,
+                   help=f"sequential pairing's loop closures per frame (default {d.pair_retrieval})")
+    p.add_argument("--mapper", choices=list(MAPPERS),
+                   help=f"per-video SfM: COLMAP incremental (the paper's) or global, GLOMAP (default {d.mapper})")
+    p.add_argument("--ba-schedule", choices=list(BA_SCHEDULES),
+                   help="incremental mapping's bundle adjustments: video (fewer global BAs) or colmap (COLMAP's "
+                        f"defaults) (default {d.ba_schedule})")
     p.add_argument("--num-frames", type=int, help=f"frames sampled per video (default {d.num_frames})")
     p.add_argument("--sampling", choices=list(SAMPLING_STRATEGIES), help=f"default {d.sampling}")
     p.add_argument("--seed", type=int, help=f"default {d.seed}")

@@ -38,7 +38,8 @@ from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.supervision import SUPERVISION_BACKENDS
 from pipeline.reconstruction.frames import SAMPLING_STRATEGIES, FrameSamplingConfig
 from pipeline.reconstruction.local_features import available_backends
-from pipeline.reconstruction.matching import available_matchers
+from pipeline.reconstruction.matching import PAIRINGS, available_matchers
+from pipeline.reconstruction.sfm import BA_SCHEDULES, MAPPERS
 
 STAGES = ("videos", "pairs", "cars", "grounding")  # what `howto3d run --stages` can limit the work to
 EXECUTORS = ("local", "dask")
@@ -51,8 +52,8 @@ SETTINGS_FILE = "howto3d.toml"  # in the store root: the settings the store was 
 ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     names.FRAMES: ("num_frames", "sampling", "max_long_side", "seed"),
     names.LOCAL_FEATURES: ("features", "max_keypoints"),
-    names.FEATURE_MATCHES: ("matcher",),
-    names.SFM_MODEL: ("seed",),
+    names.FEATURE_MATCHES: ("matcher", "video_pairing", "pair_window", "pair_retrieval"),
+    names.SFM_MODEL: ("seed", "mapper", "ba_schedule"),
     names.GLOBAL_DESCRIPTORS: ("global_descriptor",),
     names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs"),
     names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder", "grounding_holdout"),
@@ -68,6 +69,11 @@ class Settings:
     features: str = "xfeat"  # local features L: sift, xfeat, aliked, disk
     max_keypoints: int = 2048  # keypoints per frame
     matcher: str = "mnn"  # in-video matcher: mnn (the paper's) or lightglue
+    video_pairing: str = "sequential"  # in-video frame pairs: sequential (+ retrieval loop closures) or exhaustive
+    pair_window: int = 5  # sequential: each frame is matched with its next pair_window frames ...
+    pair_retrieval: int = 3  # ... and with its pair_retrieval most similar frames further away (global descriptor)
+    mapper: str = "incremental"  # per-video SfM: incremental (COLMAP's, the paper's) or global (GLOMAP)
+    ba_schedule: str = "video"  # incremental mapping's bundle adjustments: video or colmap (COLMAP's defaults)
     num_frames: int = FrameSamplingConfig.num_frames  # frames sampled per video
     sampling: str = FrameSamplingConfig.strategy  # random (the paper's), uniform, sharpness
     max_long_side: int = FrameSamplingConfig.max_long_side  # stored frames are resized to this long side
@@ -92,6 +98,9 @@ class Settings:
         object.__setattr__(self, "grounding_backends", tuple(self.grounding_backends))
         _choice("features", self.features, available_backends())
         _choice("matcher", self.matcher, available_matchers())
+        _choice("video_pairing", self.video_pairing, PAIRINGS)
+        _choice("mapper", self.mapper, MAPPERS)
+        _choice("ba_schedule", self.ba_schedule, list(BA_SCHEDULES))
         _choice("sampling", self.sampling, SAMPLING_STRATEGIES)
         _choice("global_descriptor", self.global_descriptor, available_global_descriptors())
         _choice("dense_flow", self.dense_flow, available_dense_flows())
@@ -107,7 +116,8 @@ class Settings:
         _at_least("num_frames", self.num_frames, 2)
         if not 0 <= self.grounding_holdout <= 0.5:
             raise ValueError(f"grounding_holdout: {self.grounding_holdout} is not a fraction between 0 and 0.5")
-        for name in ("max_keypoints", "max_long_side", "num_frame_pairs", "grounding_epochs", "workers",
+        _at_least("pair_retrieval", self.pair_retrieval, 0)
+        for name in ("max_keypoints", "max_long_side", "num_frame_pairs", "pair_window", "grounding_epochs", "workers",
                      "max_concurrent_runs"):
             _at_least(name, getattr(self, name), 1)
 

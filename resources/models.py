@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from dagster import ConfigurableResource, IOManager
 from pydantic import PrivateAttr
 
@@ -26,7 +27,7 @@ from pipeline.grounding.model import TextEncoder
 from pipeline.grounding.supervision import PER_VIDEO_BACKENDS, FrameLocator, create_locator
 from pipeline.reconstruction.frames import FrameSamplingConfig
 from pipeline.reconstruction.local_features import LocalFeatureExtractor, create_extractor
-from pipeline.reconstruction.matching import Matcher, create_matcher
+from pipeline.reconstruction.matching import Matcher, create_matcher, video_pairs
 from pipeline.reconstruction.sfm import SfmConfig
 from pipeline.settings import Settings, settings_tag
 from resources.io_managers import StoreIOManager
@@ -104,6 +105,11 @@ class ReconstructionSettings(ConfigurableResource):
     min_model_size: int = SfmConfig.min_model_size
     num_threads: int = SfmConfig.num_threads
     scratch_root: str = ""  # STORE/tmp in the code location ('' = the system temp folder)
+    video_pairing: str = Settings.video_pairing
+    pair_window: int = Settings.pair_window
+    pair_retrieval: int = Settings.pair_retrieval
+    mapper: str = Settings.mapper
+    ba_schedule: str = Settings.ba_schedule
 
     def sampling_config(self) -> FrameSamplingConfig:
         return FrameSamplingConfig(num_frames=self.num_frames, strategy=self.sampling,
@@ -111,7 +117,13 @@ class ReconstructionSettings(ConfigurableResource):
 
     def sfm_config(self) -> SfmConfig:
         return SfmConfig(min_model_size=self.min_model_size, num_threads=self.num_threads,
-                         random_seed=self.seed, scratch_root=self.scratch_root or None)
+                         random_seed=self.seed, scratch_root=self.scratch_root or None, mapper=self.mapper,
+                         ba_schedule=self.ba_schedule)
+
+    def frame_pairs(self, descriptors: np.ndarray) -> list[tuple[int, int]]:
+        """The in-video frame pairs to match, from the frames' global descriptors ``(N, D)``."""
+        return video_pairs(len(descriptors), self.video_pairing, self.pair_window, self.pair_retrieval,
+                           descriptors)
 
 
 class GlobalDescriptorResource(_ModelResource):
@@ -255,7 +267,10 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
         "settings": ReconstructionSettings(num_frames=settings.num_frames, sampling=settings.sampling,
                                            max_long_side=settings.max_long_side, seed=settings.seed,
                                            scratch_root=str(Store(settings.store_root).scratch),
-                                           num_threads=sfm_threads(settings.workers)),
+                                           num_threads=sfm_threads(settings.workers),
+                                           video_pairing=settings.video_pairing, pair_window=settings.pair_window,
+                                           pair_retrieval=settings.pair_retrieval, mapper=settings.mapper,
+                                           ba_schedule=settings.ba_schedule),
         "descriptor": GlobalDescriptorResource(backend=settings.global_descriptor),
         "flow": DenseFlowResource(backend=settings.dense_flow),
         "alignment": alignment_settings(settings),

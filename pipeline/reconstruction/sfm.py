@@ -1,9 +1,15 @@
 """Per-video structure from motion (paper section 3.1) with pycolmap.
 
 Our own local features and mutual-nearest-neighbour matches are written into a COLMAP
-database, verified geometrically, and passed to COLMAP's incremental mapper. Videos can
+database, verified geometrically, and passed to COLMAP's incremental mapper (``mapper``
+``"incremental"``, the paper's) or its global mapper (``"global"``, GLOMAP). Videos can
 contain edits that produce several models: the largest one is kept and the smaller ones
 are recorded as discarded (the paper's footnote).
+
+The incremental mapper runs with a bundle-adjustment schedule for video (``BA_SCHEDULES``):
+a video's frames arrive in small, well-connected steps, so global adjustments every 50 %
+of growth instead of COLMAP's 10 %, fewer refinement rounds and no redundant points in the
+global adjustment cut the mapping time at unchanged accuracy (docs/benchmarks.md, issue 12).
 """
 
 from __future__ import annotations
@@ -26,6 +32,16 @@ from pipeline.reconstruction.sanity import apply_check, check_model
 
 pycolmap.logging.minloglevel = 2  # COLMAP's INFO lines would drown the pipeline's own progress
 
+MAPPERS = ("incremental", "global")
+# Incremental mapping's bundle-adjustment schedule: "colmap" keeps COLMAP's defaults; "video" runs a global BA when
+# the model grew by 50 % (COLMAP: 10 %), 2 global and 1 local refinement rounds (COLMAP: 5 and 2) and leaves the
+# points that add no constraint out of the global BA (COLMAP: all points).
+BA_SCHEDULES: dict[str, dict[str, float | int | bool]] = {
+    "video": {"ba_global_frames_ratio": 1.5, "ba_global_points_ratio": 1.5, "ba_global_max_refinements": 2,
+              "ba_local_max_refinements": 1, "mapper.ba_global_ignore_redundant_points3D": True},
+    "colmap": {},
+}
+
 
 class ReconstructionError(RuntimeError):
     """A video that yields no usable model; the message names the video and the reason."""
@@ -42,6 +58,8 @@ class SfmConfig:
     num_threads: int = -1
     random_seed: int = 0
     min_registered_fraction: float = 0.2
+    mapper: str = "incremental"  # incremental (COLMAP's, the paper's) or global (GLOMAP)
+    ba_schedule: str = "video"  # incremental mapper's bundle adjustments: video (BA_SCHEDULES) or colmap's defaults
     sanity_check: bool = True  # de-register cameras the model sanity check rejects (pipeline.reconstruction.sanity)
     scratch_root: str | None = None  # where the COLMAP database and models are built (None: the system temp folder)
 
@@ -124,7 +142,33 @@ def _mapper_options(config: SfmConfig, num_frames: int) -> pycolmap.IncrementalP
     opts.random_seed = config.random_seed
     opts.num_threads = config.num_threads
     opts.extract_colors = False  # colours come from our own frames, see colour_points()
+    if config.ba_schedule not in BA_SCHEDULES:
+        raise ValueError(f"ba_schedule must be one of {', '.join(BA_SCHEDULES)}, got {config.ba_schedule!r}")
+    for name, value in BA_SCHEDULES[config.ba_schedule].items():
+        owner, _, field_name = name.rpartition(".")
+        setattr(opts.mapper if owner else opts, field_name, value)
     return opts
+
+
+def _global_options(config: SfmConfig, num_frames: int) -> pycolmap.GlobalPipelineOptions:
+    opts = pycolmap.GlobalPipelineOptions()
+    opts.min_model_size = max(3, min(config.min_model_size, num_frames // 2))
+    opts.min_num_matches = config.min_num_matches
+    opts.random_seed = config.random_seed
+    opts.num_threads = config.num_threads
+    return opts
+
+
+
+def run_mapper(db_path: Path, image_dir: Path, out_dir: Path, config: SfmConfig,
+               num_frames: int) -> dict[int, pycolmap.Reconstruction]:
+    """COLMAP's incremental or global (GLOMAP) mapper over a verified database; the models it built."""
+    if config.mapper == "incremental":
+        return pycolmap.incremental_mapping(str(db_path), str(image_dir), str(out_dir),
+                                            _mapper_options(config, num_frames))
+    if config.mapper == "global":
+        return pycolmap.global_mapping(str(db_path), str(image_dir), str(out_dir), _global_options(config, num_frames))
+    raise ValueError(f"mapper must be one of {', '.join(MAPPERS)}, got {config.mapper!r}")
 
 
 def _verification_options(config: SfmConfig) -> pycolmap.TwoViewGeometryOptions:
@@ -192,8 +236,7 @@ def reconstruct_video(video: str, names: Sequence[str], features: Sequence[Featu
         pycolmap.verify_matches(str(db_path), str(pairs), _verification_options(config))
         say(f"{video}: verified {usable} pairs in {time.perf_counter() - t0:.1f} s, mapping")
         (tmp_path / "images").mkdir()
-        models = pycolmap.incremental_mapping(str(db_path), str(tmp_path / "images"), str(tmp_path / "sparse"),
-                                              _mapper_options(config, len(names)))
+        models = run_mapper(db_path, tmp_path / "images", tmp_path / "sparse", config, len(names))
     model = _keep_largest(video, list(models.values()), names, images, config, time.perf_counter() - t0)
     if config.sanity_check:
         model = _sane(model, features, matches, config, say)

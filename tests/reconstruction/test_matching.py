@@ -17,8 +17,13 @@ from pipeline.reconstruction.matching import (
     exhaustive_pairs,
     fundamental_from_poses,
     match_exhaustive,
+    match_pairs,
     mutual_nearest_neighbours,
+    quadratic_pairs,
+    retrieval_pairs,
     sampson_distance,
+    sequential_pairs,
+    video_pairs,
 )
 from tests.conftest import fountain_image
 
@@ -341,3 +346,52 @@ def test_lightglue_fountain_neighbours(fountain_pair: tuple[str, Features, Featu
     assert matcher.match(Features.empty(a.descriptor_dim, a.image_size, backend), b).shape == (0, 2)
     with pytest.raises(ValueError, match="LightGlue matcher is for"):
         matcher.match(a, Features.empty(a.descriptor_dim, a.image_size, "sift"))
+
+
+def test_sequential_pairs_cover_each_window_once() -> None:
+    assert sequential_pairs(4, 2) == [(0, 1), (0, 2), (1, 2), (1, 3), (2, 3)]
+    assert sequential_pairs(1, 5) == [] and sequential_pairs(0, 5) == []
+    assert len(sequential_pairs(30, 5)) == 30 * 5 - 15  # linear in the frame count, not quadratic
+
+
+def test_quadratic_pairs_reach_powers_of_two_beyond_the_window() -> None:
+    assert quadratic_pairs(10, 3) == [(0, 4), (0, 8), (1, 5), (1, 9), (2, 6), (3, 7), (4, 8), (5, 9)]
+    assert quadratic_pairs(10, 4) == [(0, 8), (1, 9)]  # 2**k > window: 8 only
+    assert quadratic_pairs(5, 5) == [] and quadratic_pairs(0, 5) == []
+    assert len(quadratic_pairs(60, 5)) == (60 - 8) + (60 - 16) + (60 - 32)
+
+
+def test_retrieval_pairs_close_the_loop_outside_the_window() -> None:
+    """A camera orbit: frame i looks like frame i + 12 (same side of the object), nothing else does."""
+    rng = np.random.default_rng(0)
+    sides = rng.normal(size=(12, 16))
+    descriptors = np.concatenate([sides, sides + 0.05 * rng.normal(size=(12, 16))])  # (24, 16)
+    loops = retrieval_pairs(descriptors, window=3, k=1)
+    assert all(j - i > 3 for i, j in loops)
+    assert set(loops) == {(i, i + 12) for i in range(12)}
+    assert retrieval_pairs(descriptors, window=3, k=0) == []
+    assert retrieval_pairs(descriptors[:4], window=3, k=2) == []  # no frame is far enough from another
+
+
+def test_video_pairs_by_pairing() -> None:
+    d = np.eye(10)
+    assert video_pairs(10, "exhaustive") == exhaustive_pairs(10)
+    seq = video_pairs(10, "sequential", window=2, retrieval=1, descriptors=d)
+    wide = set(sequential_pairs(10, 2)) | set(quadratic_pairs(10, 2))
+    assert wide < set(seq) and all(j - i > 2 for i, j in set(seq) - wide)  # plus loop closures
+    assert video_pairs(10, "sequential", window=2, retrieval=1) == sorted(wide)  # no descriptors
+    with pytest.raises(ValueError, match="pairing must be one of sequential, exhaustive"):
+        video_pairs(10, "vocab_tree")
+    with pytest.raises(ValueError, match="9 global descriptors for 10 frames"):
+        video_pairs(10, "sequential", descriptors=np.eye(9))
+
+
+def test_match_pairs_matches_only_the_given_pairs() -> None:
+    rng = np.random.default_rng(1)
+    desc = rng.normal(size=(40, 8)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    feats = [Features(rng.uniform(0, 100, (40, 2)).astype(np.float32), desc, np.ones(40, np.float32), (100, 100),
+                      "xfeat") for _ in range(4)]
+    result = match_pairs(feats, create_matcher("mnn", "xfeat"), [(0, 2), (1, 3)])
+    assert sorted(result) == [(0, 2), (1, 3)]
+    assert all(len(m) == 40 for m in result.values())  # identical descriptors: every keypoint matches
