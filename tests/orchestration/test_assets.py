@@ -29,6 +29,7 @@ from pipeline.common.store import SIMILARITY_EDGE
 from pipeline.evaluation.align import sim_error_to_reference, video_truth
 from pipeline.evaluation.groundtruth import load_ground_truth
 from pipeline.evaluation.sfm import score_model
+from pipeline.reconstruction.matching import video_pairs
 from pipeline.settings import Settings, stored_settings
 from resources.io_managers import InMemoryIOManager
 from resources.models import stamp_tags
@@ -92,7 +93,9 @@ def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos:
     descriptors = memory.values[(car, "global_descriptors", first.video_key)]
     assert len(frames) == NUM_FRAMES and feats.names == frames.names
     assert min(feats.keypoint_counts()) > 300
-    assert len(matches.pairs) == NUM_FRAMES * (NUM_FRAMES - 1) // 2
+    # the default sequential pairing: neighbours, 2**k offsets and loop closures retrieved with D
+    assert sorted(matches.pairs) == video_pairs(NUM_FRAMES, "sequential", 5, 3, descriptors.descriptors)
+    assert len(matches.pairs) < NUM_FRAMES * (NUM_FRAMES - 1) // 2
     assert len(narration.segments) > 0
     assert descriptors.descriptors.shape[0] == NUM_FRAMES
     np.testing.assert_allclose(np.linalg.norm(descriptors.descriptors, axis=1), 1.0, atol=1e-4)
@@ -259,7 +262,13 @@ SETTING_CHANGES = [
     ("num_frames", 12, _WHOLE_CHAIN, False), ("sampling", "uniform", _WHOLE_CHAIN, False),
     ("max_long_side", 512, _WHOLE_CHAIN, False), ("seed", 5, _WHOLE_CHAIN, False),
     ("dense_flow", "none", set(), True), ("match_mode", "flow", set(), True), ("num_frame_pairs", 4, set(), True),
-    ("global_descriptor", "gem_aliked", {"global_descriptors"}, False),
+    # the in-video loop closures are retrieved with D: a new descriptor re-matches and re-maps the videos
+    ("global_descriptor", "gem_aliked", {"global_descriptors", "feature_matches", "sfm_model", "training_points"},
+     False),
+    ("video_pairing", "exhaustive", {"feature_matches", "sfm_model", "training_points"}, False),
+    ("pair_window", 3, {"feature_matches", "sfm_model", "training_points"}, False),
+    ("mapper", "global", {"sfm_model", "training_points"}, False),
+    ("ba_schedule", "colmap", {"sfm_model", "training_points"}, False),
     ("workers", 1, set(), False), ("grounding_epochs", 1, set(), False),
 ]
 
@@ -286,8 +295,8 @@ def _check_setting_changes(config: Settings, instance: DagsterInstance, videos: 
                in ln for ln in lines)
     for video in videos:
         counts = {a: _materialisations(instance, car, a, video.video_key) for a in VIDEO_ASSETS}
-        assert counts == {"frames": 1, "narration": 1, "local_features": 1, "feature_matches": 1, "sfm_model": 1,
-                          "global_descriptors": 2, "training_points": 1}, counts
+        assert counts == {"frames": 1, "narration": 1, "local_features": 1, "feature_matches": 2, "sfm_model": 2,
+                          "global_descriptors": 2, "training_points": 2}, counts
     assert stored_settings(config.store_root).global_descriptor == "gem_aliked"
     assert run_pipeline(other, out=lambda _s: None, stages=("videos",)) == []
     assert [r.video_key for r in plan_pairs(instance, videos, tags=stamp_tags(other)).runs] == [pair]
