@@ -267,8 +267,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--matcher", help=f"in-video matcher: mnn or lightglue (default {d.matcher})")
     p.add_argument("--max-keypoints", type=int, help=f"keypoints per frame (default {d.max_keypoints})")
     p.add_argument("--video-pairing", choices=list(PAIRINGS),
-                   help="in-video frame pairs matched: sequential (each frame with its --pair-window next frames "
-                        "and its --pair-retrieval most similar ones) or exhaustive, the paper's "
+                   help="in-video frame pairs matched: sequential (each frame with its --pair-window next frames, "
+                        "the frames 2^k further on and its --pair-retrieval most similar ones) or exhaustive, the "
+                        "paper's "
                         f"(default {d.video_pairing})")
     p.add_argument("--pair-window", type=int, help=f"sequential pairing's temporal window (default {d.pair_window})")
     p.add_argument("--pair-retrieval", type=int,

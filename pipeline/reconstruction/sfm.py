@@ -19,6 +19,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -135,12 +136,17 @@ def build_database(path: Path, names: Sequence[str], features: Sequence[Features
     return pairs
 
 
-def _mapper_options(config: SfmConfig, num_frames: int) -> pycolmap.IncrementalPipelineOptions:
-    opts = pycolmap.IncrementalPipelineOptions()
+def _with_common_options(opts: Any, config: SfmConfig, num_frames: int) -> Any:
+    """The options both mappers share: model size, matches, seed, threads."""
     opts.min_model_size = max(3, min(config.min_model_size, num_frames // 2))
     opts.min_num_matches = config.min_num_matches
     opts.random_seed = config.random_seed
     opts.num_threads = config.num_threads
+    return opts
+
+
+def _mapper_options(config: SfmConfig, num_frames: int) -> pycolmap.IncrementalPipelineOptions:
+    opts = _with_common_options(pycolmap.IncrementalPipelineOptions(), config, num_frames)
     opts.extract_colors = False  # colours come from our own frames, see colour_points()
     if config.ba_schedule not in BA_SCHEDULES:
         raise ValueError(f"ba_schedule must be one of {', '.join(BA_SCHEDULES)}, got {config.ba_schedule!r}")
@@ -151,12 +157,7 @@ def _mapper_options(config: SfmConfig, num_frames: int) -> pycolmap.IncrementalP
 
 
 def _global_options(config: SfmConfig, num_frames: int) -> pycolmap.GlobalPipelineOptions:
-    opts = pycolmap.GlobalPipelineOptions()
-    opts.min_model_size = max(3, min(config.min_model_size, num_frames // 2))
-    opts.min_num_matches = config.min_num_matches
-    opts.random_seed = config.random_seed
-    opts.num_threads = config.num_threads
-    return opts
+    return _with_common_options(pycolmap.GlobalPipelineOptions(), config, num_frames)
 
 
 
