@@ -39,6 +39,7 @@ import numpy as np
 import pandas as pd
 
 from howto3d.tables import format_table
+from pipeline.common.data_root import link_video
 from pipeline.common.store import Store
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,9 +77,7 @@ def demo_root(path: Path) -> Path:
 def one_video_root(demo: Path, out: Path, video: str = "v01_battery") -> Path:
     """A data root of links to one demo video and its side files."""
     shutil.rmtree(out, ignore_errors=True)
-    (out / DEMO_CAR).mkdir(parents=True)
-    for file in (demo / DEMO_CAR).glob(f"{video}.*"):
-        (out / DEMO_CAR / file.name).symlink_to(file.resolve())
+    link_video(demo / DEMO_CAR / f"{video}.mp4", out / DEMO_CAR)
     return out
 
 
@@ -109,8 +108,9 @@ def run_config(data: Path, store: Path, car: str, flags: list[str]) -> dict[str,
 
 def _video_row(store: Path, row: dict[str, object]) -> dict[str, object]:
     car, video = str(row["video"]).split("/", 1)
-    model = Store(store).load_if_present(car, "sfm_model", video)
-    matches = Store(store).load_if_present(car, "feature_matches", video)
+    artifacts = Store(store)
+    model = artifacts.load_if_present(car, "sfm_model", video)
+    matches = artifacts.load_if_present(car, "feature_matches", video)
     return {**row, "sfm_seconds": model.stats.get("sfm_seconds") if model else None,
             "pairs": len(matches.pairs) if matches else None}
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from howto3d.runner import run_pipeline
 from howto3d.tables import print_rows
-from pipeline.common.data_root import scan_data_root
+from pipeline.common.data_root import link_video, scan_data_root
 from pipeline.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -64,9 +64,7 @@ def main() -> int:
     video = next(v for v in videos if args.video in (None, v.label))
     with tempfile.TemporaryDirectory() as tmp:
         data = Path(tmp) / "data" / video.car_model
-        data.mkdir(parents=True)
-        for f in video.path.parent.glob(video.path.stem + ".*"):
-            (data / f.name).symlink_to(f.absolute())
+        link_video(video.path, data)
         settings = Settings(str(data.parent), str(Path(tmp) / "store"), workers=1)
         if args.num_frames:
             settings = dataclasses.replace(settings, num_frames=args.num_frames)

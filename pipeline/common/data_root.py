@@ -228,3 +228,11 @@ def find_video(root: Path | str, car_key: str, video_key: str, language: str = D
         if v.video_key == video_key:
             return v
     raise KeyError(f"video {car_key}/{video_key} is no longer in data root {root}")
+
+
+def link_video(video_file: Path, car_dir: Path) -> None:
+    """Symlink a video file and its side files (``<stem>.*``: ground truth, subtitles) into ``car_dir`` of another
+    data root, e.g. to run one video of a data root on its own."""
+    car_dir.mkdir(parents=True, exist_ok=True)
+    for f in video_file.parent.glob(video_file.stem + ".*"):
+        (car_dir / f.name).symlink_to(f.resolve())
