@@ -1,6 +1,15 @@
 """Divide and conquer against the baseline a user would pick instead: one joint COLMAP model.
 
     python bench/bench_joint.py --data data/demo --car honda_civic_8g --work /tmp/joint
+    python bench/bench_joint.py --scaling --work /tmp/scaling        # n = 2, 5, 10 videos x N = 30, 60 frames
+    python bench/bench_joint.py --incremental 4 9 --work /tmp/incr   # add one video to n done ones
+
+``--scaling`` renders the ``scale`` preset (one car, ten videos) once into ``data/bench_scaling`` and runs
+both sides on its first n videos at N sampled frames each; the joint side only where its exhaustive
+matching stays under ``--joint-max-pairs`` frame pairs (above, it would take hours on 2 cores), and the
+curve is extrapolated from stated cost models fitted on the measured cells (:func:`cost_models`).
+``--incremental`` times, for each n, a full run of n videos, then the run after one more video arrives
+(its own chain, its n pairs, the per-car and shared assets), against a full rebuild of all n + 1.
 
 Both run in this one invocation, one after the other, on the same car model:
 
@@ -29,19 +38,26 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from assets.partitions import GROUNDING_JOB, PAIR_JOB, VIDEO_JOB
 from howto3d.evaluate import evaluate_alignment
+from howto3d.progress import RunOutcome
 from howto3d.runner import run_pipeline
 from howto3d.tables import format_table
+from pipeline.alignment.matches_3d import Matches3D
 from pipeline.alignment.similarity import Sim3
-from pipeline.common.data_root import scan_data_root
-from pipeline.common.store import FRAMES, SFM_MODEL, Store
+from pipeline.common.data_root import VideoSource, link_video, scan_data_root
+from pipeline.common.store import FEATURE_MATCHES, FRAMES, MATCHES_3D, SFM_MODEL, Store, pair_key
 from pipeline.evaluation.align import pck_curve, transfer_errors_cm, video_truth
 from pipeline.evaluation.groundtruth import GroundTruth, load_ground_truth
 from pipeline.reconstruction.local_features import create_extractor
 from pipeline.reconstruction.matching import create_matcher, match_exhaustive
 from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, reconstruct_video
-from pipeline.settings import Settings
+from pipeline.settings import STAGES, Settings
 from resources.models import limit_torch_threads
+from synthetic import generate
+
+ROOT = Path(__file__).resolve().parents[1]
+SCALING_DATA = ROOT / "data" / "bench_scaling"
 
 
 def divide_and_conquer(data: Path, car: str, store: Path, config: Settings) -> tuple[float, dict]:
@@ -106,16 +122,209 @@ def score_joint(rec: pycolmap.Reconstruction, truths: dict[str, GroundTruth]) ->
     return {"pck": pck_curve(errors).tolist(), "videos_in_model": len(vt), "per_video_scale": fits}
 
 
+# ---------------------------------------------------------------------------------------------------------------
+# --scaling and --incremental: n videos x N frames of the ``scale`` preset's car
+
+
+def scaling_videos() -> list[VideoSource]:
+    """The ``scale`` preset's ten videos (rendered once into data/bench_scaling), in a fixed order."""
+    if not SCALING_DATA.is_dir():
+        generate("scale", 0, SCALING_DATA, progress=print)
+    return sorted(scan_data_root(SCALING_DATA), key=lambda v: v.video_key)
+
+
+def subset_root(videos: list[VideoSource], n: int, work: Path) -> Path:
+    """A data root of links to the first ``n`` videos."""
+    root = work / f"data_{n}"
+    shutil.rmtree(root, ignore_errors=True)
+    for v in videos[:n]:
+        link_video(v.path, root / v.car_model)
+    return root
+
+
+def run_cost(outcomes: list[RunOutcome], wall: float) -> dict[str, float]:
+    """Seconds by kind of run: per-video chains, video pairs, the per-car runs, the shared grounding model."""
+    by_job: dict[str, list[float]] = {}
+    for o in outcomes:
+        by_job.setdefault(o.job, []).append(o.seconds)
+    videos, pairs, grounding = by_job.pop(VIDEO_JOB, []), by_job.pop(PAIR_JOB, []), by_job.pop(GROUNDING_JOB, [])
+    return {"wall_s": wall, "video_runs": len(videos), "video_run_s": sum(videos), "pair_runs": len(pairs),
+            "pair_run_s": sum(pairs), "car_run_s": sum(sum(v) for v in by_job.values()),
+            "grounding_s": sum(grounding), "failed_runs": sum(not o.success for o in outcomes)}
+
+
+def timed_run(config: Settings) -> dict[str, float]:
+    t0 = time.perf_counter()
+    outcomes = run_pipeline(config, stages=STAGES, out=lambda _s: None)
+    return run_cost(outcomes, time.perf_counter() - t0)
+
+
+def dc_pairs_matched(store: Path, videos: list[VideoSource]) -> int:
+    """Frame pairs divide and conquer matched and kept: inside each video, and across each video pair."""
+    st = Store(store)
+    inside = sum(len(st.load(v.car_key, FEATURE_MATCHES, v.video_key).pairs) for v in videos)
+    across = 0
+    for i, a in enumerate(videos):
+        for b in videos[i + 1 :]:
+            m3d: Matches3D | None = st.load_if_present(a.car_key, MATCHES_3D, pair_key(a.video_key, b.video_key))
+            across += 0 if m3d is None else len(m3d.per_frame_pair)
+    return inside + across
+
+
+def scaling_cell(videos: list[VideoSource], n: int, frames: int, work: Path, joint_max_pairs: int) -> dict:
+    """Both sides on the first ``n`` videos at ``frames`` sampled frames each (the joint side only where its
+    exhaustive matching stays under ``joint_max_pairs``)."""
+    data, store = subset_root(videos, n, work / f"{n}x{frames}"), work / f"{n}x{frames}" / "store"
+    config = Settings(data_root=str(data), store_root=str(store), num_frames=frames)
+    car = videos[0].car_model
+    cost = timed_run(config)
+    align = next(iter(evaluate_alignment(data, store, car)["cars"]), {})
+    dc_wall = cost["wall_s"] - cost["grounding_s"]  # the joint side has no grounding model to train
+    row = {"videos": n, "frames": frames, "total_frames": n * frames, **cost, "dc_align_s": dc_wall,
+           "dc_registered": _registered_fraction(store, data, car, frames),
+           "dc_pairs": dc_pairs_matched(store, videos[:n]),
+           "dc_pck8": align.get("pck_graph", [0.0] * 30)[7], "dc_connected": align.get("connected", 0)}
+    exhaustive = (n * frames) * (n * frames - 1) // 2
+    row["joint_pairs_exhaustive"] = exhaustive
+    if exhaustive <= joint_max_pairs:
+        joint_s, joint = joint_baseline(data, car, store, config)
+        row.update(joint_s=joint_s, joint_registered=joint["registered_fraction"], joint_pck8=joint["pck"][7],
+                   joint_pairs=joint["pairs_matched"], joint_features_s=joint["seconds_features"],
+                   joint_matching_s=joint["seconds_matching"], joint_sfm_s=joint["seconds_sfm"],
+                   joint_videos_in_model=joint["videos_in_model"])
+    print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
+    return row
+
+
+def cost_models(rows: list[dict]) -> dict[str, dict[str, float]]:
+    """Stated cost models, fitted on the measured cells (least squares), per frame count N.
+
+    divide and conquer: ``T(n) = a n + b n(n-1)/2 + c``: one chain per video, one alignment per video pair,
+    a per-car fan-in; fitted on the wall times without the grounding model (the runs' own seconds say which
+    term is which). joint: ``T(F) = f F + m P(F)``, ``F = nN`` frames, ``P = F(F-1)/2`` exhaustive pairs:
+    features per frame, matching plus two-view verification per pair (mapping, superlinear in F, is folded
+    into both); fitted on every measured joint cell."""
+    models: dict[str, dict[str, float]] = {}
+    for frames in sorted({r["frames"] for r in rows}):
+        cells = [r for r in rows if r["frames"] == frames]
+        n = np.array([r["videos"] for r in cells], float)
+        design = np.stack([n, n * (n - 1) / 2, np.ones_like(n)], axis=1)
+        coef = np.linalg.lstsq(design, np.array([r["dc_align_s"] for r in cells]), rcond=None)[0]
+        models[f"dc_{frames}"] = {"per_video_s": coef[0], "per_pair_s": coef[1], "per_car_s": coef[2]}
+    joint = [r for r in rows if "joint_s" in r]
+    if len(joint) >= 2:
+        f = np.array([r["total_frames"] for r in joint], float)
+        design = np.stack([f, f * (f - 1) / 2], axis=1)
+        coef = np.linalg.lstsq(design, np.array([r["joint_s"] for r in joint]), rcond=None)[0]
+        models["joint"] = {"per_frame_s": coef[0], "per_pair_s": coef[1]}
+    return models
+
+
+def predict_dc(model: dict[str, float], n: int) -> float:
+    return model["per_video_s"] * n + model["per_pair_s"] * n * (n - 1) / 2 + model["per_car_s"]
+
+
+def predict_joint(model: dict[str, float], frames: int) -> float:
+    return model["per_frame_s"] * frames + model["per_pair_s"] * frames * (frames - 1) / 2
+
+
+def scaling(work: Path, counts: list[int], frame_counts: list[int], joint_max_pairs: int) -> dict:
+    videos = scaling_videos()
+    if max(counts) > len(videos):
+        raise SystemExit(f"the scale preset has {len(videos)} videos; asked for {max(counts)}")
+    rows = [scaling_cell(videos, n, frames, work, joint_max_pairs) for frames in frame_counts for n in counts]
+    models = cost_models(rows)
+    table = []
+    for r in rows:
+        joint_s = r.get("joint_s")
+        modelled = joint_s is None and "joint" in models
+        joint_time = predict_joint(models["joint"], r["total_frames"]) if modelled else joint_s
+        table.append({"n x N": f"{r['videos']} x {r['frames']}", "dc s": r["dc_align_s"],
+                      "dc pairs": r["dc_pairs"], "dc reg": r["dc_registered"], "dc pck@8": r["dc_pck8"],
+                      "joint s": joint_time if joint_time is not None else float("nan"),
+                      "joint": "measured" if joint_s is not None else ("modelled" if modelled else "not run"),
+                      "joint pairs": r["joint_pairs_exhaustive"], "joint reg": r.get("joint_registered", float("nan")),
+                      "joint pck@8": r.get("joint_pck8", float("nan")),
+                      "joint / dc": (joint_time / r["dc_align_s"]) if joint_time is not None else float("nan")})
+    print(format_table(pd.DataFrame(table), ".3g"))
+    extrapolated = extrapolate(models, max(frame_counts))
+    for line in extrapolated["lines"]:
+        print(line)
+    return {"cells": rows, "models": models, "table": table, "extrapolated": extrapolated}
+
+
+def extrapolate(models: dict[str, dict[str, float]], frames: int) -> dict:
+    """The fitted curves at 100 videos of one car and at a catalogue of 1000 videos (100 cars x 10)."""
+    dc, joint = models.get(f"dc_{frames}"), models.get("joint")
+    out: dict[str, object] = {"frames": frames, "lines": []}
+    if dc is None or joint is None:
+        return out
+    one_car = predict_dc(dc, 100), predict_joint(joint, 100 * frames)
+    catalogue = 100 * predict_dc(dc, 10), 100 * predict_joint(joint, 10 * frames)
+    out.update(car_100={"dc_s": one_car[0], "joint_s": one_car[1]},
+               catalogue_1000={"dc_s": catalogue[0], "joint_s": catalogue[1]})
+    out["lines"] = [
+        f"model dc (N={frames}): {dc['per_video_s']:.1f} s/video + {dc['per_pair_s']:.1f} s/video pair + "
+        f"{dc['per_car_s']:.1f} s/car; joint: {joint['per_frame_s']:.2f} s/frame + {1000 * joint['per_pair_s']:.1f} "
+        "ms/frame pair",
+        f"100 videos x {frames} frames, one car: dc {one_car[0] / 3600:.1f} h, joint {one_car[1] / 3600:.0f} h "
+        f"({one_car[1] / one_car[0]:.0f}x)",
+        f"1000 videos x {frames} frames as 100 cars x 10: dc {catalogue[0] / 3600:.0f} h, joint "
+        f"{catalogue[1] / 3600:.0f} h ({catalogue[1] / catalogue[0]:.0f}x)"]
+    return out
+
+
+def incremental(work: Path, counts: list[int], frames: int) -> list[dict]:
+    """For each n: a full run of n videos, the run after video n + 1 arrives, a full rebuild of n + 1."""
+    videos, rows = scaling_videos(), []
+    for n in counts:
+        cell = work / f"incremental_{n}"
+        data, store = subset_root(videos, n, cell), cell / "store"
+        config = Settings(data_root=str(data), store_root=str(store), num_frames=frames)
+        first = timed_run(config)
+        link_video(videos[n].path, data / videos[n].car_model)
+        added = timed_run(config)
+        full_data = subset_root(videos, n + 1, cell / "full")
+        full = timed_run(Settings(data_root=str(full_data), store_root=str(cell / "full" / "store"), num_frames=frames))
+        row = {"n": n, "first_n_s": first["wall_s"], "add_one_s": added["wall_s"], "rebuild_s": full["wall_s"],
+               "ratio": added["wall_s"] / full["wall_s"], "target": 1.5 / n,
+               "add_video_runs": added["video_runs"], "add_pair_runs": added["pair_runs"],
+               "add_video_s": added["video_run_s"], "add_pairs_s": added["pair_run_s"],
+               "add_car_s": added["car_run_s"], "add_grounding_s": added["grounding_s"]}
+        print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
+        rows.append(row)
+    print(format_table(pd.DataFrame(rows), ".3g"))
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--car", required=True)
+    ap.add_argument("--data", help="data root (one car's two sides)")
+    ap.add_argument("--car", help="car model of --data")
     ap.add_argument("--work", required=True, help="scratch folder (the divide-and-conquer store goes here)")
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--scaling", action="store_true", help="the curve over --videos x --frames of the scale preset")
+    ap.add_argument("--videos", type=int, nargs="+", default=[2, 5, 10])
+    ap.add_argument("--frames", type=int, nargs="+", default=[30, 60])
+    ap.add_argument("--joint-max-pairs", type=int, default=12000,
+                    help="run the joint side only up to this many exhaustive frame pairs (above: modelled)")
+    ap.add_argument("--incremental", type=int, nargs="+", metavar="N",
+                    help="add one video to N done ones, against a full rebuild (scale preset, first --frames)")
     args = ap.parse_args()
     limit_torch_threads(1)  # as the pipeline's resources do, so both sides run on the same footing
     work = Path(args.work)
     shutil.rmtree(work, ignore_errors=True)
+    if args.scaling or args.incremental:
+        result: dict[str, object] = {}
+        if args.scaling:
+            result["scaling"] = scaling(work, args.videos, args.frames, args.joint_max_pairs)
+        if args.incremental:
+            result["incremental"] = incremental(work, args.incremental, args.frames[0])
+        if args.json:
+            Path(args.json).write_text(json.dumps(result, default=float, indent=1))
+        return
+    if not (args.data and args.car):
+        ap.error("--data and --car are required without --scaling / --incremental")
     data = Path(args.data)
     store = work / "store"
     config = Settings(data_root=str(data), store_root=str(store))

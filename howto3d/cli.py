@@ -249,7 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("synth", help="render a synthetic narrated-video data root with ground truth")
-    p.add_argument("--preset", choices=["tiny", "demo", "bench"], default="demo")
+    p.add_argument("--preset", choices=["tiny", "demo", "bench", "scale"], default="demo")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True)
     p.add_argument("--cars", nargs="*", help="restrict to these car models")

@@ -35,4 +35,9 @@ PRESETS: dict[str, Preset] = {
     "bench": Preset(
         "bench", CAR_MODELS, (4, 8), (80, 100), 10.0, ((640, 360), (800, 450), (960, 540)), realism="real"
     ),
+    # One car model filmed ten times, long enough to sample 60 distinct frames per video: the scaling
+    # curve of divide and conquer against one joint reconstruction (bench/bench_joint.py --scaling).
+    "scale": Preset(
+        "scale", CAR_MODELS[:1], (10, 10), (130, 150), 12.0, ((640, 360), (800, 450), (960, 540))
+    ),
 }

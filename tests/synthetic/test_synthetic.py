@@ -246,7 +246,7 @@ def test_features_on_decoded_frame(tiny: tuple[Path, list[Path], list[str]]) -> 
 
 
 def test_video_plans_of_presets() -> None:
-    for name in ("demo", "bench"):
+    for name in ("demo", "bench", "scale"):
         p = PRESETS[name]
         for car in p.cars:
             plans = gen.plan_videos(p, car, SEED)
@@ -255,6 +255,8 @@ def test_video_plans_of_presets() -> None:
             assert {"air_filter", "brake_fluid"} <= set(tasks) and set(tasks) <= set(TASKS)
             assert any(q.sweep for q in plans) and len({q.video_id for q in plans}) == len(plans)
     assert set(PRESETS["bench"].cars) == set(CAR_MODELS)
+    scale = PRESETS["scale"]  # ten videos long enough for 60 distinct sampled frames each
+    assert len(gen.plan_videos(scale, scale.cars[0], SEED)) == 10 and scale.frames[0] >= 2 * 60
 
 
 def test_layouts_plausible() -> None:
