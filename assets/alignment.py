@@ -26,8 +26,9 @@ from dagster import (
 
 from pipeline.alignment.alignment_graph import AlignmentEdge, AlignmentGraphArtifact, build_alignment_graph
 from pipeline.alignment.global_descriptors import GlobalDescriptors, describe_images
-from pipeline.alignment.matches_3d import Matches3D, VideoView, match_pair_3d, select_frame_pairs
+from pipeline.alignment.matches_3d import Matches3D, VideoView
 from pipeline.alignment.merged_model import MergedModel, merge_models, sim3_table, top_view_by_video
+from pipeline.alignment.second_chance import pair_matches_3d
 from pipeline.alignment.similarity import EDGE_SUMMARY_COLUMNS, SimilarityEdge, edges_table, estimate_similarity
 from pipeline.alignment.verification import apply_verification
 from pipeline.common.geometry import model_centre, model_extent
@@ -105,11 +106,12 @@ def build_alignment_assets() -> list[AssetsDefinition]:
         stamp = match_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target), stamps.tags)
         a, b = _views(frames, local_features, global_descriptors, sfm_model)
         config = alignment.config()
-        pairs_table = select_frame_pairs(a, b, config)
-        result = match_pair_3d(a, b, pairs_table, flow.flow(), config)
-        context.log.info(f"{context.partition_key}: {len(pairs_table)} frame pairs, {len(result.table)} 3D matches")
+        pairs_table, result, second = pair_matches_3d(a, b, flow.flow(), config)
+        context.log.info(f"{context.partition_key}: {len(pairs_table)} frame pairs, {len(result.table)} 3D matches"
+                         + (" (with a second retrieval pass)" if second else ""))
         return Output(result, metadata={
-            "frame_pairs": len(pairs_table), "matches_3d": len(result.table), "flow": flow.backend,
+            "frame_pairs": len(pairs_table), "matches_3d": len(result.table), "second_chance": second,
+            "flow": flow.backend,
             "mode": config.match_mode, "seconds": time.perf_counter() - t0, FINGERPRINT: stamp,
             "pairs": MetadataValue.md(result.per_frame_pair.head(20).to_markdown(index=False))})
 

@@ -97,11 +97,13 @@ def build_video_grounding_assets() -> list[AssetsDefinition]:
         locators, missing = supervision.locators()
         for name, why in missing.items():
             context.log.warning(f"supervision backend {name} unavailable: {why}")
+        source = data_root.video_at(context.partition_key)
         try:
+            windows = supervision.hand_windows_of(source.path, narration, frames, sfm_model.reconstruction, locators)
             result = video_training_points(narration, frames, sfm_model.reconstruction, locators,
                                            supervision.frames_per_segment,
                                            features=dict(zip(local_features.names, local_features.features,
-                                                             strict=True)))
+                                                             strict=True)), hand_windows=windows)
         finally:
             for locator in locators:
                 locator.close()
@@ -112,7 +114,8 @@ def build_video_grounding_assets() -> list[AssetsDefinition]:
             **{f"rows_{k}": v for k, v in counts.items()}, "seconds": time.perf_counter() - t0,
             "backends": ", ".join(loc.name for loc in locators), "unavailable_backends": ", ".join(missing) or "(none)",
             "status": MetadataValue.md(_status_md(result.table)),
-            FINGERPRINT: training_fingerprint(data_root.video_at(context.partition_key), stamps.tags)})
+            "hand_windows": windows is not None,
+            FINGERPRINT: training_fingerprint(source, stamps.tags)})
 
     return [training_points]
 

@@ -30,7 +30,8 @@ from pipeline.alignment.alignment_graph import AlignmentEdge, build_alignment_gr
 from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.dense_flow import create_dense_flow
 from pipeline.alignment.global_descriptors import create_global_descriptor, describe_images
-from pipeline.alignment.matches_3d import VideoView, match_pair_3d, select_frame_pairs
+from pipeline.alignment.matches_3d import VideoView
+from pipeline.alignment.second_chance import pair_matches_3d
 from pipeline.alignment.similarity import estimate_similarity
 from pipeline.common.data_root import scan_data_root
 from pipeline.common.geometry import model_centre, model_extent
@@ -86,8 +87,7 @@ def run_mode(views: dict, truths: dict, variant: str, flow_name: str, num_pairs:
     t0 = time.perf_counter()
     edges, rejected = [], 0
     for a, b in itertools.combinations(sorted(views), 2):
-        pairs = select_frame_pairs(views[a], views[b], config)
-        m3d = match_pair_3d(views[a], views[b], pairs, flow, config)
+        _, m3d, _ = pair_matches_3d(views[a], views[b], flow, config)
         edge = estimate_similarity(m3d, a, b, model_extent(views[b].rec), config)
         if edge.accepted and edge.sim is not None:
             edges.append(AlignmentEdge(a, b, edge.sim, edge.num_inliers, edge.inlier_ratio))

@@ -33,7 +33,8 @@ _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "match
                   "mapper": "mapper", "ba_schedule": "ba_schedule",
                   "num_frames": "num_frames", "sampling": "sampling", "seed": "seed",
                   "global_descriptor": "global_descriptor", "dense_flow": "dense_flow", "match_mode": "match_mode",
-                  "num_frame_pairs": "num_frame_pairs", "supervision": "grounding_backends",
+                  "num_frame_pairs": "num_frame_pairs", "second_chance": "second_chance",
+                  "supervision": "grounding_backends",
                   "grounding_epochs": "grounding_epochs", "freeze_encoder": "freeze_encoder", "workers": "workers",
                   "grounding_holdout": "grounding_holdout",
                   "executor": "executor", "dask_scheduler": "dask_scheduler", "dagster_storage": "dagster_storage",
@@ -107,6 +108,10 @@ def cmd_eval_align(args: argparse.Namespace) -> int:
     for car in result["cars"]:
         print(f"\n{car['car']}: reference {car['reference']}, connected {car['connected']}/{car['videos']}"
               + (f", disconnected {car['disconnected']}" if car["disconnected"] else ""))
+        for video, o in car.get("disconnected_overlap", {}).items():
+            print(f"  {video}: " + (f"shares views with {o['best']} ({o['shared_points']} co-visible true points): "
+                                    "an edge the pipeline missed" if o["overlap"] else
+                                    f"no true overlap with another video ({o['shared_points']} co-visible points)"))
         if car["sim3_errors"]:
             print(format_table(pd.DataFrame(car["sim3_errors"]), ".3g"))
         if car.get("edges"):
@@ -287,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--match-mode", choices=list(MATCH_MODES), help=f"default {d.match_mode}")
     p.add_argument("--num-frame-pairs", type=int,
                    help=f"N_M cross-video frame pairs per video pair (default {d.num_frame_pairs})")
+    p.add_argument("--second-chance", action=argparse.BooleanOptionalAction, default=None,
+                   help="a video pair whose N_M frame pairs give no accepted Sim(3) gets N_M more, re-ranked by "
+                        f"verified local matches over a wide shortlist (default {'on' if d.second_chance else 'off'})")
     p.add_argument("--subtitle-language", metavar="LANG",
                    help="preferred language among yt-dlp's <video>.<lang>.srt|vtt subtitles, then the plain "
                         f"<video>.srt, then any (default {d.subtitle_language})")

@@ -120,6 +120,7 @@ def run_pipeline(config: Settings, car: str | None = None, force: bool = False,
     One run at a time per store (a second waits for the first, then finds its work done); runs left
     STARTED by a killed process are marked failed first, and a killed step's temporary files removed.
     """
+    prestart_workers(config)
     videos, report = scan_report(config.data_root, car=car, language=config.subtitle_language)
     for line in report.lines():
         out(line)
@@ -272,7 +273,11 @@ def _run_one(engine: Engine, run: PlannedRun, counter: str, out: Printer) -> Run
 _WORKER: dict[str, object] = {}
 
 
-def _worker_init(config: Settings, lines: object) -> None:
+def _worker_init(config: Settings, lines: object, environ: dict[str, str], cwd: str) -> None:
+    # the fork server started with this command's environment and folder, which may have changed since
+    os.environ.clear()
+    os.environ.update(environ)
+    os.chdir(cwd)
     out = lines.put  # type: ignore[attr-defined]
     _WORKER.update(engine=make_engine(config, store_instance(config.store_root), out), out=out)
 
@@ -281,12 +286,32 @@ def _worker_run(counter: str, run: PlannedRun) -> RunOutcome:
     return _run_one(_WORKER["engine"], run, counter, _WORKER["out"])  # type: ignore[arg-type]
 
 
+# Worker processes are forked from a fork server that imports these once (a plain fork would copy the parent's
+# torch threads and SQLite connections; a spawned worker re-imports them, about 10 s of CPU each on 2 cores).
+WORKER_PRELOAD = ("torch", "pycolmap", "cv2", "dagster", "assets.definitions", "howto3d.runner")
+
+
+def _worker_context() -> multiprocessing.context.BaseContext:
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(list(WORKER_PRELOAD))
+    return ctx
+
+
+def prestart_workers(config: Settings) -> None:
+    """Start the workers' fork server now, so that its imports overlap this process's scanning and planning."""
+    if config.workers > 1 and config.executor == "local":
+        from multiprocessing import forkserver
+
+        _worker_context()
+        forkserver.ensure_running()
+
+
 def _run_parallel(config: Settings, runs: list[PlannedRun], out: Printer, workers: int) -> list[RunOutcome]:
-    ctx = multiprocessing.get_context("spawn")  # fork would copy the parent's torch and SQLite state
-    with ctx.Manager() as manager:
+    ctx = _worker_context()
+    with ctx.Manager() as manager:  # a manager's queue: a worker dying mid-write cannot wedge the others
         lines = manager.Queue()
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
-                                 initargs=(config, lines)) as pool:
+                                 initargs=(config, lines, dict(os.environ), os.getcwd())) as pool:
             futures = [pool.submit(_worker_run, f"[{i}/{len(runs)}]", run) for i, run in enumerate(runs, 1)]
             pending = set(futures)
             while pending:

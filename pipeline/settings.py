@@ -55,7 +55,7 @@ ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     names.FEATURE_MATCHES: ("matcher", "video_pairing", "pair_window", "pair_retrieval"),
     names.SFM_MODEL: ("seed", "mapper", "ba_schedule"),
     names.GLOBAL_DESCRIPTORS: ("global_descriptor",),
-    names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs"),
+    names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs", "second_chance"),
     names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder", "grounding_holdout"),
 }
 
@@ -82,6 +82,8 @@ class Settings:
     dense_flow: str = "pixelmap"  # dense flow G: pixelmap, xfeat_star, homography, none
     match_mode: str = AlignmentConfig.match_mode  # cross-video 2D matches: combined, local, flow, verified
     num_frame_pairs: int = AlignmentConfig.num_frame_pairs  # N_M frame pairs per video pair
+    # a video pair whose N_M frame pairs give no accepted Sim(3) gets a second, verified retrieval pass
+    second_chance: bool = AlignmentConfig.second_chance
     grounding_backends: tuple[str, ...] = SUPERVISION_BACKENDS  # supervision backends trained, one model each
     grounding_epochs: int = TrainConfig.epochs
     freeze_encoder: bool = TrainConfig.freeze_encoder  # train only the per-car heads

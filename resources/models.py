@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pycolmap
 from dagster import ConfigurableResource, IOManager
 from pydantic import PrivateAttr
 
@@ -23,9 +24,11 @@ from pipeline.common import store as names
 from pipeline.common.data_root import DEFAULT_LANGUAGE, VideoSource, find_video
 from pipeline.common.store import Store, split_partition
 from pipeline.grounding.config import TrainConfig
+from pipeline.grounding.hand_windows import HandDetection, HandWindowConfig, hand_window_detections
 from pipeline.grounding.model import TextEncoder
-from pipeline.grounding.supervision import PER_VIDEO_BACKENDS, FrameLocator, create_locator
-from pipeline.reconstruction.frames import FrameSamplingConfig
+from pipeline.grounding.narration import Narration
+from pipeline.grounding.supervision import FINGERTIPS, PER_VIDEO_BACKENDS, FrameLocator, HandLocator, create_locator
+from pipeline.reconstruction.frames import FrameSamplingConfig, FrameSet
 from pipeline.reconstruction.local_features import LocalFeatureExtractor, create_extractor
 from pipeline.reconstruction.matching import Matcher, create_matcher, video_pairs
 from pipeline.reconstruction.sfm import SfmConfig
@@ -153,13 +156,15 @@ class AlignmentSettings(ConfigurableResource):
     interpolate_depth: bool = AlignmentConfig.interpolate_depth
     inlier_threshold: float = AlignmentConfig.inlier_threshold
     min_inliers: int = AlignmentConfig.min_inliers
+    second_chance: bool = AlignmentConfig.second_chance
 
     def config(self) -> AlignmentConfig:
         return AlignmentConfig(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode,
                                tolerance_px=self.tolerance_px, interpolate_depth=self.interpolate_depth,
-                               inlier_threshold=self.inlier_threshold, min_inliers=self.min_inliers)
+                               inlier_threshold=self.inlier_threshold, min_inliers=self.min_inliers,
+                               second_chance=self.second_chance)
 
-    _MATCH_FIELDS = ("num_frame_pairs", "match_mode", "tolerance_px", "interpolate_depth")
+    _MATCH_FIELDS = ("num_frame_pairs", "match_mode", "tolerance_px", "interpolate_depth", "second_chance")
     _EDGE_FIELDS = ("inlier_threshold", "min_inliers")
 
     def match_tag(self, flow_backend: str) -> str:
@@ -187,6 +192,18 @@ class SupervisionResource(ConfigurableResource):
 
     backends: list[str] = list(PER_VIDEO_BACKENDS)
     frames_per_segment: int = 3
+    hand_windows: bool = True  # hands: detect inside each segment's window (pipeline.grounding.hand_windows)
+
+    def hand_windows_of(self, path: Path, narration: Narration, frames: FrameSet, rec: pycolmap.Reconstruction,
+                        locators: list[FrameLocator]) -> dict[int, list[HandDetection]] | None:
+        """The ``hands`` detections inside each narration segment's window, or None (no ``hands`` locator, the
+        option off, or a folder of images rather than a video file)."""
+        hands = next((loc for loc in locators if isinstance(loc, HandLocator)), None)
+        if hands is None or not self.hand_windows or not path.is_file():
+            return None
+        registered = {im.name for im in rec.images.values() if im.has_pose}
+        return hand_window_detections(path, narration.segments, frames, registered, hands.detect, FINGERTIPS,
+                                      HandWindowConfig(per_segment=self.frames_per_segment))
 
     def locators(self) -> tuple[list[FrameLocator], dict[str, str]]:
         found, missing = [], {}
@@ -225,7 +242,8 @@ class GroundingSettings(ConfigurableResource):
 
 
 def alignment_settings(settings: Settings) -> AlignmentSettings:
-    return AlignmentSettings(num_frame_pairs=settings.num_frame_pairs, match_mode=settings.match_mode)
+    return AlignmentSettings(num_frame_pairs=settings.num_frame_pairs, match_mode=settings.match_mode,
+                             second_chance=settings.second_chance)
 
 
 def alignment_tags(settings: Settings) -> tuple[str, str]:

@@ -14,6 +14,12 @@ class AlignmentConfig:
     # RANSAC and have a 3D track on both sides; the N_M best verified pairs are kept. See bench/bench_align.py.
     rerank_candidates: int = 0
     rerank_max_per_frame: int = 8
+    # Second-chance retrieval (pipeline.alignment.second_chance): a pair whose first N_M frame pairs give no
+    # accepted Sim(3) gets N_M more, re-ranked by verified local matches over a shortlist of this many candidates
+    # (most of the two videos' registered frame pairs), for videos the global descriptor alone cannot connect.
+    second_chance: bool = False
+    second_chance_candidates: int = 400
+    second_chance_max_per_frame: int = 12
     epipolar_px: float = 4.0
     match_mode: str = "combined"  # combined | local | flow (the paper's Fig. 3 ablation) | verified
     tolerance_px: float = 8.0  # t: local match kept when the dense field agrees within t pixels

@@ -117,6 +117,38 @@ def direct_lookup(edges: Mapping[tuple[str, str], Sim3]) -> Callable[[str, str],
     return sim_for
 
 
+def world_points(truth: VideoTruth) -> np.ndarray:
+    """``(P, 3)`` the video's model points in metres in the world frame (through its camera fit)."""
+    points = np.array([p.xyz for p in truth.rec.points3D.values()], float).reshape(-1, 3)
+    return truth.model_to_world.apply(points) if len(points) else points
+
+
+def true_overlap(truths: Mapping[str, VideoTruth], videos: Sequence[str], radius_m: float = 0.02,
+                 min_points: int = 30) -> dict[str, dict[str, object]]:
+    """For each of ``videos``: does it truly share views with another video of ``truths``?
+
+    Co-visible true points: a point of the video's model (in world metres through its camera fit) counts when
+    another video's model has a point within ``radius_m`` of it, i.e. both reconstructed that surface. The
+    video overlaps the other video with the most such points when there are at least ``min_points``.
+
+    Returns:
+        ``{video: {"overlap": bool, "best": other video or None, "shared_points": int}}``.
+    """
+    from scipy.spatial import cKDTree
+
+    clouds = {v: world_points(t) for v, t in truths.items()}
+    trees = {v: cKDTree(c) for v, c in clouds.items() if len(c)}
+    out: dict[str, dict[str, object]] = {}
+    for video in videos:
+        own = clouds.get(video, np.zeros((0, 3)))
+        shared = {u: int(np.isfinite(tree.query(own, distance_upper_bound=radius_m)[0]).sum()) if len(own) else 0
+                  for u, tree in trees.items() if u != video}
+        best = max(shared, key=lambda u: (shared[u], u), default=None)
+        count = shared.get(best, 0) if best is not None else 0
+        out[video] = {"overlap": count >= min_points, "best": best, "shared_points": count}
+    return out
+
+
 def evaluate_car(car_key: str, videos: int, truths: Mapping[str, VideoTruth], graph: AlignmentGraph,
                  direct_edges: Mapping[tuple[str, str], Sim3]) -> dict[str, object]:
     """PCK curves (direct / graph), per-video Sim(3) errors and connected fraction of one car.
@@ -130,8 +162,14 @@ def evaluate_car(car_key: str, videos: int, truths: Mapping[str, VideoTruth], gr
     ref = graph.reference
     sim_rows = [{"video": k, **sim_error_to_reference(truths[k], truths[ref], graph.to_reference[k])}
                 for k in sorted(truths) if ref in truths and k in graph.to_reference and k != ref]
+    # a disconnected video that truly overlaps no other one cannot be connected: said, and not held against
+    # the pipeline in connected_of_connectable
+    overlap = true_overlap(truths, [v for v in graph.disconnected if v in truths])
+    no_overlap = sorted(v for v, o in overlap.items() if not o["overlap"])
     return {"car": car_key, "videos": videos, "reference": ref, "connected": len(graph.to_reference),
             "connected_fraction": len(graph.to_reference) / max(videos, 1),
+            "disconnected_overlap": overlap, "no_true_overlap": no_overlap,
+            "connected_of_connectable": len(graph.to_reference) / max(videos - len(no_overlap), 1),
             "pck_direct": pck_curve(errors_direct).tolist(), "pck_graph": pck_curve(errors_graph).tolist(),
             "pairs": len(errors_graph), "sim3_errors": sim_rows, "disconnected": graph.disconnected}
 
@@ -151,6 +189,8 @@ def summarise(per_car: Sequence[dict[str, object]]) -> dict[str, object]:
     videos = sum(int(r["videos"]) for r in per_car)
     summary = {"cars": len(per_car), "pck_graph_8cm": float(graph_curve[7]), "pck_direct_10cm": float(direct_curve[9]),
                "pck_graph_10cm": float(graph_curve[9]), "pck_direct_8cm": float(direct_curve[7]),
-               "connected_fraction": sum(int(r["connected"]) for r in per_car) / max(videos, 1)}
+               "connected_fraction": sum(int(r["connected"]) for r in per_car) / max(videos, 1),
+               "connected_of_connectable": sum(int(r["connected"]) for r in per_car)
+               / max(videos - sum(len(r.get("no_true_overlap", [])) for r in per_car), 1)}
     return {"summary": summary, "thresholds_cm": THRESHOLDS_CM.tolist(), "pck_graph": graph_curve.tolist(),
             "pck_direct": direct_curve.tolist(), "cars": per_car}

@@ -22,7 +22,14 @@ import pycolmap
 
 from pipeline.alignment.similarity import Sim3
 from pipeline.common.artifacts import write_json, write_parquet
-from pipeline.grounding.back_projection import BackProjectionConfig, back_project, camera_views, model_points
+from pipeline.grounding.back_projection import (
+    BackProjectionConfig,
+    CameraView,
+    back_project,
+    camera_views,
+    model_points,
+)
+from pipeline.grounding.hand_windows import HandDetection
 from pipeline.grounding.narration import Cue, Narration
 from pipeline.grounding.supervision import FrameLocator, MilConfig, MilFrame, locate_phrases_mil, segment_frames
 from pipeline.grounding.voxels import VoxelGrid
@@ -83,14 +90,18 @@ class TrainingPoints:
 def video_training_points(narration: Narration, frames: FrameSet, rec: pycolmap.Reconstruction,
                           locators: Sequence[FrameLocator],
                           per_segment: int = 3, config: BackProjectionConfig | None = None,
-                          features: Mapping[str, Features] | None = None) -> TrainingPoints:
+                          features: Mapping[str, Features] | None = None,
+                          hand_windows: Mapping[int, Sequence[HandDetection]] | None = None) -> TrainingPoints:
     """Rows for every (segment, registered frame, backend); ``rec`` is the video's pycolmap model.
 
-    With ``features`` (frame name -> local features) the used frames' MIL bags are kept too.
+    With ``features`` (frame name -> local features) the used frames' MIL bags are kept too. With
+    ``hand_windows`` (segment -> detections inside its window, :func:`hand_window_detections`) the ``hands``
+    rows come from those detections instead of from the segment's sampled frames.
     """
     views = camera_views(rec)
     points = model_points(rec)
     images = frames.by_name()
+    per_frame = [loc for loc in locators if hand_windows is None or loc.name != "hands"]
     rows: list[dict] = []
     for i, seg in enumerate(narration.segments):
         if not looks_english(seg.text):
@@ -100,16 +111,30 @@ def video_training_points(narration: Narration, frames: FrameSet, rec: pycolmap.
         if not chosen:
             rows.append(_row(i, seg, "", "*", "no_registered_frame"))
         for name in chosen:
-            for locator in locators:
+            for locator in per_frame:
                 xy = locator.locate(images[name])
                 if xy is None:
                     rows.append(_row(i, seg, name, locator.name, "not_located"))
                     continue
                 xyz = back_project(views[name], points, xy, config)
                 rows.append(_row(i, seg, name, locator.name, OK if xyz is not None else "no_surface", xy, xyz))
+        if hand_windows is not None and chosen and len(per_frame) < len(locators):
+            rows += _window_rows(i, seg, hand_windows.get(i, ()), views, points, config)
     table = pd.DataFrame(rows, columns=POINT_COLUMNS)
     bags = mil_bags(table, features) if features else pd.DataFrame(columns=BAG_COLUMNS)
     return TrainingPoints(narration.video, table, bags)
+
+
+def _window_rows(i: int, seg: Cue, detections: Sequence[HandDetection], views: Mapping[str, CameraView],
+                 points: np.ndarray, config: BackProjectionConfig | None) -> list[dict]:
+    """The ``hands`` rows of one segment from its window's detections (one ``not_located`` row without any)."""
+    if not detections:
+        return [_row(i, seg, "", "hands", "not_located")]
+    rows = []
+    for d in detections:
+        xyz = back_project(views[d.frame], points, d.xy, config)
+        rows.append(_row(i, seg, d.frame, "hands", OK if xyz is not None else "no_surface", d.xy, xyz))
+    return rows
 
 
 PAIR_COLUMNS = ["video", "backend", "segment", "text", "frame", "X", "Y", "Z", "voxel", "status"]

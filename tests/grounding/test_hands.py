@@ -57,3 +57,61 @@ def test_detections_on_rendered_hands_lie_on_the_hand(locator: HandLocator, tiny
                 assert x0 - 20 <= point[0] <= x1 + 20 and y0 - 20 <= point[1] <= y1 + 20, (point, f["hand_box"])
                 hits += 1
     assert total > 0 and hits > 0, (hits, total)
+
+
+
+def _hand_runs(truth: list[dict], min_fraction: float = 0.03) -> list[tuple[float, float]]:
+    """[start, end] seconds of each run of consecutive frames that show the rendered hand."""
+    runs, start, last = [], None, None
+    for f in truth:
+        shown = f["hand_box"] is not None and f["hand_fraction"] >= min_fraction
+        if shown and start is None:
+            start = f["time"]
+        if not shown and start is not None:
+            runs.append((start, last))
+            start = None
+        last = f["time"]
+    return runs + ([(start, last)] if start is not None else [])
+
+
+def test_hand_windows_detect_on_every_window_frame_and_find_the_rendered_hand(locator: HandLocator,
+                                                                                tiny_data: Path) -> None:
+    """Issue 14: the detector runs on every frame of the video inside a narration segment's window (not only
+    on the few sampled frames), each detection is carried to the nearest registered frame, and what it finds
+    on the synthetic renders lies on the true hand."""
+    from pipeline.common.data_root import scan_data_root
+    from pipeline.grounding.hand_windows import HandWindowConfig, hand_window_detections
+    from pipeline.grounding.narration import Cue
+    from pipeline.grounding.supervision import FINGERTIPS
+    from pipeline.reconstruction.frames import FrameSamplingConfig, sample_frames
+
+    found = 0
+    for video in scan_data_root(tiny_data):
+        truth = json.loads(video.ground_truth.read_text())["frames"]
+        # one narration segment over each stretch that shows the hand (where a narrator says what they touch)
+        segments = [Cue(a, b, "remove the part") for a, b in _hand_runs(truth)]
+        frames = sample_frames(video, FrameSamplingConfig(num_frames=8))
+        registered = set(frames.names[::2])  # half the sampled frames "registered"
+        seen: list[np.ndarray] = []
+
+        def counting(image: np.ndarray, seen: list = seen) -> list:
+            seen.append(image)
+            return locator.detect(image)
+
+        windows = hand_window_detections(video.path, segments, frames, registered, counting, FINGERTIPS,
+                                         HandWindowConfig(per_segment=50, max_gap_s=10.0))
+        in_windows = [f for f in truth if any(c.start - 1e-6 <= f["time"] <= c.end + 1e-6 for c in segments)]
+        assert len(seen) == len(in_windows) > len(segments)  # every frame of every window, decoded once
+        for i, detections in windows.items():
+            for d in detections:
+                assert d.frame in registered
+                gap = abs(d.time - frames.times[frames.names.index(d.frame)])
+                others = [abs(d.time - t) for n, t in zip(frames.names, frames.times, strict=True) if n in registered]
+                assert gap == min(others) and segments[i].start - 1e-6 <= d.time <= segments[i].end + 1e-6
+                f = min(truth, key=lambda f: abs(f["time"] - d.time))  # the decoded frame it was found on
+                x0, y0, x1, y1 = f["hand_box"]
+                s = frames.scales[frames.names.index(d.frame)]
+                x, y = (d.xy + 0.5) / s - 0.5
+                assert x0 - 20 <= x <= x1 + 20 and y0 - 20 <= y <= y1 + 20, (video.label, d, f["hand_box"])
+                found += 1
+    assert found > 0

@@ -1,0 +1,92 @@
+"""Seed sweep (issue 14): the ``demo`` preset rendered from seeds never used for tuning, the whole pipeline at
+its defaults on each, scored against ground truth; mean and worst seed per figure.
+
+    .venv/bin/python bench/bench_seeds.py                         # seeds 11 12 13 14 15, default settings
+    .venv/bin/python bench/bench_seeds.py --seeds 11 12 --run-flag=--second-chance --tag second_chance
+
+The defaults were tuned on seed 0 (and the ``bench`` preset's seed 0), so seeds 11-15 are unseen. Each seed
+renders into ``data/bench_seeds/seed_S`` once and runs ``howto3d run`` into a fresh store
+(``store/bench_seeds/<tag>/seed_S``); ``--run-flag`` passes extra ``howto3d run`` flags, so a candidate
+default is compared with the current one on the same renders. Per seed: registered fraction and median
+camera-centre error (``eval sfm``), graph PCK@8cm, direct PCK@10cm, connected fraction and connected
+fraction of the videos that truly overlap another (``eval align``), grounding PCK@30cm of the best backend
+and per backend, and the training texts per backend (``eval ground``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from howto3d.evaluate import evaluate_alignment, evaluate_grounding, evaluate_sfm
+from howto3d.tables import print_rows
+from synthetic import generate
+
+ROOT = Path(__file__).resolve().parents[1]
+UNSEEN_SEEDS = (11, 12, 13, 14, 15)
+FIGURES = ("registered", "centre_error_cm", "graph_pck_8cm", "direct_pck_10cm", "connected", "connectable",
+           "ground_pck_30cm")
+
+
+def run_seed(seed: int, tag: str, flags: list[str]) -> dict[str, object]:
+    data = ROOT / "data" / "bench_seeds" / f"seed_{seed}"
+    if not data.is_dir():
+        generate("demo", seed, data, progress=print)
+    store = ROOT / "store" / "bench_seeds" / tag / f"seed_{seed}"
+    shutil.rmtree(store, ignore_errors=True)
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "howto3d.cli", "run", "--data", str(data), "--store", str(store),
+                    "--keep-going", *flags], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+    seconds = time.perf_counter() - t0
+    _, sfm = evaluate_sfm(data, store)
+    align = evaluate_alignment(data, store)["summary"]
+    ground = evaluate_grounding(data, store)
+    texts = {b: t.get("texts") for b, t in ground["training"].items()}
+    return {"seed": seed, "seconds": round(seconds), "registered": sfm["registered"] / max(sfm["frames"], 1),
+            "centre_error_cm": sfm["median_centre_error_cm"], "graph_pck_8cm": align["pck_graph_8cm"],
+            "direct_pck_10cm": align["pck_direct_10cm"], "connected": align["connected_fraction"],
+            "connectable": align["connected_of_connectable"], "ground_pck_30cm": ground["summary"]["pck_30cm"],
+            "best_backend": ground["summary"]["best_backend"],
+            "pck_30cm_by_backend": ground["summary"]["pck_30cm_by_backend"], "texts_by_backend": texts}
+
+
+def summary_rows(rows: list[dict]) -> list[dict]:
+    """Mean and worst seed of every figure (worst: the highest error, the lowest of the others)."""
+    out = []
+    for name, pick in (("mean", np.mean), ("worst", None)):
+        row: dict[str, object] = {"seed": name}
+        for key in FIGURES:
+            values = np.array([r[key] for r in rows], float)
+            worst = np.nanmax(values) if key == "centre_error_cm" else np.nanmin(values)
+            row[key] = float(pick(values)) if pick is not None else float(worst)
+        out.append(row)
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(UNSEEN_SEEDS))
+    parser.add_argument("--run-flag", action="append", default=[], help="extra `howto3d run` flag (repeatable)")
+    parser.add_argument("--tag", default="defaults", help="names the stores of this configuration")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    rows = []
+    for seed in args.seeds:
+        rows.append(run_seed(seed, args.tag, args.run_flag))
+        print(json.dumps(rows[-1], default=float), flush=True)
+    table = [{k: r[k] for k in ("seed", *FIGURES, "best_backend")} for r in rows] + summary_rows(rows)
+    print_rows(table)
+    if args.json:
+        args.json.write_text(json.dumps({"seeds": rows, "summary": summary_rows(rows)}, default=float, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,89 @@
+"""The ``hands`` supervision inside each narration segment's time window (paper section 4.1, issue 14).
+
+The sampled SfM frames are too few for a hand detector: a 30-frame sample of a 12 s video gives each
+narration segment about three frames, and a hand is visible (and detected) on a small share of frames. So the
+detector runs on the video's own frames inside each segment's window [start, end], decoded once for all
+segments; each detection is carried to the registered frame nearest in time (at most ``max_gap_s`` away) and
+back-projected through that frame's camera (its pixel scaled to the stored frame). The camera moves little in
+that gap; the error this adds is measured in docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.grounding.narration import Cue
+from pipeline.reconstruction.frames import FrameSet
+from pipeline.reconstruction.video_decode import decode_all, probe
+
+
+@dataclass(frozen=True)
+class HandWindowConfig:
+    per_segment: int = 3  # most confident detections kept per segment
+    max_gap_s: float = 1.0  # a detection farther than this from every registered frame is dropped
+    stride: int = 1  # detect on every stride-th frame of a window
+
+
+@dataclass(frozen=True)
+class HandDetection:
+    """One detection carried to a registered frame: its name, the pixel there (stored resolution), the
+    detector's confidence and the time of the decoded frame it came from."""
+
+    frame: str
+    xy: np.ndarray  # (2,)
+    confidence: float
+    time: float
+
+
+Detector = Callable[[np.ndarray], list[tuple[float, np.ndarray]]]  # HandLocator.detect
+
+
+def window_frame_indices(segments: Sequence[Cue], fps: float, frames: int, stride: int = 1) -> set[int]:
+    """Frame indices (from the stream's start, at ``fps``) inside any segment's window, every ``stride``-th."""
+    wanted: set[int] = set()
+    for seg in segments:
+        first, last = int(np.ceil(seg.start * fps)), int(np.floor(seg.end * fps))
+        wanted.update(range(max(first, 0), min(last, frames - 1) + 1, max(stride, 1)))
+    return wanted
+
+
+def nearest_registered(time: float, frames: FrameSet, registered: set[str]) -> tuple[str, float] | None:
+    """The registered sampled frame nearest to ``time``: (name, gap in seconds), or None without one."""
+    cands = [(abs(t - time), n) for n, t in zip(frames.names, frames.times, strict=True) if n in registered]
+    if not cands:
+        return None
+    gap, name = min(cands)
+    return name, gap
+
+
+def hand_window_detections(path: Path, segments: Sequence[Cue], frames: FrameSet, registered: set[str],
+                           detect: Detector, tip_index: Sequence[int],
+                           config: HandWindowConfig | None = None) -> dict[int, list[HandDetection]]:
+    """Segment index -> its kept detections (most confident first; empty when none).
+
+    ``detect`` is the detector's per-image call (``HandLocator.detect``: (confidence, (21, 2) landmarks)
+    per hand, most confident first); ``tip_index`` picks the landmarks whose mean is the point.
+    """
+    config = config or HandWindowConfig()
+    info = probe(path)
+    wanted = window_frame_indices(segments, info.fps or 1.0, info.frames, config.stride)
+    scales = dict(zip(frames.names, frames.scales, strict=True))
+    found: dict[int, list[HandDetection]] = {i: [] for i in range(len(segments))}
+    for decoded in decode_all(path, info, wanted):
+        hands = detect(decoded.image)
+        target = nearest_registered(decoded.time, frames, registered) if hands else None
+        if target is None or target[1] > config.max_gap_s:
+            continue
+        confidence, landmarks = hands[0]
+        h, w = decoded.image.shape[:2]
+        tip = np.clip(landmarks[list(tip_index)].mean(axis=0), 0, [w - 1, h - 1])
+        scale = scales[target[0]]
+        detection = HandDetection(target[0], (tip + 0.5) * scale - 0.5, float(confidence), decoded.time)
+        for i, seg in enumerate(segments):
+            if seg.start <= decoded.time <= seg.end:
+                found[i].append(detection)
+    return {i: sorted(d, key=lambda x: (-x.confidence, x.time))[: config.per_segment] for i, d in found.items()}
