@@ -10,7 +10,7 @@ that gap; the error this adds is measured in docs/benchmarks.md.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +18,7 @@ import numpy as np
 
 from pipeline.grounding.narration import Cue
 from pipeline.reconstruction.frames import FrameSet
-from pipeline.reconstruction.video_decode import decode_all, probe
+from pipeline.reconstruction.video_decode import DecodedFrame, VideoInfo, decode_all, decode_near, probe
 
 
 @dataclass(frozen=True)
@@ -26,6 +26,9 @@ class HandWindowConfig:
     per_segment: int = 3  # most confident detections kept per segment
     max_gap_s: float = 1.0  # a detection farther than this from every registered frame is dropped
     stride: int = 1  # detect on every stride-th frame of a window
+    # at most this many window frames per video, evenly spread (a 20-minute narrated video would otherwise
+    # send tens of thousands of frames through the detector, about 50 ms each)
+    max_frames: int = 240
 
 
 @dataclass(frozen=True)
@@ -42,13 +45,28 @@ class HandDetection:
 Detector = Callable[[np.ndarray], list[tuple[float, np.ndarray]]]  # HandLocator.detect
 
 
-def window_frame_indices(segments: Sequence[Cue], fps: float, frames: int, stride: int = 1) -> set[int]:
-    """Frame indices (from the stream's start, at ``fps``) inside any segment's window, every ``stride``-th."""
+def window_frame_indices(segments: Sequence[Cue], fps: float, frames: int, stride: int = 1,
+                         max_frames: int | None = None) -> list[int]:
+    """Frame indices (from the stream's start, at ``fps``) inside any segment's window, every ``stride``-th,
+    ascending; at most ``max_frames`` of them, evenly spread."""
     wanted: set[int] = set()
     for seg in segments:
         first, last = int(np.ceil(seg.start * fps)), int(np.floor(seg.end * fps))
         wanted.update(range(max(first, 0), min(last, frames - 1) + 1, max(stride, 1)))
-    return wanted
+    ordered = sorted(wanted)
+    if max_frames is not None and len(ordered) > max_frames > 0:
+        ordered = [ordered[i] for i in np.unique(np.linspace(0, len(ordered) - 1, max_frames).round().astype(int))]
+    return ordered
+
+
+def _decoded(path: Path, info: VideoInfo, indices: list[int]) -> Iterator[DecodedFrame]:
+    """The frames at ``indices``: one decoding pass when they are a good share of the video, else a seek to
+    each (a long video with a few narrated stretches)."""
+    if len(indices) * 4 >= info.frames or not info.fps:
+        yield from decode_all(path, info, set(indices))
+        return
+    for group in decode_near(path, info, [i / info.fps for i in indices], 1):
+        yield from group
 
 
 def nearest_registered(time: float, frames: FrameSet, registered: set[str]) -> tuple[str, float] | None:
@@ -70,10 +88,10 @@ def hand_window_detections(path: Path, segments: Sequence[Cue], frames: FrameSet
     """
     config = config or HandWindowConfig()
     info = probe(path)
-    wanted = window_frame_indices(segments, info.fps or 1.0, info.frames, config.stride)
+    wanted = window_frame_indices(segments, info.fps or 1.0, info.frames, config.stride, config.max_frames)
     scales = dict(zip(frames.names, frames.scales, strict=True))
     found: dict[int, list[HandDetection]] = {i: [] for i in range(len(segments))}
-    for decoded in decode_all(path, info, wanted):
+    for decoded in _decoded(path, info, wanted):
         hands = detect(decoded.image)
         target = nearest_registered(decoded.time, frames, registered) if hands else None
         if target is None or target[1] > config.max_gap_s:

@@ -166,3 +166,25 @@ def test_training_points_count_every_skipped_segment() -> None:
     pairs = car_training_pairs(aligned, grid)
     labelled = pairs[pairs["status"] == "ok"]
     assert len(labelled) == 2 and (labelled["voxel"] >= 0).all() and (labelled["video"] == "v").all()
+
+
+def test_hand_window_frames_cover_the_windows_and_respect_the_cap(tiny_data: Path) -> None:
+    """Window frames (issue 14): every frame inside a segment, capped and evenly spread for long narration;
+    a few frames of a long video are reached by seeking, with the same frames as one decoding pass."""
+    from pipeline.common.data_root import scan_data_root
+    from pipeline.grounding.hand_windows import _decoded, window_frame_indices
+    from pipeline.grounding.narration import Cue
+    from pipeline.reconstruction.video_decode import decode_all, probe
+
+    segments = [Cue(1.0, 2.0, "a"), Cue(1.5, 3.0, "b"), Cue(10.0, 10.5, "c")]
+    assert window_frame_indices(segments, 10.0, 200) == list(range(10, 31)) + list(range(100, 106))
+    assert window_frame_indices(segments, 10.0, 102) == list(range(10, 31)) + [100, 101]  # clipped to the video
+    capped = window_frame_indices(segments, 10.0, 200, max_frames=5)
+    assert len(capped) == 5 and capped[0] == 10 and capped[-1] == 105
+    assert window_frame_indices([], 10.0, 200) == []
+    video = scan_data_root(tiny_data)[0]
+    info = probe(video.path)
+    seeked = list(_decoded(video.path, info, [5, 40]))  # 2 of 60 frames: one seek each
+    passed = [f for f in decode_all(video.path, info, {5, 40})]
+    assert [round(f.time, 3) for f in seeked] == [round(f.time, 3) for f in passed] == [0.5, 4.0]
+    assert all(np.array_equal(s.image, p.image) for s, p in zip(seeked, passed, strict=True))
