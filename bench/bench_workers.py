@@ -3,6 +3,7 @@ in the same invocation.
 
     .venv/bin/python bench/bench_workers.py                       # demo preset, one car, videos stage
     .venv/bin/python bench/bench_workers.py --stages videos pairs --workers 1 2
+    .venv/bin/python bench/bench_workers.py --stages videos pairs cars grounding --per-stage  # each stage timed
     .venv/bin/python bench/bench_workers.py --workers 2 --dask 2  # local processes vs a local Dask cluster
 
 Renders (once) the ``demo`` preset's first car into ``data/bench_workers`` and runs the pipeline into a
@@ -35,6 +36,8 @@ def main() -> int:
     parser.add_argument("--dask", type=int, nargs="*", default=[],
                         help="also run with --executor dask on a local Dask cluster of this many workers")
     parser.add_argument("--stages", nargs="+", default=["videos"])
+    parser.add_argument("--per-stage", action="store_true",
+                        help="run each of --stages as its own command into the same store, timing each")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     data = ROOT / "data" / "bench_workers"
@@ -45,17 +48,22 @@ def main() -> int:
         store = ROOT / "store" / f"bench_workers_{executor}_{n}"
         shutil.rmtree(store, ignore_errors=True)
         cmd = [sys.executable, "-m", "howto3d.cli", "run", "--data", str(data), "--store", str(store),
-               "--workers", str(n), "--executor", executor, "--keep-going", "--stages", *args.stages]
-        t0 = time.perf_counter()
-        subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
-        wall = time.perf_counter() - t0
+               "--workers", str(n), "--executor", executor, "--keep-going", "--stages"]
+        walls = {}
+        for stages in [[s] for s in args.stages] if args.per_stage else [args.stages]:
+            t0 = time.perf_counter()
+            subprocess.run(cmd + stages, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+            walls[" + ".join(stages)] = round(time.perf_counter() - t0, 1)
         _, summary = evaluate_sfm(data, store)
-        rows.append({"executor": executor, "workers": n, "wall_s": round(wall, 1),
+        rows.append({"executor": executor, "workers": n, "wall_s": round(sum(walls.values()), 1),
+                     **({f"{k} s": v for k, v in walls.items()} if args.per_stage else {}),
                      "registered": f"{summary['registered']}/{summary['frames']}",
                      "median_centre_error_cm": round(summary["median_centre_error_cm"], 3)})
         print(rows[-1], flush=True)
     for row in rows:
         row["speed-up"] = round(rows[0]["wall_s"] / row["wall_s"], 2)
+        for stage in args.stages if args.per_stage else []:
+            row[f"{stage} speed-up"] = round(rows[0][f"{stage} s"] / row[f"{stage} s"], 2)
     print_rows(rows, args.json)
     return 0
 
