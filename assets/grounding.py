@@ -23,9 +23,11 @@ from dagster import (
     AssetIn,
     AssetKey,
     AssetsDefinition,
+    DagsterRunStatus,
     Failure,
     MetadataValue,
     Output,
+    RunsFilter,
     asset,
 )
 
@@ -195,7 +197,8 @@ def build_grounding_model_asset() -> AssetsDefinition:
     def grounding_model(context: AssetExecutionContext, grounding_settings: GroundingSettings,
                         grounding_data: dict[str, GroundingData],
                         ) -> Iterator[Output[GroundingModels] | AssetCheckResult]:
-        limit_torch_threads(grounding_settings.torch_threads)
+        started = context.instance.get_runs_count(RunsFilter(statuses=[DagsterRunStatus.STARTED]))
+        limit_torch_threads(grounding_settings.threads(started))
         available = {d.car: d for d in grounding_data.values()}
         cars = context.instance.get_dynamic_partitions(CARS.name)
         missing = sorted(c for c in cars if c not in available)

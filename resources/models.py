@@ -234,7 +234,14 @@ class GroundingSettings(ConfigurableResource):
     label_sigma_voxels: float = TrainConfig.label_sigma_voxels
     seed: int = TrainConfig.seed
     holdout: float = TrainConfig.holdout
-    torch_threads: int = 1
+    # 0: every core while this is the only run in progress (the last, fan-in run of `howto3d run`), else one;
+    # measured on the scale car's 25 texts: 17.4 s on two threads against 29.1 s on one
+    torch_threads: int = 0
+
+    def threads(self, runs_in_progress: int) -> int:
+        if self.torch_threads > 0:
+            return self.torch_threads
+        return (os.cpu_count() or 1) if runs_in_progress <= 1 else 1
 
     def train_config(self) -> TrainConfig:
         return TrainConfig(epochs=self.epochs, batch_size=self.batch_size, freeze_encoder=self.freeze_encoder,
