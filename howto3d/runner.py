@@ -120,7 +120,6 @@ def run_pipeline(config: Settings, car: str | None = None, force: bool = False,
     One run at a time per store (a second waits for the first, then finds its work done); runs left
     STARTED by a killed process are marked failed first, and a killed step's temporary files removed.
     """
-    prestart_workers(config)
     videos, report = scan_report(config.data_root, car=car, language=config.subtitle_language)
     for line in report.lines():
         out(line)
@@ -295,15 +294,6 @@ def _worker_context() -> multiprocessing.context.BaseContext:
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(list(WORKER_PRELOAD))
     return ctx
-
-
-def prestart_workers(config: Settings) -> None:
-    """Start the workers' fork server now, so that its imports overlap this process's scanning and planning."""
-    if config.workers > 1 and config.executor == "local":
-        from multiprocessing import forkserver
-
-        _worker_context()
-        forkserver.ensure_running()
 
 
 def _run_parallel(config: Settings, runs: list[PlannedRun], out: Printer, workers: int) -> list[RunOutcome]:
