@@ -101,7 +101,7 @@ def build_video_grounding_assets() -> list[AssetsDefinition]:
             context.log.warning(f"supervision backend {name} unavailable: {why}")
         source = data_root.video_at(context.partition_key)
         try:
-            windows = supervision.hand_windows_of(source.path, narration, frames, sfm_model.reconstruction, locators)
+            windows = supervision.hand_windows_of(source.path, narration, frames, sfm_model, locators)
             result = video_training_points(narration, frames, sfm_model.reconstruction, locators,
                                            supervision.frames_per_segment,
                                            features=dict(zip(local_features.names, local_features.features,

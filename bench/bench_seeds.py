@@ -59,15 +59,10 @@ def run_seed(seed: int, tag: str, flags: list[str]) -> dict[str, object]:
 
 def summary_rows(rows: list[dict]) -> list[dict]:
     """Mean and worst seed of every figure (worst: the highest error, the lowest of the others)."""
-    out = []
-    for name, pick in (("mean", np.mean), ("worst", None)):
-        row: dict[str, object] = {"seed": name}
-        for key in FIGURES:
-            values = np.array([r[key] for r in rows], float)
-            worst = np.nanmax(values) if key == "centre_error_cm" else np.nanmin(values)
-            row[key] = float(pick(values)) if pick is not None else float(worst)
-        out.append(row)
-    return out
+    values = {key: np.array([r[key] for r in rows], float) for key in FIGURES}
+    worst = {key: np.nanmax(v) if key == "centre_error_cm" else np.nanmin(v) for key, v in values.items()}
+    return [{"seed": "mean", **{key: float(np.mean(v)) for key, v in values.items()}},
+            {"seed": "worst", **{key: float(w) for key, w in worst.items()}}]
 
 
 def main() -> int:
@@ -81,10 +76,10 @@ def main() -> int:
     for seed in args.seeds:
         rows.append(run_seed(seed, args.tag, args.run_flag))
         print(json.dumps(rows[-1], default=float), flush=True)
-    table = [{k: r[k] for k in ("seed", *FIGURES, "best_backend")} for r in rows] + summary_rows(rows)
-    print_rows(table)
+    summary = summary_rows(rows)
+    print_rows([{k: r[k] for k in ("seed", *FIGURES, "best_backend")} for r in rows] + summary)
     if args.json:
-        args.json.write_text(json.dumps({"seeds": rows, "summary": summary_rows(rows)}, default=float, indent=1))
+        args.json.write_text(json.dumps({"seeds": rows, "summary": summary}, default=float, indent=1))
     return 0
 
 

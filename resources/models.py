@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pycolmap
 from dagster import ConfigurableResource, IOManager
 from pydantic import PrivateAttr
 
@@ -31,7 +30,7 @@ from pipeline.grounding.supervision import FINGERTIPS, PER_VIDEO_BACKENDS, Frame
 from pipeline.reconstruction.frames import FrameSamplingConfig, FrameSet
 from pipeline.reconstruction.local_features import LocalFeatureExtractor, create_extractor
 from pipeline.reconstruction.matching import Matcher, create_matcher, video_pairs
-from pipeline.reconstruction.sfm import SfmConfig
+from pipeline.reconstruction.sfm import SfmConfig, SfmModel
 from pipeline.settings import Settings, settings_tag
 from resources.io_managers import StoreIOManager
 
@@ -194,14 +193,14 @@ class SupervisionResource(ConfigurableResource):
     frames_per_segment: int = 3
     hand_windows: bool = True  # hands: detect inside each segment's window (pipeline.grounding.hand_windows)
 
-    def hand_windows_of(self, path: Path, narration: Narration, frames: FrameSet, rec: pycolmap.Reconstruction,
+    def hand_windows_of(self, path: Path, narration: Narration, frames: FrameSet, model: SfmModel,
                         locators: list[FrameLocator]) -> dict[int, list[HandDetection]] | None:
         """The ``hands`` detections inside each narration segment's window, or None (no ``hands`` locator, the
         option off, or a folder of images rather than a video file)."""
         hands = next((loc for loc in locators if isinstance(loc, HandLocator)), None)
         if hands is None or not self.hand_windows or not path.is_file():
             return None
-        registered = {im.name for im in rec.images.values() if im.has_pose}
+        registered = set(model.registered_names)
         return hand_window_detections(path, narration.segments, frames, registered, hands.detect, FINGERTIPS,
                                       HandWindowConfig(per_segment=self.frames_per_segment))
 

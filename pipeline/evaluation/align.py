@@ -23,6 +23,7 @@ from pipeline.alignment.similarity import Sim3
 from pipeline.common.geometry import rotation_angle_deg
 from pipeline.evaluation.groundtruth import GroundTruth
 from pipeline.evaluation.sfm import pose_aware_fit, registered_poses
+from pipeline.grounding.back_projection import model_points
 
 THRESHOLDS_CM = np.arange(1, 31, dtype=float)
 
@@ -119,7 +120,7 @@ def direct_lookup(edges: Mapping[tuple[str, str], Sim3]) -> Callable[[str, str],
 
 def world_points(truth: VideoTruth) -> np.ndarray:
     """``(P, 3)`` the video's model points in metres in the world frame (through its camera fit)."""
-    points = np.array([p.xyz for p in truth.rec.points3D.values()], float).reshape(-1, 3)
+    points = model_points(truth.rec)
     return truth.model_to_world.apply(points) if len(points) else points
 
 
