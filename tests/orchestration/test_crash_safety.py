@@ -49,6 +49,15 @@ def _wait_for_line(proc: subprocess.Popen, needle: str, timeout_s: float) -> lis
     raise AssertionError(f"{needle!r} not printed within {timeout_s} s:\n" + "\n".join(lines[-20:]))
 
 
+def _wait_for_scratch(store: Path, timeout_s: float) -> None:
+    scratch, t0 = Store(store).scratch, time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        if scratch.is_dir() and any(p.name.startswith("howto3d-sfm--") for p in scratch.iterdir()):
+            return
+        time.sleep(0.01)
+    raise AssertionError(f"no mapper scratch folder appeared under {scratch} within {timeout_s} s")
+
+
 def test_killed_run_is_marked_failed_and_a_waiting_run_finishes_only_what_is_missing(
         tiny_data: Path, tmp_path: Path) -> None:
     data, store = tmp_path / "data", tmp_path / "store"
@@ -58,22 +67,28 @@ def test_killed_run_is_marked_failed_and_a_waiting_run_finishes_only_what_is_mis
     cmd = [sys.executable, "-m", "howto3d.cli", "run", "--data", str(data), "--store", str(store),
            "--num-frames", str(NUM_FRAMES), "--num-frame-pairs", "6", "--stages", "videos"]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    first = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # the first run gets its own process group, so that it and any worker it started can be frozen and killed
+    first = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             start_new_session=True)
     try:
         _wait_for_line(first, "sfm_model ...", 240)
+        # freeze the first run inside the mapper (its scratch folder exists), so that the kill below lands
+        # mid-step however slow the machine is at starting the second run
+        _wait_for_scratch(store, 120)
+        os.killpg(first.pid, signal.SIGSTOP)
         # a second run on the same store waits for the first instead of doing the same work
         second = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                   text=True)
-        _wait_for_line(second, "waiting for the other howto3d run on this store", 60)
-        time.sleep(1.0)  # inside the mapper: its scratch folder exists
+        _wait_for_line(second, "waiting for the other howto3d run on this store", 120)
         assert any(p.name.startswith("howto3d-sfm--") for p in Store(store).scratch.iterdir())
-        first.send_signal(signal.SIGKILL)
+        os.killpg(first.pid, signal.SIGKILL)
         first.wait(30)
         out, _ = second.communicate(timeout=300)
     finally:
-        for proc in (first, locals().get("second")):
-            if proc is not None and proc.poll() is None:
-                proc.kill()
+        if first.poll() is None:
+            os.killpg(first.pid, signal.SIGKILL)
+        if locals().get("second") is not None and second.poll() is None:
+            second.kill()
     assert second.returncode == 0, out
     assert "marked run" in out and "failed: its process" in out
     assert "removed 1 temporary folder(s) left by killed runs" in out
