@@ -115,6 +115,17 @@ def test_the_ui_shows_the_store_and_materialises_a_partition(tiny_run: Settings,
         ui.send_signal(signal.SIGTERM)
         ui.wait(timeout=60)
     # every process `howto3d ui` started (dagster dev, webserver, daemon, code servers) has stopped
-    time.sleep(1)
-    survivors = [pid for pid in tree if psutil.pid_exists(pid) and psutil.Process(pid).status() != "zombie"]
+    deadline = time.monotonic() + 15  # children may take a moment after the parent to exit
+    while True:
+        survivors = [pid for pid in tree if _alive(pid)]
+        if not survivors or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
     assert len(tree) >= 3 and survivors == [], (tree, survivors)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
