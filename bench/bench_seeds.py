@@ -2,7 +2,7 @@
 its defaults on each, scored against ground truth; mean and worst seed per figure.
 
     .venv/bin/python bench/bench_seeds.py                         # seeds 11 12 13 14 15, default settings
-    .venv/bin/python bench/bench_seeds.py --seeds 11 12 --run-flag=--second-chance --tag second_chance
+    .venv/bin/python bench/bench_seeds.py --run-flag=--second-chance --tag second_chance --from-tag defaults
 
 The defaults were tuned on seed 0 (and the ``bench`` preset's seed 0), so seeds 11-15 are unseen. Each seed
 renders into ``data/bench_seeds/seed_S`` once and runs ``howto3d run`` into a fresh store
@@ -35,12 +35,14 @@ FIGURES = ("registered", "centre_error_cm", "graph_pck_8cm", "direct_pck_10cm", 
            "ground_pck_30cm")
 
 
-def run_seed(seed: int, tag: str, flags: list[str]) -> dict[str, object]:
+def run_seed(seed: int, tag: str, flags: list[str], from_tag: str | None = None) -> dict[str, object]:
     data = ROOT / "data" / "bench_seeds" / f"seed_{seed}"
     if not data.is_dir():
         generate("demo", seed, data, progress=print)
     store = ROOT / "store" / "bench_seeds" / tag / f"seed_{seed}"
     shutil.rmtree(store, ignore_errors=True)
+    if from_tag:  # start from another configuration's finished store: only what the flags change re-runs
+        shutil.copytree(ROOT / "store" / "bench_seeds" / from_tag / f"seed_{seed}", store)
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "howto3d.cli", "run", "--data", str(data), "--store", str(store),
                     "--keep-going", *flags], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
@@ -70,11 +72,13 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=list(UNSEEN_SEEDS))
     parser.add_argument("--run-flag", action="append", default=[], help="extra `howto3d run` flag (repeatable)")
     parser.add_argument("--tag", default="defaults", help="names the stores of this configuration")
+    parser.add_argument("--from-tag", help="copy this tag's finished stores first, so that only the assets the "
+                        "--run-flag settings change re-materialise")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     rows = []
     for seed in args.seeds:
-        rows.append(run_seed(seed, args.tag, args.run_flag))
+        rows.append(run_seed(seed, args.tag, args.run_flag, args.from_tag))
         print(json.dumps(rows[-1], default=float), flush=True)
     summary = summary_rows(rows)
     print_rows([{k: r[k] for k in ("seed", *FIGURES, "best_backend")} for r in rows] + summary)
