@@ -38,6 +38,7 @@ from .grounding import (
 )
 from .partitions import CAR_JOB, GROUNDING_JOB, PAIR_JOB, PHRASE_JOB, VIDEO_JOB
 from .reconstruction import build_car_assets, build_video_assets
+from .registration import stored_descriptors
 from .sensors import build_new_video_sensor, build_rescan_schedule
 
 
@@ -59,7 +60,9 @@ def build_definitions(config: Settings, io_manager: IOManager | None = None) -> 
         assets=video_assets + pair_assets + car_assets + shared,
         jobs=jobs,
         schedules=[build_rescan_schedule(config.data_root, jobs[0], tags, language=config.subtitle_language)],
-        sensors=[build_new_video_sensor(config.data_root, jobs, tags, language=config.subtitle_language)],
+        sensors=[build_new_video_sensor(config.data_root, jobs, tags, language=config.subtitle_language,
+                                        pair_budget=config.pair_budget,
+                                        descriptors=stored_descriptors(config.store_root))],
         resources=build_resources(config, io_manager),
         executor=build_executor(config),
     )

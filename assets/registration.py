@@ -10,9 +10,11 @@ alone, so adding a video runs only that video (and the per-car assets that depen
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from itertools import combinations
 
+import numpy as np
 from dagster import (
     AssetKey,
     AssetMaterialization,
@@ -22,6 +24,7 @@ from dagster import (
     EventLogRecord,
 )
 
+from pipeline.alignment.pair_budget import budgeted_pairs
 from pipeline.common.data_root import VideoSource
 from pipeline.common.store import (
     ALIGNMENT_GRAPH,
@@ -35,6 +38,7 @@ from pipeline.common.store import (
     SFM_MODEL,
     SIMILARITY_EDGE,
     TRAINING_POINTS,
+    Store,
     pair_key,
 )
 from pipeline.settings import settings_tag
@@ -93,16 +97,27 @@ class PlannedRun:
 class RegistrationPlan:
     new_partitions: dict[str, list[str]] = field(default_factory=dict)  # partitions def name -> keys
     runs: list[PlannedRun] = field(default_factory=list)
+    # partitions to delete: pairs left out by a pair budget whose edges are out of date
+    removed_partitions: dict[str, list[str]] = field(default_factory=dict)
 
     def merged(self, other: RegistrationPlan) -> RegistrationPlan:
-        new = {k: list(v) for k, v in self.new_partitions.items()}
-        for k, v in other.new_partitions.items():
-            new.setdefault(k, []).extend(v)
-        return RegistrationPlan(new, self.runs + other.runs)
+        new, removed = _union(self.new_partitions, other.new_partitions), _union(self.removed_partitions,
+                                                                                 other.removed_partitions)
+        return RegistrationPlan(new, self.runs + other.runs, removed)
 
     def apply_partitions(self, instance: DagsterInstance) -> None:
         for name, keys in self.new_partitions.items():
             instance.add_dynamic_partitions(name, keys)
+        for name, keys in self.removed_partitions.items():
+            for key in keys:
+                instance.delete_dynamic_partition(name, key)
+
+
+def _union(first: dict[str, list[str]], second: dict[str, list[str]]) -> dict[str, list[str]]:
+    both = {k: list(v) for k, v in first.items()}
+    for k, v in second.items():
+        both.setdefault(k, []).extend(v)
+    return both
 
 
 RECORDS_PER_QUERY = 500
@@ -226,6 +241,16 @@ def _add_new(plan: RegistrationPlan, existing: dict[str, set[str]], instance: Da
         existing[name].add(key)
 
 
+def _drop_existing(plan: RegistrationPlan, existing: dict[str, set[str]], instance: DagsterInstance, name: str,
+                   key: str) -> None:
+    """Remove partition ``key`` of the dynamic partitions definition ``name`` if it exists."""
+    if name not in existing:
+        existing[name] = set(instance.get_dynamic_partitions(name))
+    if key in existing[name]:
+        plan.removed_partitions.setdefault(name, []).append(key)
+        existing[name].discard(key)
+
+
 def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
                       tags: Tags = NO_TAGS, stamps: RecordedStamps | None = None) -> RegistrationPlan:
     """Partitions to add and runs to request so every video in ``videos`` is up to date under the settings
@@ -246,9 +271,15 @@ def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
 
 
 def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], tags: Tags = NO_TAGS,
-               stamps: RecordedStamps | None = None) -> RegistrationPlan:
+               stamps: RecordedStamps | None = None, budget: int = 0,
+               descriptors: DescriptorLoader | None = None) -> RegistrationPlan:
     """Pair partitions and runs: a pair ``a~b`` of one car is (re)aligned once both videos have
-    an up-to-date model and its edge was not computed from these two models (and these settings) yet."""
+    an up-to-date model and its edge was not computed from these two models (and these settings) yet.
+
+    With a pair ``budget`` k > 0 (``descriptors`` then loads a video's global descriptors), only the pairs of
+    :func:`~pipeline.alignment.pair_budget.budgeted_pairs` are aligned. A pair outside the budget whose edge is
+    current stays (a valid edge, free); one whose edge is out of date loses its partition, so that no per-car
+    asset reads a stale edge."""
     plan = RegistrationPlan()
     by_car: dict[str, list[VideoSource]] = {}
     for video in videos:
@@ -259,14 +290,37 @@ def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], tags: T
         ready = [v for v in car_videos if stamps.get(SFM_MODEL, car, v.video_key) == model_fingerprint(v, tags)
                  and stamps.get(GLOBAL_DESCRIPTORS, car, v.video_key) == descriptors_stamp(v, tags)]
         ready.sort(key=lambda v: v.video_key)
+        wanted = _wanted_pairs(ready, budget, descriptors)
         for i, a in enumerate(ready):
             for b in ready[i + 1:]:
                 key = pair_key(a.video_key, b.video_key)
-                _add_new(plan, existing, instance, PAIRS.name, partition_key(car, key))
                 run = _pair_run(stamps, car, key, a, b, tags)
-                if run is not None:
-                    plan.runs.append(run)
+                if (a.video_key, b.video_key) in wanted:
+                    _add_new(plan, existing, instance, PAIRS.name, partition_key(car, key))
+                    plan.runs += [run] if run is not None else []
+                elif run is not None:
+                    _drop_existing(plan, existing, instance, PAIRS.name, partition_key(car, key))
     return plan
+
+
+DescriptorLoader = Callable[[VideoSource], np.ndarray]  # a video's (N, D) global descriptors, from the store
+
+
+def stored_descriptors(store_root: str) -> DescriptorLoader:
+    """Reads a video's global descriptors from the store at ``store_root`` (for a pair budget's choice)."""
+    store = Store(store_root)
+    return lambda video: store.load(video.car_key, GLOBAL_DESCRIPTORS, video.video_key).descriptors
+
+
+def _wanted_pairs(ready: list[VideoSource], budget: int,
+                  descriptors: DescriptorLoader | None) -> set[tuple[str, str]]:
+    """The ``(a, b)`` video keys (``a < b``) to align among ``ready``: every pair, or the budget's."""
+    keys = [v.video_key for v in ready]
+    if budget <= 0 or budget >= len(ready) - 1:
+        return set(combinations(keys, 2))
+    if descriptors is None:
+        raise ValueError("a pair budget needs the videos' global descriptors (descriptors=...)")
+    return budgeted_pairs({v.video_key: descriptors(v) for v in ready}, budget)
 
 
 def _pair_run(stamps: RecordedStamps, car: str, key: str, a: VideoSource, b: VideoSource,

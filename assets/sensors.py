@@ -9,6 +9,7 @@ from dagster import (
     DagsterInstance,
     DagsterRunStatus,
     DefaultSensorStatus,
+    DeleteDynamicPartitionsRequest,
     JobDefinition,
     RunRequest,
     RunsFilter,
@@ -28,6 +29,7 @@ from .migrate import migrate_per_car_keys
 from .partitions import STAGE_TAG
 from .registration import (
     NO_TAGS,
+    DescriptorLoader,
     PlannedRun,
     RecordedStamps,
     RegistrationPlan,
@@ -59,18 +61,21 @@ def _pending(instance: DagsterInstance, run: PlannedRun) -> bool:
     return not failed
 
 
-def _plan(instance: DagsterInstance, data_root: str, tags: Tags, language: str) -> tuple[RegistrationPlan, list[str]]:
+def _plan(instance: DagsterInstance, data_root: str, tags: Tags, language: str, pair_budget: int,
+          descriptors: DescriptorLoader | None) -> tuple[RegistrationPlan, list[str]]:
     """New/changed videos, plus the video pairs whose two models are both up to date; and the car models."""
     videos = scan_data_root(data_root, language=language)
     stamps = RecordedStamps(instance)  # one read of the recorded stamps serves both plans
-    pairs = plan_pairs(instance, videos, tags=tags, stamps=stamps)
+    pairs = plan_pairs(instance, videos, tags=tags, stamps=stamps, budget=pair_budget, descriptors=descriptors)
     return plan_registration(instance, videos, tags=tags, stamps=stamps).merged(pairs), list(car_models(videos))
 
 
 def build_new_video_sensor(data_root: str, jobs: Sequence[JobDefinition], tags: Tags = NO_TAGS,
-                           minimum_interval_seconds: int = 60, language: str = DEFAULT_LANGUAGE) -> SensorDefinition:
+                           minimum_interval_seconds: int = 60, language: str = DEFAULT_LANGUAGE,
+                           pair_budget: int = 0, descriptors: DescriptorLoader | None = None) -> SensorDefinition:
     """Adds partitions for videos dropped into the data root and requests their runs (``tags``: the
-    code location's settings tags, ``resources.models.stamp_tags``, the same the assets record)."""
+    code location's settings tags, ``resources.models.stamp_tags``, the same the assets record; a
+    ``pair_budget`` aligns each video with its most similar, chosen from the ``descriptors``)."""
 
     @sensor(name="new_video_sensor", jobs=list(jobs), minimum_interval_seconds=minimum_interval_seconds,
             default_status=DefaultSensorStatus.RUNNING,
@@ -79,7 +84,7 @@ def build_new_video_sensor(data_root: str, jobs: Sequence[JobDefinition], tags: 
     def new_video_sensor(context: SensorEvaluationContext) -> SensorResult | SkipReason:
         migrate_per_car_keys(context.instance, context.log.info)  # a store made before the shared asset graph
         try:
-            plan, cars = _plan(context.instance, data_root, tags, language)
+            plan, cars = _plan(context.instance, data_root, tags, language, pair_budget, descriptors)
         except FileNotFoundError as exc:
             return SkipReason(str(exc))
         requests = _run_requests(plan)
@@ -88,12 +93,13 @@ def build_new_video_sensor(data_root: str, jobs: Sequence[JobDefinition], tags: 
             requests += [RunRequest(run_key=r.run_key, job_name=r.job, partition_key=r.partition_key, tags={
                 "howto3d/video": r.label, "howto3d/reason": r.reason, STAGE_TAG: r.stage})
                          for r in plan_fan_in(context.instance, cars)]
-        if not requests and not plan.new_partitions:
+        if not requests and not plan.new_partitions and not plan.removed_partitions:
             return SkipReason("no new or changed videos, and every per-car and grounding asset is current")
         return SensorResult(
             run_requests=requests,
             dynamic_partitions_requests=[AddDynamicPartitionsRequest(name, keys)
-                                         for name, keys in plan.new_partitions.items()],
+                                         for name, keys in plan.new_partitions.items()]
+            + [DeleteDynamicPartitionsRequest(name, keys) for name, keys in plan.removed_partitions.items()],
         )
 
     return new_video_sensor

@@ -3,13 +3,16 @@
     python bench/bench_joint.py --data data/demo --car honda_civic_8g --work /tmp/joint
     python bench/bench_joint.py --scaling --work /tmp/scaling        # n = 2, 5, 10 videos x N = 30, 60 frames
     python bench/bench_joint.py --incremental 4 9 --work /tmp/incr   # add one video to n done ones
+    python bench/bench_joint.py --incremental 9 --pair-budget 2 --work /tmp/incr_budget
 
 ``--scaling`` renders the ``scale`` preset (one car, ten videos) once into ``data/bench_scaling`` and runs
 both sides on its first n videos at N sampled frames each; the joint side only where its exhaustive
 matching stays under ``--joint-max-pairs`` frame pairs (above, it would take hours on 2 cores), and the
 curve is extrapolated from stated cost models fitted on the measured cells (:func:`cost_models`).
 ``--incremental`` times, for each n, a full run of n videos, then the run after one more video arrives
-(its own chain, its n pairs, the per-car and shared assets), against a full rebuild of all n + 1.
+(its own chain, its n pairs, the per-car and shared assets), against a full rebuild of all n + 1;
+``--pair-budget K`` runs all of that with ``howto3d run --pair-budget K`` and adds a rebuild that aligns every
+pair, the accuracy and time reference.
 
 Both run in this one invocation, one after the other, on the same car model:
 
@@ -32,6 +35,7 @@ import argparse
 import json
 import shutil
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -274,27 +278,45 @@ def extrapolate(models: dict[str, dict[str, float]], frames: int) -> dict:
     return out
 
 
-def incremental(work: Path, counts: list[int], frames: int) -> list[dict]:
-    """For each n: a full run of n videos, the run after video n + 1 arrives, a full rebuild of n + 1."""
+def incremental(work: Path, counts: list[int], frames: int, budget: int = 0) -> list[dict]:
+    """For each n: a full run of n videos, the run after video n + 1 arrives, a full rebuild of all n + 1;
+    with a pair ``budget``, all three with it, plus a rebuild that aligns every pair (the paper's) for
+    reference, and the graph PCK of each store."""
     videos, rows = scaling_videos(), []
+    car = videos[0].car_model
     for n in counts:
         cell = work / f"incremental_{n}"
         data, store = subset_root(videos, n, cell), cell / "store"
-        config = Settings(data_root=str(data), store_root=str(store), num_frames=frames)
+        config = Settings(data_root=str(data), store_root=str(store), num_frames=frames, pair_budget=budget)
         first = timed_run(config)
         link_video(videos[n].path, data / videos[n].car_model)
         added = timed_run(config)
         full_data = subset_root(videos, n + 1, cell / "full")
-        full = timed_run(Settings(data_root=str(full_data), store_root=str(cell / "full" / "store"), num_frames=frames))
-        row = {"n": n, "first_n_s": first["wall_s"], "add_one_s": added["wall_s"], "rebuild_s": full["wall_s"],
-               "ratio": added["wall_s"] / full["wall_s"], "target": 1.5 / n,
+        full_config = replace(config, data_root=str(full_data), store_root=str(cell / "full" / "store"))
+        full = timed_run(full_config)
+        row = {"n": n, "budget": budget, "first_n_s": first["wall_s"], "add_one_s": added["wall_s"],
+               "rebuild_s": full["wall_s"], "ratio": added["wall_s"] / full["wall_s"], "target": 1.5 / n,
                "add_video_runs": added["video_runs"], "add_pair_runs": added["pair_runs"],
                "add_video_s": added["video_run_s"], "add_pairs_s": added["pair_run_s"],
-               "add_car_s": added["car_run_s"], "add_grounding_s": added["grounding_s"]}
+               "add_car_s": added["car_run_s"], "add_grounding_s": added["grounding_s"],
+               "rebuild_pair_runs": full["pair_runs"], "add_pck8": _graph_pck8(data, store, car),
+               "rebuild_pck8": _graph_pck8(full_data, Path(full_config.store_root), car)}
+        if budget:
+            every = replace(full_config, store_root=str(cell / "every_pair" / "store"), pair_budget=0)
+            every_cost = timed_run(every)
+            row.update(rebuild_every_pair_s=every_cost["wall_s"], rebuild_every_pair_runs=every_cost["pair_runs"],
+                       ratio_to_every_pair=added["wall_s"] / every_cost["wall_s"],
+                       every_pair_pck8=_graph_pck8(full_data, Path(every.store_root), car))
         print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
         rows.append(row)
     print(format_table(pd.DataFrame(rows), ".3g"))
     return rows
+
+
+def _graph_pck8(data: Path, store: Path, car: str) -> float:
+    """Keypoint transfer through the alignment graph, PCK at 8 cm (every ordered video pair)."""
+    align = next(iter(evaluate_alignment(data, store, car)["cars"]), {})
+    return float(align.get("pck_graph", [0.0] * 30)[7])
 
 
 def main() -> None:
@@ -310,6 +332,8 @@ def main() -> None:
                     help="run the joint side only up to this many exhaustive frame pairs (above: modelled)")
     ap.add_argument("--incremental", type=int, nargs="+", metavar="N",
                     help="add one video to N done ones, against a full rebuild (scale preset, first --frames)")
+    ap.add_argument("--pair-budget", type=int, default=0, metavar="K",
+                    help="--incremental with `howto3d run --pair-budget K` (and a rebuild aligning every pair)")
     args = ap.parse_args()
     limit_torch_threads(1)  # as the pipeline's resources do, so both sides run on the same footing
     work = Path(args.work)
@@ -319,7 +343,7 @@ def main() -> None:
         if args.scaling:
             result["scaling"] = scaling(work, args.videos, args.frames, args.joint_max_pairs)
         if args.incremental:
-            result["incremental"] = incremental(work, args.incremental, args.frames[0])
+            result["incremental"] = incremental(work, args.incremental, args.frames[0], args.pair_budget)
         if args.json:
             Path(args.json).write_text(json.dumps(result, default=float, indent=1))
         return

@@ -34,6 +34,7 @@ _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "match
                   "num_frames": "num_frames", "sampling": "sampling", "seed": "seed",
                   "global_descriptor": "global_descriptor", "dense_flow": "dense_flow", "match_mode": "match_mode",
                   "num_frame_pairs": "num_frame_pairs", "second_chance": "second_chance",
+                  "pair_budget": "pair_budget",
                   "supervision": "grounding_backends",
                   "grounding_epochs": "grounding_epochs", "freeze_encoder": "freeze_encoder", "workers": "workers",
                   "grounding_holdout": "grounding_holdout",
@@ -295,6 +296,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--second-chance", action=argparse.BooleanOptionalAction, default=None,
                    help="a video pair whose N_M frame pairs give no accepted Sim(3) gets N_M more, re-ranked by "
                         f"verified local matches over a wide shortlist (default {'on' if d.second_chance else 'off'})")
+    p.add_argument("--pair-budget", type=int, metavar="K",
+                   help="video pairs aligned per car: 0 aligns every pair (the paper's), K each video with its K "
+                        "most similar videos, so adding a video aligns about 2K pairs, not n "
+                        f"(default {d.pair_budget})")
     p.add_argument("--subtitle-language", metavar="LANG",
                    help="preferred language among yt-dlp's <video>.<lang>.srt|vtt subtitles, then the plain "
                         f"<video>.srt, then any (default {d.subtitle_language})")

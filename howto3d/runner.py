@@ -23,7 +23,14 @@ from dagster import DagsterInstance, Definitions
 from assets.definitions import build_definitions
 from assets.migrate import migrate_per_car_keys
 from assets.partitions import CAR_JOB, GROUNDING_JOB, GROUNDING_KEY, PHRASE_JOB, STAGE_TAG
-from assets.registration import RECONSTRUCTION_CHAIN, PlannedRun, latest_ids, plan_pairs, plan_registration
+from assets.registration import (
+    RECONSTRUCTION_CHAIN,
+    PlannedRun,
+    latest_ids,
+    plan_pairs,
+    plan_registration,
+    stored_descriptors,
+)
 from howto3d.progress import Printer, RunOutcome, progress_logger, run_outcome
 from howto3d.safety import launch_tags, store_lock, sweep_dead_runs, sweep_scratch
 from pipeline.common.artifacts import write_atomic_bytes
@@ -165,9 +172,13 @@ def _plan_and_run(config: Settings, videos: list[VideoSource], cars: list[str], 
         f"({len(videos) - len(runs)} up to date)")
     outcomes = _run_many(engine, config, runs, out) if "videos" in stages else []
     if "pairs" in stages:  # pairs become ready once both of their videos have an up-to-date model
-        pairs = plan_pairs(instance, videos, tags=tags)
+        pairs = plan_pairs(instance, videos, tags=tags, budget=config.pair_budget,
+                           descriptors=stored_descriptors(config.store_root))
         pairs.apply_partitions(instance)
         _report_blocked_pairs(videos, outcomes, out)
+        dropped = sum(len(keys) for keys in pairs.removed_partitions.values())
+        if dropped:
+            out(f"[pairs] pair budget {config.pair_budget}: removed {dropped} out-of-date pair(s) outside the budget")
         if pairs.runs:
             out(f"{len(pairs.runs)} video pair(s) to align")
         outcomes += _run_many(engine, config, pairs.runs, out)

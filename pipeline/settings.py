@@ -48,7 +48,7 @@ SETTINGS_FILE = "howto3d.toml"  # in the store root: the settings the store was 
 
 # The settings each artifact depends on directly (its inputs' settings reach it through their stamps).
 # data_root, store_root, workers, the executor and the Dagster storage change where and how fast, never what:
-# no artifact depends on them.
+# no artifact depends on them (nor on pair_budget, which decides which pair partitions exist).
 ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     names.FRAMES: ("num_frames", "sampling", "max_long_side", "seed"),
     names.LOCAL_FEATURES: ("features", "max_keypoints"),
@@ -84,6 +84,9 @@ class Settings:
     num_frame_pairs: int = AlignmentConfig.num_frame_pairs  # N_M frame pairs per video pair
     # a video pair whose N_M frame pairs give no accepted Sim(3) gets a second, verified retrieval pass
     second_chance: bool = AlignmentConfig.second_chance
+    # video pairs aligned per car: 0 every pair (the paper's), k each video with its k most similar videos
+    # (pipeline.alignment.pair_budget); which pairs exist, never what one pair's artifacts hold
+    pair_budget: int = 0
     grounding_backends: tuple[str, ...] = SUPERVISION_BACKENDS  # supervision backends trained, one model each
     grounding_epochs: int = TrainConfig.epochs
     freeze_encoder: bool = TrainConfig.freeze_encoder  # train only the per-car heads
@@ -119,6 +122,7 @@ class Settings:
         if not 0 <= self.grounding_holdout <= 0.5:
             raise ValueError(f"grounding_holdout: {self.grounding_holdout} is not a fraction between 0 and 0.5")
         _at_least("pair_retrieval", self.pair_retrieval, 0)
+        _at_least("pair_budget", self.pair_budget, 0)
         for name in ("max_keypoints", "max_long_side", "num_frame_pairs", "pair_window", "grounding_epochs", "workers",
                      "max_concurrent_runs"):
             _at_least(name, getattr(self, name), 1)
