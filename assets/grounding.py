@@ -23,6 +23,7 @@ from dagster import (
     AssetIn,
     AssetKey,
     AssetsDefinition,
+    DagsterLogManager,
     DagsterRunStatus,
     Failure,
     MetadataValue,
@@ -205,21 +206,37 @@ def build_grounding_model_asset() -> AssetsDefinition:
         if not available:
             raise Failure(description="no car model has grounding data yet", metadata={"missing": ", ".join(missing)})
         config = grounding_settings.train_config()
+        previous = _previous_models(grounding_settings, context.log)
         trained, meta = {}, {}
         for backend in grounding_settings.backends:
-            result = train_backend(available, backend, config, progress=context.log.info)
+            start = None if previous is None else previous.models.get(backend)
+            result = train_backend(available, backend, config, progress=context.log.info, previous=start)
             if result is None:
                 context.log.warning(f"{backend}: no usable training pairs; no model")
                 continue
             trained[backend] = result
             meta[f"{backend}_train_seconds"] = result.manifest["train_seconds"]
             meta[f"{backend}_final_loss"] = result.manifest["loss_history"][-1]
+            meta[f"{backend}_warm_start"] = "no" if result.manifest["warm_start"] is None else (
+                f"{result.manifest['warm_start']['epochs']} epochs, heads kept: "
+                + (", ".join(result.manifest["warm_start"]["heads_kept"]) or "none"))
         gates = grounding_model_gates({b: r.manifest["held_out"] for b, r in trained.items()})
         yield Output(GroundingModels(trained), metadata={
             "cars": ", ".join(sorted(available)), "missing_cars": ", ".join(missing) or "(none)",
             "backends": ", ".join(trained), "requested_backends": ", ".join(grounding_settings.backends),
             "epochs": config.epochs, "freeze_encoder": config.freeze_encoder, "holdout": config.holdout,
+            "warm_start_epochs": config.warm_start_epochs,
             **meta, **gates[0].figures})
         yield from check_results(GROUNDING_MODEL, gates)
 
     return grounding_model
+
+
+def _previous_models(settings: GroundingSettings, log: DagsterLogManager) -> GroundingModels | None:
+    """The store's previous grounding model for a warm start; an unreadable one is a warning, not a failure
+    (training from scratch is always possible)."""
+    try:
+        return settings.previous_models()
+    except Exception as exc:  # noqa: BLE001 (any damage to the old artifact: train from scratch)
+        log.warning(f"warm start: the previous grounding model cannot be read ({exc}); training from scratch")
+        return None

@@ -37,7 +37,7 @@ _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "match
                   "pair_budget": "pair_budget",
                   "supervision": "grounding_backends",
                   "grounding_epochs": "grounding_epochs", "freeze_encoder": "freeze_encoder", "workers": "workers",
-                  "grounding_holdout": "grounding_holdout",
+                  "grounding_holdout": "grounding_holdout", "grounding_warm_start": "grounding_warm_start",
                   "executor": "executor", "dask_scheduler": "dask_scheduler", "dagster_storage": "dagster_storage",
                   "subtitle_language": "subtitle_language"}
 
@@ -324,6 +324,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train only the per-car heads, not the encoder")
     p.add_argument("--grounding-holdout", type=float, help="fraction of each car model's narration texts held out "
                    f"of training for the grounding model's held_out check (0: none; default {d.grounding_holdout})")
+    p.add_argument("--grounding-warm-start", type=int, metavar="EPOCHS",
+                   help="start the grounding model from the store's previous one (its encoder, and the heads of car "
+                        "models whose voxel grid is unchanged) and train EPOCHS epochs; 0 trains from scratch "
+                        f"(default {d.grounding_warm_start})")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("eval", help="score results against ground truth")

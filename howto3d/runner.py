@@ -225,14 +225,16 @@ def _record(config: Settings, out: Printer) -> None:
 
 
 def _grounding_current(instance: DagsterInstance, config: Settings) -> bool:
-    """The latest grounding model was trained with the configured backends, epochs and encoder mode."""
+    """The latest grounding model was trained with the configured backends, epochs, encoder mode, held-out
+    fraction and warm start."""
     event = instance.get_latest_materialization_event(GROUNDING_KEY)
     if event is None or event.asset_materialization is None:
         return False
     meta = {k: v.value for k, v in event.asset_materialization.metadata.items()}
     return (meta.get("requested_backends") == ", ".join(config.grounding_backends)
             and meta.get("epochs") == config.grounding_epochs and meta.get("freeze_encoder") == config.freeze_encoder
-            and meta.get("holdout", 0.0) == config.grounding_holdout)
+            and meta.get("holdout", 0.0) == config.grounding_holdout
+            and meta.get("warm_start_epochs", 0) == config.grounding_warm_start)
 
 
 class Engine(Protocol):

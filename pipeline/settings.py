@@ -56,7 +56,8 @@ ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     names.SFM_MODEL: ("seed", "mapper", "ba_schedule"),
     names.GLOBAL_DESCRIPTORS: ("global_descriptor",),
     names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs", "second_chance"),
-    names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder", "grounding_holdout"),
+    names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder", "grounding_holdout",
+                            "grounding_warm_start"),
 }
 
 
@@ -92,6 +93,8 @@ class Settings:
     freeze_encoder: bool = TrainConfig.freeze_encoder  # train only the per-car heads
     # fraction of each car model's narration texts held out of training for the model's `held_out` check
     grounding_holdout: float = TrainConfig.holdout
+    # > 0: the grounding model starts from the store's previous one and trains this many epochs (0: from scratch)
+    grounding_warm_start: int = TrainConfig.warm_start_epochs
     workers: int = min(os.cpu_count() or 1, 8)  # partitions `howto3d run` runs at once; the executor's steps
     max_concurrent_runs: int = 2  # runs the Dagster daemon starts at once (UI and sensor runs are queued)
     executor: str = "local"  # where a run's steps execute: local (worker processes here) or dask
@@ -123,6 +126,7 @@ class Settings:
             raise ValueError(f"grounding_holdout: {self.grounding_holdout} is not a fraction between 0 and 0.5")
         _at_least("pair_retrieval", self.pair_retrieval, 0)
         _at_least("pair_budget", self.pair_budget, 0)
+        _at_least("grounding_warm_start", self.grounding_warm_start, 0)
         for name in ("max_keypoints", "max_long_side", "num_frame_pairs", "pair_window", "grounding_epochs", "workers",
                      "max_concurrent_runs"):
             _at_least(name, getattr(self, name), 1)

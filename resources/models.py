@@ -24,7 +24,7 @@ from pipeline.common.data_root import DEFAULT_LANGUAGE, VideoSource, find_video
 from pipeline.common.store import Store, split_partition
 from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.hand_windows import HandDetection, HandWindowConfig, hand_window_detections
-from pipeline.grounding.model import TextEncoder
+from pipeline.grounding.model import GroundingModels, TextEncoder
 from pipeline.grounding.narration import Narration
 from pipeline.grounding.supervision import FINGERTIPS, PER_VIDEO_BACKENDS, FrameLocator, HandLocator, create_locator
 from pipeline.reconstruction.frames import FrameSamplingConfig, FrameSet
@@ -236,6 +236,14 @@ class GroundingSettings(ConfigurableResource):
     # 0: every core while this is the only run in progress (the last, fan-in run of `howto3d run`), else one;
     # measured on the scale car's 25 texts: 17.4 s on two threads against 29.1 s on one
     torch_threads: int = 0
+    warm_start_epochs: int = TrainConfig.warm_start_epochs  # > 0: start from the store's previous model
+    store_root: str = ""  # where the previous model is read for a warm start
+
+    def previous_models(self) -> GroundingModels | None:
+        """The store's current grounding model, for a warm start; None without one (or without a store)."""
+        if self.warm_start_epochs <= 0 or not self.store_root:
+            return None
+        return Store(self.store_root).load_if_present(names.SHARED, names.GROUNDING_MODEL)
 
     def threads(self, runs_in_progress: int) -> int:
         if self.torch_threads > 0:
@@ -244,7 +252,8 @@ class GroundingSettings(ConfigurableResource):
 
     def train_config(self) -> TrainConfig:
         return TrainConfig(epochs=self.epochs, batch_size=self.batch_size, freeze_encoder=self.freeze_encoder,
-                           label_sigma_voxels=self.label_sigma_voxels, seed=self.seed, holdout=self.holdout)
+                           label_sigma_voxels=self.label_sigma_voxels, seed=self.seed, holdout=self.holdout,
+                           warm_start_epochs=self.warm_start_epochs)
 
 
 def alignment_settings(settings: Settings) -> AlignmentSettings:
@@ -306,5 +315,7 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
         "grounding_settings": GroundingSettings(backends=list(settings.grounding_backends),
                                                 epochs=settings.grounding_epochs,
                                                 freeze_encoder=settings.freeze_encoder,
-                                                holdout=settings.grounding_holdout),
+                                                holdout=settings.grounding_holdout,
+                                                warm_start_epochs=settings.grounding_warm_start,
+                                                store_root=settings.store_root),
     }

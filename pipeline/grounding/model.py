@@ -21,7 +21,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -290,9 +290,14 @@ class GroundingModels:
 
 
 def train_backend(data: Mapping[str, GroundingData], backend: str, config: TrainConfig,
-                  progress: Progress | None = None) -> TrainedGrounding | None:
+                  progress: Progress | None = None,
+                  previous: TrainedGrounding | None = None) -> TrainedGrounding | None:
     """Train one shared-encoder model with a head per car model on ``backend``'s usable pairs of every
-    car's :class:`GroundingData`; None when no car has a usable pair. The manifest says what it saw."""
+    car's :class:`GroundingData`; None when no car has a usable pair. The manifest says what it saw.
+
+    With ``config.warm_start_epochs`` > 0 and a ``previous`` model trained the same way, training starts from
+    its encoder and from the heads of the car models whose voxel grid is unchanged (:func:`warm_start`), for
+    ``warm_start_epochs`` epochs: adding a video costs a fraction of a training from scratch."""
     sets = [training_set(car, list(d.usable(backend)["text"]), list(d.usable(backend)["voxel"]), d.grid.centres,
                          float(np.mean(d.grid.size)), config.label_sigma_voxels) for car, d in sorted(data.items())]
     splits = [split_holdout(s, config.holdout, config.seed) for s in sets if len(s.texts)]
@@ -303,13 +308,53 @@ def train_backend(data: Mapping[str, GroundingData], backend: str, config: Train
         progress(f"training {backend}: {sum(len(s.texts) for s in sets)} texts over {len(sets)} car(s), "
                  f"{sum(len(h.texts) for h in held)} held out")
     t0 = time.perf_counter()
+    torch.manual_seed(config.seed)  # the heads' initial weights: the same model from the same data, in any process
     model = GroundingModel(TextEncoder(max_length=config.max_length), {s.car: s.targets.shape[1] for s in sets})
+    grids = {car: grid_digest(d) for car, d in data.items()}
+    warm = warm_start(model, previous, grids, config) if config.warm_start_epochs > 0 else None
+    schedule = replace(config, epochs=config.warm_start_epochs) if warm is not None else config
+    if progress and warm is not None:
+        progress(f"{backend}: warm start from the previous model (heads kept for {', '.join(warm) or 'no car'}), "
+                 f"{schedule.epochs} epochs")
     per_epoch = (lambda m: progress(f"{backend} {m}")) if progress else None
-    history = train_grounding(model, sets, config, progress=per_epoch)
+    history = train_grounding(model, sets, schedule, progress=per_epoch)
     sources = {car: sorted(set(d.usable(backend)["video"])) for car, d in data.items()}
     manifest = manifest_for(backend, sets, config, history, time.perf_counter() - t0, sources)
+    manifest.update(grids=grids, warm_start=None if warm is None else {"heads_kept": warm,
+                                                                       "epochs": schedule.epochs})
     manifest["held_out"] = held_out_figures(model, held)
     return TrainedGrounding(backend, model, manifest)
+
+
+WARM_START_KEYS = ("batch_size", "encoder_lr", "head_lr", "weight_decay", "freeze_encoder", "label_sigma_voxels",
+                   "max_length", "seed", "holdout")  # what the previous model must share to be started from
+
+
+def grid_digest(data: GroundingData) -> str:
+    """Identifies a car model's voxel grid: a head is reusable only over the same voxels in the same frame."""
+    centres = np.round(np.asarray(data.grid.centres, np.float64), 6)
+    return hashlib.blake2b(centres.tobytes() + str(centres.shape).encode(), digest_size=8).hexdigest()
+
+
+def warm_start(model: GroundingModel, previous: TrainedGrounding | None, grids: Mapping[str, str],
+               config: TrainConfig) -> list[str] | None:
+    """Load ``previous``'s encoder and the heads of car models whose grid digest is unchanged into ``model``;
+    the cars whose heads were kept, or None (nothing loaded) when there is no previous model or it was trained
+    with another encoder or other training settings."""
+    if previous is None:
+        return None
+    before = previous.manifest
+    if before.get("encoder") != ENCODER_NAME or any(before.get("config", {}).get(k) != getattr(config, k)
+                                                     for k in WARM_START_KEYS):
+        return None
+    model.encoder.load_state_dict(previous.model.encoder.state_dict())
+    kept = []
+    for car in sorted(set(model.heads) & set(previous.model.heads)):
+        head, old = model.heads[car], previous.model.heads[car]
+        if before.get("grids", {}).get(car) == grids.get(car) and old.out_features == head.out_features:
+            head.load_state_dict(old.state_dict())
+            kept.append(car)
+    return kept
 
 
 def manifest_for(backend: str, sets: Sequence[CarTrainingSet], config: TrainConfig, history: list[float],

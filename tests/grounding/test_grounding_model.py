@@ -3,6 +3,7 @@ each object at its own voxel; held-out instruction-style queries must land on th
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -117,3 +118,44 @@ def test_held_out_texts_tell_a_model_that_learnt_from_one_that_did_not(encoder: 
     assert not gate.passed and "phrase_mil" in gate.description.split(".")[0]
     (gate,) = grounding_model_gates({"centre": {}})
     assert gate.passed and "no held-out texts" in gate.description
+
+
+def _grounding_data(car: str, offset: float, flip: bool) -> object:
+    """A car model's GroundingData: the TRAIN texts as centre-backend pairs over a 12-voxel row at ``offset``."""
+    import pandas as pd
+
+    from pipeline.grounding.training_pairs import OK, GroundingData
+    from pipeline.grounding.voxels import VoxelGrid
+
+    grid = VoxelGrid(np.array([offset, 0.0, 0.0]), np.full(3, 0.1), 20, np.array([[i, 0, 0] for i in range(12)]),
+                     np.ones(12))
+    rows = [{"video": "v1", "backend": "centre", "segment": 0, "text": t, "frame": "f", "X": 0.0, "Y": 0.0,
+             "Z": 0.0, "voxel": 3 - k if flip else k, "status": OK} for k, ts in TRAIN.items() for t in ts]
+    return GroundingData(car, "v1", grid, pd.DataFrame(rows))
+
+
+def test_warm_start_keeps_the_encoder_and_the_heads_of_unchanged_grids(encoder: TextEncoder) -> None:
+    from pipeline.grounding.model import train_backend
+
+    config = TrainConfig(epochs=40, freeze_encoder=True, head_lr=1e-2, holdout=0.0, warm_start_epochs=1)
+    data = {"car_a": _grounding_data("car_a", 0.0, False), "car_b": _grounding_data("car_b", 0.0, True)}
+    first = train_backend(data, "centre", replace(config, warm_start_epochs=0))
+    assert first is not None and first.manifest["warm_start"] is None
+    assert len(first.manifest["loss_history"]) == 40
+    # car_b's grid moved (a new video changed its merged model): its head starts afresh, car_a's is kept
+    moved = {**data, "car_b": _grounding_data("car_b", 5.0, True)}
+    warm = train_backend(moved, "centre", config, previous=first)
+    assert warm.manifest["warm_start"] == {"heads_kept": ["car_a"], "epochs": 1}
+    assert len(warm.manifest["loss_history"]) == 1
+    cold = train_backend(moved, "centre", replace(config, epochs=1, warm_start_epochs=0))
+    assert warm.manifest["loss_history"][0] < cold.manifest["loss_history"][0]
+    texts, labels = [t for ts in TRAIN.values() for t in ts], [k for k, ts in TRAIN.items() for _ in ts]
+
+    def car_a_loss(trained: object) -> float:
+        probs = trained.model.scores("car_a", texts)[np.arange(len(texts)), labels]
+        return float(-np.log(probs).mean())
+
+    assert car_a_loss(warm) < 0.7 * car_a_loss(cold), (car_a_loss(warm), car_a_loss(cold))  # it kept what it knew
+    # a previous model trained with other settings (here the seed) is not started from
+    other = train_backend(data, "centre", replace(config, seed=1), previous=first)
+    assert other.manifest["warm_start"] is None and len(other.manifest["loss_history"]) == 40
