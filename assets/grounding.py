@@ -217,9 +217,9 @@ def build_grounding_model_asset() -> AssetsDefinition:
             trained[backend] = result
             meta[f"{backend}_train_seconds"] = result.manifest["train_seconds"]
             meta[f"{backend}_final_loss"] = result.manifest["loss_history"][-1]
-            meta[f"{backend}_warm_start"] = "no" if result.manifest["warm_start"] is None else (
-                f"{result.manifest['warm_start']['epochs']} epochs, heads kept: "
-                + (", ".join(result.manifest["warm_start"]["heads_kept"]) or "none"))
+            warm = result.manifest["warm_start"]
+            meta[f"{backend}_warm_start"] = "no" if warm is None else f"{warm['epochs']} epochs, voxels carried: " + (
+                ", ".join(f"{car} {n}" for car, n in warm["voxels_carried"].items()) or "none")
         gates = grounding_model_gates({b: r.manifest["held_out"] for b, r in trained.items()})
         yield Output(GroundingModels(trained), metadata={
             "cars": ", ".join(sorted(available)), "missing_cars": ", ".join(missing) or "(none)",

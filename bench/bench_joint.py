@@ -3,7 +3,7 @@
     python bench/bench_joint.py --data data/demo --car honda_civic_8g --work /tmp/joint
     python bench/bench_joint.py --scaling --work /tmp/scaling        # n = 2, 5, 10 videos x N = 30, 60 frames
     python bench/bench_joint.py --incremental 4 9 --work /tmp/incr   # add one video to n done ones
-    python bench/bench_joint.py --incremental 9 --pair-budget 2 --work /tmp/incr_budget
+    python bench/bench_joint.py --incremental 9 --pair-budget 2 --grounding-warm-start 10 --work /tmp/incr_budget
 
 ``--scaling`` renders the ``scale`` preset (one car, ten videos) once into ``data/bench_scaling`` and runs
 both sides on its first n videos at N sampled frames each; the joint side only where its exhaustive
@@ -43,7 +43,7 @@ import pandas as pd
 import pycolmap
 
 from assets.partitions import GROUNDING_JOB, PAIR_JOB, VIDEO_JOB
-from howto3d.evaluate import evaluate_alignment
+from howto3d.evaluate import evaluate_alignment, evaluate_grounding
 from howto3d.progress import RunOutcome
 from howto3d.runner import run_pipeline
 from howto3d.tables import format_table
@@ -278,16 +278,18 @@ def extrapolate(models: dict[str, dict[str, float]], frames: int) -> dict:
     return out
 
 
-def incremental(work: Path, counts: list[int], frames: int, budget: int = 0) -> list[dict]:
+def incremental(work: Path, counts: list[int], frames: int, budget: int = 0, warm_start: int = 0) -> list[dict]:
     """For each n: a full run of n videos, the run after video n + 1 arrives, a full rebuild of all n + 1;
     with a pair ``budget``, all three with it, plus a rebuild that aligns every pair (the paper's) for
-    reference, and the graph PCK of each store."""
+    reference, and the graph PCK of each store; ``warm_start`` > 0 warm-starts the grounding model (the
+    add-one run starts from the n-video model; the rebuilds have none to start from)."""
     videos, rows = scaling_videos(), []
     car = videos[0].car_model
     for n in counts:
         cell = work / f"incremental_{n}"
         data, store = subset_root(videos, n, cell), cell / "store"
-        config = Settings(data_root=str(data), store_root=str(store), num_frames=frames, pair_budget=budget)
+        config = Settings(data_root=str(data), store_root=str(store), num_frames=frames, pair_budget=budget,
+                          grounding_warm_start=warm_start)
         first = timed_run(config)
         link_video(videos[n].path, data / videos[n].car_model)
         added = timed_run(config)
@@ -300,17 +302,25 @@ def incremental(work: Path, counts: list[int], frames: int, budget: int = 0) -> 
                "add_video_s": added["video_run_s"], "add_pairs_s": added["pair_run_s"],
                "add_car_s": added["car_run_s"], "add_grounding_s": added["grounding_s"],
                "rebuild_pair_runs": full["pair_runs"], "add_pck8": _graph_pck8(data, store, car),
-               "rebuild_pck8": _graph_pck8(full_data, Path(full_config.store_root), car)}
+               "rebuild_pck8": _graph_pck8(full_data, Path(full_config.store_root), car),
+               "add_ground_pck30": _ground_pck30(data, store),
+               "rebuild_ground_pck30": _ground_pck30(full_data, Path(full_config.store_root))}
         if budget:
             every = replace(full_config, store_root=str(cell / "every_pair" / "store"), pair_budget=0)
             every_cost = timed_run(every)
             row.update(rebuild_every_pair_s=every_cost["wall_s"], rebuild_every_pair_runs=every_cost["pair_runs"],
                        ratio_to_every_pair=added["wall_s"] / every_cost["wall_s"],
-                       every_pair_pck8=_graph_pck8(full_data, Path(every.store_root), car))
+                       every_pair_pck8=_graph_pck8(full_data, Path(every.store_root), car),
+                       every_pair_ground_pck30=_ground_pck30(full_data, Path(every.store_root)))
         print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
         rows.append(row)
     print(format_table(pd.DataFrame(rows), ".3g"))
     return rows
+
+
+def _ground_pck30(data: Path, store: Path) -> float:
+    """Grounding PCK at 30 cm of the best backend (built-in queries)."""
+    return float(evaluate_grounding(data, store)["summary"]["pck_30cm"])
 
 
 def _graph_pck8(data: Path, store: Path, car: str) -> float:
@@ -334,6 +344,8 @@ def main() -> None:
                     help="add one video to N done ones, against a full rebuild (scale preset, first --frames)")
     ap.add_argument("--pair-budget", type=int, default=0, metavar="K",
                     help="--incremental with `howto3d run --pair-budget K` (and a rebuild aligning every pair)")
+    ap.add_argument("--grounding-warm-start", type=int, default=0, metavar="EPOCHS",
+                    help="--incremental with `howto3d run --grounding-warm-start EPOCHS`")
     args = ap.parse_args()
     limit_torch_threads(1)  # as the pipeline's resources do, so both sides run on the same footing
     work = Path(args.work)
@@ -343,7 +355,8 @@ def main() -> None:
         if args.scaling:
             result["scaling"] = scaling(work, args.videos, args.frames, args.joint_max_pairs)
         if args.incremental:
-            result["incremental"] = incremental(work, args.incremental, args.frames[0], args.pair_budget)
+            result["incremental"] = incremental(work, args.incremental, args.frames[0], args.pair_budget,
+                                                args.grounding_warm_start)
         if args.json:
             Path(args.json).write_text(json.dumps(result, default=float, indent=1))
         return

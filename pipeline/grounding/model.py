@@ -310,17 +310,18 @@ def train_backend(data: Mapping[str, GroundingData], backend: str, config: Train
     t0 = time.perf_counter()
     torch.manual_seed(config.seed)  # the heads' initial weights: the same model from the same data, in any process
     model = GroundingModel(TextEncoder(max_length=config.max_length), {s.car: s.targets.shape[1] for s in sets})
-    grids = {car: grid_digest(d) for car, d in data.items()}
+    grids = {car: grid_summary(d) for car, d in data.items()}
     warm = warm_start(model, previous, grids, config) if config.warm_start_epochs > 0 else None
     schedule = replace(config, epochs=config.warm_start_epochs) if warm is not None else config
     if progress and warm is not None:
-        progress(f"{backend}: warm start from the previous model (heads kept for {', '.join(warm) or 'no car'}), "
+        carried = ", ".join(f"{car} {n}/{model.heads[car].out_features}" for car, n in warm.items()) or "none"
+        progress(f"{backend}: warm start from the previous model (voxels carried over: {carried}), "
                  f"{schedule.epochs} epochs")
     per_epoch = (lambda m: progress(f"{backend} {m}")) if progress else None
     history = train_grounding(model, sets, schedule, progress=per_epoch)
     sources = {car: sorted(set(d.usable(backend)["video"])) for car, d in data.items()}
     manifest = manifest_for(backend, sets, config, history, time.perf_counter() - t0, sources)
-    manifest.update(grids=grids, warm_start=None if warm is None else {"heads_kept": warm,
+    manifest.update(grids=grids, warm_start=None if warm is None else {"voxels_carried": warm,
                                                                        "epochs": schedule.epochs})
     manifest["held_out"] = held_out_figures(model, held)
     return TrainedGrounding(backend, model, manifest)
@@ -330,17 +331,20 @@ WARM_START_KEYS = ("batch_size", "encoder_lr", "head_lr", "weight_decay", "freez
                    "max_length", "seed", "holdout")  # what the previous model must share to be started from
 
 
-def grid_digest(data: GroundingData) -> str:
-    """Identifies a car model's voxel grid: a head is reusable only over the same voxels in the same frame."""
-    centres = np.round(np.asarray(data.grid.centres, np.float64), 6)
-    return hashlib.blake2b(centres.tobytes() + str(centres.shape).encode(), digest_size=8).hexdigest()
+def grid_summary(data: GroundingData) -> dict:
+    """A car model's voxels as the manifest keeps them (reference video, voxel size, centres), so that a later
+    warm start can carry each head row over to the voxel at the same place."""
+    return {"reference": data.reference, "voxel_size": float(np.max(data.grid.size)),
+            "centres": np.round(np.asarray(data.grid.centres, float), 5).tolist()}
 
 
-def warm_start(model: GroundingModel, previous: TrainedGrounding | None, grids: Mapping[str, str],
-               config: TrainConfig) -> list[str] | None:
-    """Load ``previous``'s encoder and the heads of car models whose grid digest is unchanged into ``model``;
-    the cars whose heads were kept, or None (nothing loaded) when there is no previous model or it was trained
-    with another encoder or other training settings."""
+def warm_start(model: GroundingModel, previous: TrainedGrounding | None, grids: Mapping[str, dict],
+               config: TrainConfig) -> dict[str, int] | None:
+    """Load ``previous``'s encoder into ``model`` and, for every car model whose reference video is unchanged,
+    the head rows of the voxels at the same place (a new video grows the merged model, so the grid shifts and
+    gains or loses voxels; a voxel whose centre is within half a voxel of an old one takes that one's row).
+    Returns the voxels carried over per car, or None (nothing loaded) when there is no previous model or it was
+    trained with another encoder or other training settings."""
     if previous is None:
         return None
     before = previous.manifest
@@ -348,13 +352,29 @@ def warm_start(model: GroundingModel, previous: TrainedGrounding | None, grids: 
                                                      for k in WARM_START_KEYS):
         return None
     model.encoder.load_state_dict(previous.model.encoder.state_dict())
-    kept = []
+    carried = {}
     for car in sorted(set(model.heads) & set(previous.model.heads)):
+        old_grid, new_grid = before.get("grids", {}).get(car), grids.get(car)
+        if not old_grid or not new_grid or old_grid["reference"] != new_grid["reference"]:
+            continue
+        rows = matching_voxels(np.asarray(old_grid["centres"], float), np.asarray(new_grid["centres"], float),
+                               0.5 * new_grid["voxel_size"])
         head, old = model.heads[car], previous.model.heads[car]
-        if before.get("grids", {}).get(car) == grids.get(car) and old.out_features == head.out_features:
-            head.load_state_dict(old.state_dict())
-            kept.append(car)
-    return kept
+        with torch.no_grad():
+            for new_row, old_row in rows.items():
+                head.weight[new_row] = old.weight[old_row]
+                head.bias[new_row] = old.bias[old_row]
+        carried[car] = len(rows)
+    return carried
+
+
+def matching_voxels(old: np.ndarray, new: np.ndarray, tolerance: float) -> dict[int, int]:
+    """``{new row: old row}`` for the new voxel centres (M, 3) with an old centre (K, 3) within ``tolerance``."""
+    if len(old) == 0 or len(new) == 0:
+        return {}
+    distances = np.linalg.norm(new[:, None, :] - old[None, :, :], axis=-1)
+    nearest = distances.argmin(axis=1)
+    return {int(i): int(nearest[i]) for i in np.flatnonzero(distances[np.arange(len(new)), nearest] <= tolerance)}
 
 
 def manifest_for(backend: str, sets: Sequence[CarTrainingSet], config: TrainConfig, history: list[float],

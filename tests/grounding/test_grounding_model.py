@@ -142,10 +142,15 @@ def test_warm_start_keeps_the_encoder_and_the_heads_of_unchanged_grids(encoder: 
     first = train_backend(data, "centre", replace(config, warm_start_epochs=0))
     assert first is not None and first.manifest["warm_start"] is None
     assert len(first.manifest["loss_history"]) == 40
-    # car_b's grid moved (a new video changed its merged model): its head starts afresh, car_a's is kept
+    # car_b's grid moved far (its merged model changed): its head starts afresh, car_a's is kept
     moved = {**data, "car_b": _grounding_data("car_b", 5.0, True)}
     warm = train_backend(moved, "centre", config, previous=first)
-    assert warm.manifest["warm_start"] == {"heads_kept": ["car_a"], "epochs": 1}
+    assert warm.manifest["warm_start"] == {"voxels_carried": {"car_a": 12, "car_b": 0}, "epochs": 1}
+    # a grid shifted by one voxel keeps the rows of the 11 voxels it shares, at their new indices
+    shifted = train_backend({**data, "car_b": _grounding_data("car_b", 0.1, True)}, "centre", config, previous=first)
+    assert shifted.manifest["warm_start"]["voxels_carried"] == {"car_a": 12, "car_b": 11}
+    np.testing.assert_allclose(first.model.heads["car_b"].weight[1:].detach().numpy(),
+                               _rows_before_training(shifted, first), atol=0)
     assert len(warm.manifest["loss_history"]) == 1
     cold = train_backend(moved, "centre", replace(config, epochs=1, warm_start_epochs=0))
     assert warm.manifest["loss_history"][0] < cold.manifest["loss_history"][0]
@@ -159,3 +164,17 @@ def test_warm_start_keeps_the_encoder_and_the_heads_of_unchanged_grids(encoder: 
     # a previous model trained with other settings (here the seed) is not started from
     other = train_backend(data, "centre", replace(config, seed=1), previous=first)
     assert other.manifest["warm_start"] is None and len(other.manifest["loss_history"]) == 40
+
+
+def _rows_before_training(shifted: object, first: object) -> np.ndarray:
+    """The shifted car_b head's first 11 rows as the warm start set them (re-done here without training)."""
+    import torch
+
+    from pipeline.grounding.model import GroundingModel, warm_start
+
+    model = GroundingModel(first.model.encoder, {"car_a": 12, "car_b": 12})
+    with torch.no_grad():
+        model.heads["car_b"].weight.zero_()
+    config = TrainConfig(freeze_encoder=True, head_lr=1e-2, holdout=0.0, warm_start_epochs=1)
+    warm_start(model, first, shifted.manifest["grids"], config)
+    return model.heads["car_b"].weight[:11].detach().numpy()
