@@ -149,6 +149,11 @@ def cmd_eval_ground(args: argparse.Namespace) -> int:
     print(format_table(pd.DataFrame(table), ".2f"))
     print("\nsummary: " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                                    for k, v in result["summary"].items() if not isinstance(v, dict)))
+    summary = result["summary"]
+    if summary.get("queries_about_unshown_objects"):
+        print(f"not covered: {summary['queries_about_unshown_objects']} queries about objects no video of their car "
+              f"shows, {summary['not_covered_recall']:.0%} came back not covered; "
+              f"{summary['covered_false_flag_rate']:.0%} of the others wrongly called not covered")
     for backend, info in result["training"].items():
         texts = sum((info.get("texts") or {}).values())
         epochs = (info.get("config") or {}).get("epochs")
@@ -177,6 +182,9 @@ def cmd_ground(args: argparse.Namespace) -> int:
         return 0
     print(f"{answer['car']} ({answer['backend']}): {answer['text']!r}")
     print(f"  point {answer['point']} in the {answer['frame']} frame, confidence {answer['confidence']:.2f}")
+    if answer.get("covered") is False:
+        print(f"  not covered: probably no video of this car model talks about it (P(covered) "
+              f"{answer['covered_probability']:.2f}; closest taught instruction: {answer['closest_instruction']!r})")
     if answer["point_m"] is not None:
         print(f"  point {answer['point_m']} m in the car's ground-truth frame")
     print(format_table(pd.DataFrame(answer["top_voxels"]), ".3g"))
@@ -192,6 +200,8 @@ def cmd_guide(args: argparse.Namespace) -> int:
     guide = run_guide(grounder, Path(args.steps), Path(args.out))
     for step in guide["steps"]:
         where = step.get("error") or f"{step['point']} (confidence {step['confidence']:.2f})"
+        if step.get("covered") is False:
+            where += f"; not covered (closest taught: {step['closest_instruction']!r})"
         print(f"{step['step']:2d}. {step['text']}: {where}")
     print(f"wrote {Path(args.out) / 'guide.json'}")
     return 0

@@ -22,10 +22,11 @@ from pipeline.common.store import (
     pair_key,
 )
 from pipeline.evaluation import align, ground, sfm
-from pipeline.evaluation.groundtruth import load_ground_truth
+from pipeline.evaluation.groundtruth import load_ground_truth, shown_objects
 from pipeline.evaluation.quality import graph_gates, model_gates
 from pipeline.grounding.back_projection import model_points
-from pipeline.grounding.model import GroundingModels
+from pipeline.grounding.coverage import coverage, taught_texts
+from pipeline.grounding.model import GroundingModels, TextEncoder
 
 
 def sampled_frame_names(store: Store, car_key: str, video_key: str) -> list[str]:
@@ -130,14 +131,20 @@ def reference_to_world(data_root: Path | str, store: Store, car: str, reference:
 def grounding_per_car(data_root: Path | str, store: Store, models: GroundingModels,
                       queries: dict[str, list[str]], car: str | None = None) -> list[dict[str, object]]:
     """:func:`pipeline.evaluation.ground.evaluate_car` of every car with grounding data and a merged model."""
-    per_car = []
-    for car_key in sorted({v.car_key for v in scan_data_root(data_root, car=car)}):
+    per_car, encoder = [], TextEncoder()  # the sentence encoder as shipped, for the coverage verdicts
+    videos = scan_data_root(data_root, car=car)
+    for car_key in sorted({v.car_key for v in videos}):
         data, merged = store.load_if_present(car_key, GROUNDING_DATA), store.load_if_present(car_key, MERGED_MODEL)
         if data is None or merged is None:
             continue
         to_world, objects = reference_to_world(data_root, store, car_key, data.reference)
         cloud_m = to_world.apply(model_points(merged.reconstruction))
-        per_car.append(ground.evaluate_car(car_key, data, cloud_m, to_world, objects, models, queries))
+        shown = set().union(*(shown_objects(load_ground_truth(v.ground_truth)) for v in videos
+                              if v.car_key == car_key and v.ground_truth is not None))
+        texts = taught_texts(data)
+        taught = encoder.embed(texts)
+        per_car.append(ground.evaluate_car(car_key, data, cloud_m, to_world, objects, models, queries, shown,
+                                           lambda qs, t=taught, x=texts: coverage(encoder.embed(qs), t, x)))
     return per_car
 
 

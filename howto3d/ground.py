@@ -20,7 +20,8 @@ from pipeline.common.artifacts import write_atomic_bytes, write_json, write_png
 from pipeline.common.data_root import sanitise_key
 from pipeline.common.store import FRAMES, GROUNDING_DATA, GROUNDING_MODEL, MERGED_MODEL, SHARED, Store
 from pipeline.grounding.back_projection import CameraView, camera_views, project
-from pipeline.grounding.model import GroundingModels, TrainedGrounding
+from pipeline.grounding.coverage import coverage, taught_texts
+from pipeline.grounding.model import GroundingModels, TextEncoder, TrainedGrounding
 from pipeline.grounding.query import Grounding, GroundingQueryError, draw_grounding, ground_query
 from pipeline.grounding.training_pairs import GroundingData
 
@@ -38,7 +39,21 @@ class CarGrounder:
     _images: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
 
     def ground(self, text: str) -> Grounding:
-        return ground_query(self.trained.model, self.car, self.data.grid, text, self.to_world)
+        result = ground_query(self.trained.model, self.car, self.data.grid, text, self.to_world)
+        texts, taught = self.taught
+        result.coverage = coverage(self.sentence_encoder.embed([result.text]), taught, texts)[0]
+        return result
+
+    @functools.cached_property
+    def sentence_encoder(self) -> TextEncoder:
+        """The sentence encoder as shipped (not the grounding model's fine-tuned copy), for coverage."""
+        return TextEncoder()
+
+    @functools.cached_property
+    def taught(self) -> tuple[list[str], np.ndarray]:
+        """The car's taught texts and their sentence embeddings (T, D)."""
+        texts = taught_texts(self.data)
+        return texts, self.sentence_encoder.embed(texts)
 
     @functools.cached_property
     def views(self) -> dict[str, CameraView]:
@@ -117,7 +132,18 @@ def grounding_json(grounder: CarGrounder, result: Grounding, top: int = 5) -> di
     return {"car": grounder.car, "backend": grounder.trained.backend, "text": result.text,
             "point": result.point.round(4).tolist(), "frame": f"reference ({grounder.data.reference})",
             "point_m": None if result.point_m is None else result.point_m.round(4).tolist(),
-            "confidence": result.confidence, "top_voxels": result.top(grounder.data.grid.centres, top)}
+            "confidence": result.confidence, **coverage_json(result),
+            "top_voxels": result.top(grounder.data.grid.centres, top)}
+
+
+def coverage_json(result: Grounding) -> dict[str, object]:
+    """``covered`` (False: no video of this car model talks about it), the similarity to the closest taught
+    narration text and that text."""
+    cov = result.coverage
+    if cov is None:
+        return {}
+    return {"covered": cov.covered, "covered_probability": round(cov.probability, 4),
+            "coverage_similarity": round(cov.similarity, 4), "closest_instruction": cov.closest}
 
 
 def run_guide(grounder: CarGrounder, steps_file: Path, out_dir: Path, overlays: int = 2) -> dict[str, object]:
@@ -140,7 +166,8 @@ def run_guide(grounder: CarGrounder, steps_file: Path, out_dir: Path, overlays: 
         pictures = write_overlays(grounder, result, out_dir, f"step{i:02d}", overlays)
         entries.append({"step": i, "text": text, "point": result.point.round(4).tolist(),
                         "point_m": None if result.point_m is None else result.point_m.round(4).tolist(),
-                        "confidence": round(result.confidence, 4), "overlays": [p.name for p in pictures]})
+                        "confidence": round(result.confidence, 4), **coverage_json(result),
+                        "overlays": [p.name for p in pictures]})
     guide = {"car": grounder.car, "backend": grounder.trained.backend,
              "frame": f"reference ({grounder.data.reference})",
              "units": "model units (metres in point_m when ground truth is known)", "steps": entries}

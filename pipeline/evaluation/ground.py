@@ -12,12 +12,13 @@ expectation over all points) and the text-blind majority voxel (the voxel with m
 from __future__ import annotations
 
 import csv
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.alignment.similarity import Sim3
+from pipeline.grounding.coverage import Coverage
 from pipeline.grounding.model import GroundingModels
 from pipeline.grounding.training_pairs import GroundingData
 
@@ -99,17 +100,25 @@ def chance_pck(points_m: np.ndarray, target_m: np.ndarray, thresholds: np.ndarra
 
 
 def evaluate_car(car: str, data: GroundingData, cloud_m: np.ndarray, to_world: Sim3, objects: Mapping[str, np.ndarray],
-                 models: GroundingModels, queries: Mapping[str, Sequence[str]]) -> dict[str, object]:
+                 models: GroundingModels, queries: Mapping[str, Sequence[str]], shown: set[str] | None = None,
+                 coverage_of: Callable[[list[str]], list[Coverage]] | None = None) -> dict[str, object]:
     """Per backend: errors (cm) of every (object, query); plus chance and majority baselines.
 
     ``cloud_m``: ``(N, 3)`` the merged model's points in metres; ``to_world``: reference model -> metres;
-    ``objects``: true object points (metres).
+    ``objects``: true object points (metres). With ``shown`` (the objects the car's videos are about) and
+    ``coverage_of`` (:func:`pipeline.grounding.coverage.coverage` of queries), every query also gets its
+    coverage verdict against the truth: a query about an object no video shows must come back not covered.
     """
     centres_m = to_world.apply(data.grid.centres)
     items = [(obj, q) for obj, qs in queries.items() if obj in objects for q in qs]
     result: dict[str, object] = {"car": car, "reference": data.reference, "queries": len(items),
                                  "chance": {o: chance_pck(cloud_m, objects[o]).tolist() for o in queries
                                             if o in objects}, "backends": {}, "majority": {}}
+    if shown is not None and coverage_of is not None:
+        verdicts = coverage_of([q for _, q in items]) if items else []
+        result["coverage"] = [{"object": o, "query": q, "shown": o in shown, "covered": c.covered,
+                               "similarity": c.similarity, "closest": c.closest}
+                              for (o, q), c in zip(items, verdicts, strict=True)]
     for backend, trained in models.models.items():
         if car not in trained.model.heads:
             continue
@@ -156,6 +165,7 @@ def summarise(per_car: Sequence[dict], queries: Mapping[str, Sequence[str]]) -> 
         errs = [e for r in per_car for o, e in r["majority"].get(b, {}).items() for _ in queries[o]]
         majority[b] = pck(errs)
     best = max(backends, key=lambda b: (_at(curves[b], 30), -backends.index(b))) if backends else None
+    verdicts = [row for r in per_car for row in r.get("coverage", [])]
     summary = {
         "best_backend": best,
         "pck_30cm": _at(curves[best], 30) if best else float("nan"),
@@ -165,8 +175,26 @@ def summarise(per_car: Sequence[dict], queries: Mapping[str, Sequence[str]]) -> 
         "chance_per_object_pck_30cm": chance_obj,
         "pck_30cm_by_backend": {b: _at(curves[b], 30) for b in backends},
         "cars": len(per_car), "queries": int(sum(r["queries"] for r in per_car)),
+        **coverage_summary(per_car, verdicts, best),
     }
     return {"summary": summary, "thresholds_cm": THRESHOLDS_CM.tolist(),
             "pck": {b: c.tolist() for b, c in curves.items()}, "chance": chance.tolist(),
             "majority": {b: c.tolist() for b, c in majority.items()}, "per_object_pck_30cm": per_object,
             "cars": per_car}
+
+
+def coverage_summary(per_car: Sequence[dict], verdicts: Sequence[dict], best: str | None) -> dict[str, object]:
+    """How well "not covered" tells queries about objects no video of the car shows: the fraction of those that
+    come back not covered, the fraction of the others wrongly called not covered, and the best backend's
+    PCK@30cm over the queries about shown objects."""
+    if not verdicts:
+        return {}
+    unshown = [v for v in verdicts if not v["shown"]]
+    shown = [v for v in verdicts if v["shown"]]
+    shown_keys = {(r["car"], v["object"], v["query"]) for r in per_car for v in r.get("coverage", []) if v["shown"]}
+    rows = [row for r in per_car for row in r["backends"].get(best, [])
+            if (r["car"], row["object"], row["query"]) in shown_keys] if best else []
+    return {"queries_about_unshown_objects": len(unshown),
+            "not_covered_recall": float(np.mean([not v["covered"] for v in unshown])) if unshown else float("nan"),
+            "covered_false_flag_rate": float(np.mean([not v["covered"] for v in shown])) if shown else float("nan"),
+            "pck_30cm_shown_objects": _at(pck([row["error_cm"] for row in rows]), 30) if rows else float("nan")}

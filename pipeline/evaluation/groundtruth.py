@@ -63,3 +63,9 @@ def load_ground_truth(path: Path | str) -> GroundTruth:
         keypoints={k: np.asarray(v, float) for k, v in raw.get("keypoints", {}).items()},
         extra={k: v for k, v in raw.items() if k not in known},
     )
+
+
+def shown_objects(gt: GroundTruth) -> set[str]:
+    """The objects a video dwells on (its phases' ``focus``): what its narration is about."""
+    phases = gt.extra.get("phases") or []
+    return {str(p["focus"]) for p in phases if isinstance(p, dict) and p.get("focus")}

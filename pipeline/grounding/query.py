@@ -2,7 +2,8 @@
 
 The answer is the centre of the best voxel in the car model's reference frame (and in metres when a
 reference -> world similarity is known), the voxel scores and a confidence: the probability mass within
-two voxel sizes of the answer. :func:`draw_grounding` draws the scores over a registered frame.
+two voxel sizes of the answer; the caller adds whether the car's narrations cover the query
+(:mod:`pipeline.grounding.coverage`). :func:`draw_grounding` draws the scores over a registered frame.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import numpy as np
 
 from pipeline.alignment.similarity import Sim3
 from pipeline.grounding.back_projection import CameraView, project
+from pipeline.grounding.coverage import Coverage
 from pipeline.grounding.model import GroundingModel
 from pipeline.grounding.voxels import VoxelGrid
 
@@ -29,6 +31,7 @@ class Grounding:
     scores: np.ndarray  # (K,) voxel probabilities
     confidence: float
     point_m: np.ndarray | None = None  # (3,) ground-truth world frame, metres
+    coverage: Coverage | None = None  # does the car's narration cover the query (pipeline.grounding.coverage)
 
     def top(self, centres: np.ndarray, k: int = 5) -> list[dict[str, object]]:
         order = np.argsort(-self.scores)[:k]

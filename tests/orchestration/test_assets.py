@@ -324,6 +324,9 @@ def _check_grounding_cli(data: Path, store: Path, car: str, capsys: pytest.Captu
     assert main(["guide", "--store", str(store), "--car", car, "--steps", str(steps), "--out", str(store / "g")]) == 0
     guide = json.loads((store / "g" / "guide.json").read_text())
     assert guide["steps"][0]["point"] and "no words" in guide["steps"][1]["error"]
+    # tiny's videos are about the air filter and the battery: the dipstick is not covered, the air filter is
+    assert guide["steps"][0]["covered"] is False and guide["steps"][0]["closest_instruction"]
+    assert answer["covered"] is True and 0.5 <= answer["covered_probability"] <= 1
     import pycolmap  # the PLY of the grounded steps opens in point-cloud tools: one vertex per located step
 
     cloud = pycolmap.Reconstruction()
