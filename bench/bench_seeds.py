@@ -32,29 +32,43 @@ from synthetic import generate
 ROOT = Path(__file__).resolve().parents[1]
 UNSEEN_SEEDS = (11, 12, 13, 14, 15)
 FIGURES = ("registered", "centre_error_cm", "graph_pck_8cm", "direct_pck_10cm", "connected", "connectable",
-           "ground_pck_30cm")
+           "ground_pck_30cm", "ground_shown_pck_30cm", "not_covered_recall", "covered_false_flags",
+           "manual_shown_pck_30cm", "manual_not_covered_recall", "manual_false_flags")
+LOWER_IS_BETTER = ("centre_error_cm", "covered_false_flags", "manual_false_flags")
+MANUAL_QUERIES = ROOT / "bench" / "queries" / "manual_wording.csv"
 
 
-def run_seed(seed: int, tag: str, flags: list[str], from_tag: str | None = None) -> dict[str, object]:
+def run_seed(seed: int, tag: str, flags: list[str], from_tag: str | None = None,
+             eval_only: bool = False) -> dict[str, object]:
     data = ROOT / "data" / "bench_seeds" / f"seed_{seed}"
     if not data.is_dir():
         generate("demo", seed, data, progress=print)
     store = ROOT / "store" / "bench_seeds" / tag / f"seed_{seed}"
-    shutil.rmtree(store, ignore_errors=True)
-    if from_tag:  # start from another configuration's finished store: only what the flags change re-runs
-        shutil.copytree(ROOT / "store" / "bench_seeds" / from_tag / f"seed_{seed}", store)
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "howto3d.cli", "run", "--data", str(data), "--store", str(store),
-                    "--keep-going", *flags], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
-    seconds = time.perf_counter() - t0
+    seconds: float | None = None
+    if not eval_only:
+        shutil.rmtree(store, ignore_errors=True)
+        if from_tag:  # start from another configuration's finished store: only what the flags change re-runs
+            shutil.copytree(ROOT / "store" / "bench_seeds" / from_tag / f"seed_{seed}", store)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "howto3d.cli", "run", "--data", str(data), "--store", str(store),
+                        "--keep-going", *flags], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+        seconds = time.perf_counter() - t0
     _, sfm = evaluate_sfm(data, store)
     align = evaluate_alignment(data, store)["summary"]
     ground = evaluate_grounding(data, store)
+    manual = evaluate_grounding(data, store, MANUAL_QUERIES)  # written from repair manuals, never trained on
     texts = {b: t.get("texts") for b, t in ground["training"].items()}
-    return {"seed": seed, "seconds": round(seconds), "registered": sfm["registered"] / max(sfm["frames"], 1),
+    return {"seed": seed, "seconds": None if seconds is None else round(seconds),
+            "registered": sfm["registered"] / max(sfm["frames"], 1),
             "centre_error_cm": sfm["median_centre_error_cm"], "graph_pck_8cm": align["pck_graph_8cm"],
             "direct_pck_10cm": align["pck_direct_10cm"], "connected": align["connected_fraction"],
             "connectable": align["connected_of_connectable"], "ground_pck_30cm": ground["summary"]["pck_30cm"],
+            "ground_shown_pck_30cm": ground["summary"].get("pck_30cm_shown_objects", float("nan")),
+            "not_covered_recall": ground["summary"].get("not_covered_recall", float("nan")),
+            "covered_false_flags": ground["summary"].get("covered_false_flag_rate", float("nan")),
+            "manual_shown_pck_30cm": manual["summary"].get("pck_30cm_shown_objects", float("nan")),
+            "manual_not_covered_recall": manual["summary"].get("not_covered_recall", float("nan")),
+            "manual_false_flags": manual["summary"].get("covered_false_flag_rate", float("nan")),
             "best_backend": ground["summary"]["best_backend"],
             "pck_30cm_by_backend": ground["summary"]["pck_30cm_by_backend"], "texts_by_backend": texts}
 
@@ -62,8 +76,8 @@ def run_seed(seed: int, tag: str, flags: list[str], from_tag: str | None = None)
 def summary_rows(rows: list[dict]) -> list[dict]:
     """Mean and worst seed of every figure (worst: the highest error, the lowest of the others)."""
     values = {key: np.array([r[key] for r in rows], float) for key in FIGURES}
-    worst = {key: np.nanmax(v) if key == "centre_error_cm" else np.nanmin(v) for key, v in values.items()}
-    return [{"seed": "mean", **{key: float(np.mean(v)) for key, v in values.items()}},
+    worst = {key: np.nanmax(v) if key in LOWER_IS_BETTER else np.nanmin(v) for key, v in values.items()}
+    return [{"seed": "mean", **{key: float(np.nanmean(v)) for key, v in values.items()}},
             {"seed": "worst", **{key: float(w) for key, w in worst.items()}}]
 
 
@@ -74,11 +88,12 @@ def main() -> int:
     parser.add_argument("--tag", default="defaults", help="names the stores of this configuration")
     parser.add_argument("--from-tag", help="copy this tag's finished stores first, so that only the assets the "
                         "--run-flag settings change re-materialise")
+    parser.add_argument("--eval-only", action="store_true", help="score the tag's finished stores again, no runs")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     rows = []
     for seed in args.seeds:
-        rows.append(run_seed(seed, args.tag, args.run_flag, args.from_tag))
+        rows.append(run_seed(seed, args.tag, args.run_flag, args.from_tag, args.eval_only))
         print(json.dumps(rows[-1], default=float), flush=True)
     summary = summary_rows(rows)
     print_rows([{k: r[k] for k in ("seed", *FIGURES, "best_backend")} for r in rows] + summary)
