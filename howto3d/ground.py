@@ -76,9 +76,10 @@ def load_grounder(store: Path | str, car: str, backend: str | None = None, data_
         raise FileNotFoundError(f"no grounding model in {store} (run 'howto3d run' first)")
     models: GroundingModels = artifacts.load(SHARED, GROUNDING_MODEL)
     backend = backend or ("centre" if "centre" in models.models else sorted(models.models)[0])
-    if backend not in models.models:
-        raise GroundingQueryError(f"no model for supervision backend {backend!r}; have {sorted(models.models)}")
-    trained = models.models[backend]
+    available = models.with_combined()
+    if backend not in available:
+        raise GroundingQueryError(f"no model for supervision backend {backend!r}; have {sorted(available)}")
+    trained = available[backend]
     if car_key not in trained.model.heads:
         raise GroundingQueryError(f"car model {car!r} has no grounding head; trained on {sorted(trained.model.heads)}")
     data: GroundingData = artifacts.load(car_key, GROUNDING_DATA)

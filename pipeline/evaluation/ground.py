@@ -119,7 +119,7 @@ def evaluate_car(car: str, data: GroundingData, cloud_m: np.ndarray, to_world: S
         result["coverage"] = [{"object": o, "query": q, "shown": o in shown, "covered": c.covered,
                                "similarity": c.similarity, "closest": c.closest}
                               for (o, q), c in zip(items, verdicts, strict=True)]
-    for backend, trained in models.models.items():
+    for backend, trained in models.with_combined().items():
         if car not in trained.model.heads:
             continue
         scores = trained.model.scores(car, [q for _, q in items])

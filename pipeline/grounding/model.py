@@ -249,7 +249,7 @@ class TrainedGrounding:
     """A trained model for one supervision backend and what it was trained on."""
 
     backend: str
-    model: GroundingModel
+    model: GroundingModel | CombinedModel
     manifest: dict = field(default_factory=dict)
 
     def save(self, folder: Path) -> None:
@@ -272,11 +272,44 @@ class TrainedGrounding:
         return cls(manifest["backend"], model, manifest)
 
 
+class CombinedModel:
+    """The votes of several backends' models: the mean of their voxel probabilities (issue 14, item 4). Answers
+    only for the car models every member has a head for."""
+
+    def __init__(self, members: Sequence[GroundingModel]) -> None:
+        if not members:
+            raise ValueError("a combined model needs at least one member")
+        self.members = list(members)
+        self.encoder = self.members[0].encoder
+        cars = set.intersection(*(set(m.heads) for m in self.members))
+        self.heads = {car: self.members[0].heads[car] for car in sorted(cars)}
+
+    def scores(self, car: str, texts: Sequence[str]) -> np.ndarray:
+        """(N, K) mean voxel probabilities of the members for ``texts`` under ``car``."""
+        if car not in self.heads:
+            raise KeyError(f"no grounding head for car model {car!r} in every combined backend")
+        if not texts:
+            return np.zeros((0, self.heads[car].out_features), np.float32)
+        return np.mean([m.scores(car, texts) for m in self.members], axis=0)
+
+
+COMBINED = "combined"  # the backend name of the members' votes
+
+
 @dataclass
 class GroundingModels:
     """The artifact of the ``grounding_model`` asset: one trained model per supervision backend."""
 
     models: dict[str, TrainedGrounding]
+
+    def with_combined(self) -> dict[str, TrainedGrounding]:
+        """The trained models plus, with two or more, ``combined``: their votes (not stored: derived on load)."""
+        if len(self.models) < 2:
+            return dict(self.models)
+        members = sorted(self.models)
+        combined = CombinedModel([self.models[b].model for b in members])
+        return {**self.models, COMBINED: TrainedGrounding(COMBINED, combined, {"backend": COMBINED,
+                                                                                "members": members})}
 
     def save(self, folder: Path) -> None:
         for backend, trained in self.models.items():

@@ -178,3 +178,26 @@ def _rows_before_training(shifted: object, first: object) -> np.ndarray:
     config = TrainConfig(freeze_encoder=True, head_lr=1e-2, holdout=0.0, warm_start_epochs=1)
     warm_start(model, first, shifted.manifest["grids"], config)
     return model.heads["car_b"].weight[:11].detach().numpy()
+
+
+def test_combined_backend_averages_the_members_probabilities(encoder: TextEncoder) -> None:
+    from pipeline.grounding.model import COMBINED
+
+    centres = np.arange(12, dtype=float)[:, None] * np.array([[0.1, 0.0, 0.0]])
+    sets = _sets(centres)
+    members = {}
+    for backend, seed in (("centre", 0), ("hands", 1)):
+        model = GroundingModel(encoder, {"car_a": 12, "car_b": 12} if backend == "centre" else {"car_a": 12})
+        train_grounding(model, sets[:1] if backend == "hands" else sets,
+                        TrainConfig(epochs=20, freeze_encoder=True, head_lr=1e-2, seed=seed))
+        members[backend] = TrainedGrounding(backend, model, {"backend": backend})
+    assert set(GroundingModels({"centre": members["centre"]}).with_combined()) == {"centre"}  # one: no votes
+    every = GroundingModels(members).with_combined()
+    combined = every[COMBINED].model
+    assert set(every) == {"centre", "hands", COMBINED} and list(combined.heads) == ["car_a"]  # heads all share
+    texts = list(QUERIES.values())
+    np.testing.assert_allclose(combined.scores("car_a", texts), 0.5 * (members["centre"].model.scores(
+        "car_a", texts) + members["hands"].model.scores("car_a", texts)), atol=1e-6)
+    assert combined.scores("car_a", []).shape == (0, 12)
+    with pytest.raises(KeyError, match="car_b"):
+        combined.scores("car_b", texts)
