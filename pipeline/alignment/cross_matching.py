@@ -13,6 +13,12 @@ alone are the ablation of the paper's Fig. 3:
   fitted to all MNN matches (MAGSAC, ``epipolar_px``). The offline fields lose most correct matches between
   views 40-60 degrees apart, where the epipolar test still keeps them.
 
+When the field maps almost nothing (fewer than :data:`FIELD_FAILED_FRACTION` of A's pixels: pixelmap's
+round-trip check rejects every pixel of two views of one engine bay filmed a factor of 2 apart in scale),
+``combined`` cannot tell good matches from bad ones by the field and keeps the epipolar inliers instead, as
+``verified`` would; before, it kept nothing, and such a video pair found "no overlap" (the seed sweep's two
+disconnected brake-fluid videos, docs/benchmarks.md).
+
 All coordinates follow COLMAP's pixel convention (centre of the top-left pixel at ``(0.5, 0.5)``).
 """
 
@@ -28,7 +34,8 @@ from pipeline.common.geometry import magsac_fundamental
 from pipeline.reconstruction.local_features import Features
 from pipeline.reconstruction.matching import mutual_nearest_neighbours
 
-__all__ = ["DEFAULT_TOLERANCE_PX", "MATCH_MODES", "CrossMatches", "epipolar_inliers", "match_frames"]
+__all__ = ["DEFAULT_TOLERANCE_PX", "FIELD_FAILED_FRACTION", "MATCH_MODES", "CrossMatches", "epipolar_inliers",
+           "match_frames"]
 
 #: The paper's Fig. 3 ablation (local features + dense flow, local features only, dense flow only), and
 #: ``verified``: combined, plus the MNN matches that agree with the frame pair's epipolar geometry.
@@ -40,6 +47,9 @@ MATCH_MODES = ("combined", "local", "flow", "verified")
 #: (within 2 px of the true epipolar geometry) and removes nearly all gross outliers (> 10 px: 11.5 % -> 0-0.1 %);
 #: from t = 32 gross outliers come back (0.7-1 %). Scale it with the frame size.
 DEFAULT_TOLERANCE_PX = 8.0
+
+#: A field valid on less than this fraction of A's pixels has failed: ``combined`` keeps the epipolar inliers.
+FIELD_FAILED_FRACTION = 0.01
 
 
 @dataclass(frozen=True, eq=False)
@@ -143,6 +153,8 @@ def match_frames(
     matches = _from_indices(feat_a, feat_b, pairs)
     if mode == "local" or len(matches) == 0 or (field is None and mode == "combined"):
         return matches
+    if mode == "combined" and field is not None and field.valid_fraction < FIELD_FAILED_FRACTION:
+        return matches.subset(epipolar_inliers(matches, epipolar_px))
     keep = np.zeros(len(matches), bool)
     if field is not None:
         target, ok = field.lookup(matches.xy_a)

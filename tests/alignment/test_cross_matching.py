@@ -195,3 +195,13 @@ def test_verified_mode_keeps_epipolar_matches_the_field_misses() -> None:
     good = verified.index_a < 100
     assert good.sum() >= 95 and (~good).sum() <= 3
     assert "verified" in MATCH_MODES
+    # a field that maps nothing (pixelmap's round trip rejects every pixel across a 2x zoom): combined keeps the
+    # epipolar inliers instead of nothing
+    failed = DenseField.invalid((400, 300), (400, 300))
+    fallback = match_frames(feat_a, feat_b, failed, mode="combined", epipolar_px=1.0)
+    assert np.array_equal(fallback.index_a, verified.index_a)
+    # one valid pixel in a hundred is still a field: its verdicts stand
+    sparse = failed.valid.copy()
+    sparse[::10, ::10] = True
+    partial = DenseField(np.where(sparse[..., None], identity.target, np.nan).astype(np.float32), sparse, (400, 300))
+    assert len(match_frames(feat_a, feat_b, partial, mode="combined")) < 30
