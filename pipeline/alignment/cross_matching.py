@@ -16,8 +16,9 @@ alone are the ablation of the paper's Fig. 3:
 When the field maps almost nothing (fewer than :data:`FIELD_FAILED_FRACTION` of A's pixels: pixelmap's
 round-trip check rejects every pixel of two views of one engine bay filmed a factor of 2 apart in scale),
 ``combined`` cannot tell good matches from bad ones by the field and keeps the epipolar inliers instead, as
-``verified`` would; before, it kept nothing, and such a video pair found "no overlap" (the seed sweep's two
-disconnected brake-fluid videos, docs/benchmarks.md).
+``verified`` would, provided they look like a real geometry (enough of them, a large enough share of the
+MNN matches: :func:`_epipolar_fallback`); before, it kept nothing, and such a video pair found "no overlap"
+(the seed sweep's two disconnected brake-fluid videos, docs/benchmarks.md).
 
 All coordinates follow COLMAP's pixel convention (centre of the top-left pixel at ``(0.5, 0.5)``).
 """
@@ -48,8 +49,12 @@ MATCH_MODES = ("combined", "local", "flow", "verified")
 #: from t = 32 gross outliers come back (0.7-1 %). Scale it with the frame size.
 DEFAULT_TOLERANCE_PX = 8.0
 
-#: A field valid on less than this fraction of A's pixels has failed: ``combined`` keeps the epipolar inliers.
+#: A field valid on less than this fraction of A's pixels has failed: ``combined`` keeps the epipolar inliers,
+#: when there are at least FALLBACK_MIN_INLIERS of them and they are FALLBACK_MIN_INLIER_RATIO of the MNN matches
+#: (the seed sweep's failed pair: 217 of 546, 40 %; MNN matches of frames that share no view: a few %).
 FIELD_FAILED_FRACTION = 0.01
+FALLBACK_MIN_INLIERS = 15
+FALLBACK_MIN_INLIER_RATIO = 0.25
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,7 +127,8 @@ def match_frames(
         mode: one of :data:`MATCH_MODES`.
         tolerance_px: ``combined`` / ``verified``: the paper's ``t``, the largest distance in pixels of B between
             the field's image of a keypoint of A and its MNN match in B.
-        epipolar_px: ``verified`` only: the largest distance of a match to its epipolar line, in pixels.
+        epipolar_px: ``verified`` (and ``combined`` where the field failed): the largest distance of a match to
+            its epipolar line, in pixels.
         **mnn_options: passed to :func:`pipeline.reconstruction.matching.mutual_nearest_neighbours` (``max_distance``,
             ``ratio``, ``chunk_size``, ``device``).
 
@@ -154,7 +160,7 @@ def match_frames(
     if mode == "local" or len(matches) == 0 or (field is None and mode == "combined"):
         return matches
     if mode == "combined" and field is not None and field.valid_fraction < FIELD_FAILED_FRACTION:
-        return matches.subset(epipolar_inliers(matches, epipolar_px))
+        return _epipolar_fallback(matches, epipolar_px)
     keep = np.zeros(len(matches), bool)
     if field is not None:
         target, ok = field.lookup(matches.xy_a)
@@ -162,6 +168,17 @@ def match_frames(
     if mode == "verified":
         keep |= epipolar_inliers(matches, epipolar_px)
     return matches.subset(keep)
+
+
+def _epipolar_fallback(matches: CrossMatches, epipolar_px: float) -> CrossMatches:
+    """The epipolar inliers of a frame pair whose field failed, when they are a real geometry: at least
+    :data:`FALLBACK_MIN_INLIERS` and :data:`FALLBACK_MIN_INLIER_RATIO` of the MNN matches (a fundamental matrix
+    fitted to the MNN matches of two frames that share no view still finds a few inliers by chance; a field also
+    fails when the frames do not overlap)."""
+    inliers = epipolar_inliers(matches, epipolar_px)
+    if inliers.sum() < FALLBACK_MIN_INLIERS or inliers.mean() < FALLBACK_MIN_INLIER_RATIO:
+        return matches.subset(np.zeros(len(matches), bool))
+    return matches.subset(inliers)
 
 
 def epipolar_inliers(matches: CrossMatches, threshold_px: float = 4.0) -> np.ndarray:

@@ -205,3 +205,7 @@ def test_verified_mode_keeps_epipolar_matches_the_field_misses() -> None:
     sparse[::10, ::10] = True
     partial = DenseField(np.where(sparse[..., None], identity.target, np.nan).astype(np.float32), sparse, (400, 300))
     assert len(match_frames(feat_a, feat_b, partial, mode="combined")) < 30
+
+    # random matches between frames that share no view: the fallback finds no geometry and keeps nothing
+    unrelated = _features(rng.uniform([0, 0], [400, 300], size=(120, 2)), desc, (400, 300))
+    assert len(match_frames(feat_a, unrelated, failed, mode="combined", epipolar_px=1.0)) == 0
