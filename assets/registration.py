@@ -278,8 +278,9 @@ def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], tags: T
 
     With a pair ``budget`` k > 0 (``descriptors`` then loads a video's global descriptors), only the pairs of
     :func:`~pipeline.alignment.pair_budget.budgeted_pairs` are aligned. A pair outside the budget whose edge is
-    current stays (a valid edge, free); one whose edge is out of date loses its partition, so that no per-car
-    asset reads a stale edge."""
+    current stays (a valid edge, free), and so does one whose 3D matches are current (its edge is re-fitted,
+    cheaply); one aligned before from other models loses its partition, so that no per-car asset reads a stale
+    edge (a pair never aligned yet, perhaps queued by an earlier sensor tick, is left alone)."""
     plan = RegistrationPlan()
     by_car: dict[str, list[VideoSource]] = {}
     for video in videos:
@@ -295,10 +296,12 @@ def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], tags: T
             for b in ready[i + 1:]:
                 key = pair_key(a.video_key, b.video_key)
                 run = _pair_run(stamps, car, key, a, b, tags)
-                if (a.video_key, b.video_key) in wanted:
+                if (a.video_key, b.video_key) in wanted or (run is not None and run.asset_names == (SIMILARITY_EDGE,)):
+                    # in the budget; or outside it with current 3D matches, where re-fitting the edge is cheap
                     _add_new(plan, existing, instance, PAIRS.name, partition_key(car, key))
                     plan.runs += [run] if run is not None else []
-                elif run is not None:
+                elif run is not None and stamps.get(SIMILARITY_EDGE, car, key) is not None:
+                    # outside the budget, aligned before from other models: not re-aligned, and not read
                     _drop_existing(plan, existing, instance, PAIRS.name, partition_key(car, key))
     return plan
 
@@ -320,7 +323,11 @@ def _wanted_pairs(ready: list[VideoSource], budget: int,
         return set(combinations(keys, 2))
     if descriptors is None:
         raise ValueError("a pair budget needs the videos' global descriptors (descriptors=...)")
-    return budgeted_pairs({v.video_key: descriptors(v) for v in ready}, budget)
+    try:
+        loaded = {v.video_key: descriptors(v) for v in ready}
+    except FileNotFoundError:  # a descriptor artifact gone from the store: this car aligns every pair
+        return set(combinations(keys, 2))
+    return budgeted_pairs(loaded, budget)
 
 
 def _pair_run(stamps: RecordedStamps, car: str, key: str, a: VideoSource, b: VideoSource,

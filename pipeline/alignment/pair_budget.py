@@ -3,8 +3,9 @@
 The paper aligns every pair of a car model's videos: n(n-1)/2 pairs, the part of the divide-and-conquer cost
 that grows fastest (89 % of the time at 100 videos a car, docs/benchmarks.md). With a pair budget ``k``, each
 video is aligned with the ``k`` other videos whose frames look most like its own, and the pairs to align are the
-union over videos (each video gets at least ``k`` partners, some get more). Adding a video then brings about
-``2k`` pairs, not ``n``.
+union over videos (each video gets at least ``k`` partners, some get more), plus a maximum spanning tree of the
+similarities so that the candidate pairs connect every video. Adding a video then brings about ``2k`` pairs,
+not ``n``.
 
 The similarity of two videos is the mean cosine similarity of their ``top`` most similar frame pairs (capped at 3
 per frame), after subtracting the mean descriptor of all of the car's frames
@@ -18,11 +19,12 @@ from __future__ import annotations
 from collections.abc import Mapping
 from itertools import combinations
 
+import networkx as nx
 import numpy as np
 
 from pipeline.alignment.frame_pairs import centre_descriptors, top_frame_pairs
 
-__all__ = ["budgeted_pairs", "video_similarities"]
+__all__ = ["budgeted_pairs", "spanning_pairs", "video_similarities"]
 
 TOP_FRAME_PAIRS = 20  # frame pairs a video pair's similarity averages (the default N_M)
 
@@ -64,4 +66,14 @@ def budgeted_pairs(descriptors: Mapping[str, np.ndarray], budget: int,
         partners = [(scores[tuple(sorted((video, other)))], other) for other in names if other != video]
         partners.sort(key=lambda s: (-s[0], s[1]))
         chosen |= {tuple(sorted((video, other))) for _, other in partners[:budget]}
-    return chosen
+    return chosen | spanning_pairs(names, scores)
+
+
+def spanning_pairs(names: list[str], scores: Mapping[tuple[str, str], float]) -> set[tuple[str, str]]:
+    """The pairs of a maximum spanning tree of the similarity graph: with them the candidate pairs connect every
+    video (each video's k nearest alone can leave groups of videos that only look like each other). Usually
+    they are among the k nearest already; at most n - 1 pairs."""
+    graph = nx.Graph()
+    graph.add_nodes_from(names)
+    graph.add_weighted_edges_from((a, b, s) for (a, b), s in sorted(scores.items()))
+    return {tuple(sorted((a, b))) for a, b in nx.maximum_spanning_tree(graph).edges()}

@@ -6,12 +6,12 @@ from __future__ import annotations
 from itertools import combinations
 from pathlib import Path
 
+import networkx as nx
 import numpy as np
 from dagster import DagsterInstance
 
 from assets.partitions import PAIRS, partition_key
 from assets.registration import (
-    MATCHES_3D,
     SIMILARITY_EDGE,
     descriptors_stamp,
     edge_fingerprint,
@@ -47,11 +47,16 @@ def test_budget_keeps_each_videos_most_similar_partners_and_zero_keeps_every_pai
     assert budgeted_pairs(desc, 0) == set(combinations(sorted(desc), 2))
     assert budgeted_pairs(desc, 5) == set(combinations(sorted(desc), 2))  # n - 1 partners: every pair
     two = budgeted_pairs(desc, 2)
-    assert two == {("v0", "v1"), ("v0", "v2"), ("v1", "v2"), ("v3", "v4"), ("v3", "v5"), ("v4", "v5")}
+    within_parts = {("v0", "v1"), ("v0", "v2"), ("v1", "v2"), ("v3", "v4"), ("v3", "v5"), ("v4", "v5")}
+    # each video's two nearest stay inside its part; one more pair (the best across) connects the two parts
+    across = max(((a, b) for a, b in scores if int(a[1]) // 3 != int(b[1]) // 3), key=scores.get)
+    assert two == within_parts | {across}
+    assert nx.is_connected(nx.Graph(list(two)))
     one = budgeted_pairs(desc, 1)
-    assert all(sum(v in p for p in one) >= 1 for v in desc)  # every video keeps a partner
-    assert all(int(a[1]) // 3 == int(b[1]) // 3 for a, b in one)
-    assert budgeted_pairs(desc, 1) == one  # deterministic
+    assert all(sum(v in p for p in one) >= 1 for v in desc) and nx.is_connected(nx.Graph(list(one)))
+    assert sum(int(a[1]) // 3 != int(b[1]) // 3 for a, b in one) == 1
+    shuffled = {k: desc[k] for k in reversed(list(desc))}
+    assert budgeted_pairs(shuffled, 1) == one  # the same whatever order the videos come in
 
 
 def test_a_video_without_frames_scores_lowest_and_is_still_paired() -> None:
@@ -62,10 +67,13 @@ def test_a_video_without_frames_scores_lowest_and_is_still_paired() -> None:
 
 
 class _Stamps:
-    """Recorded stamps: every model and descriptor current; the edges of ``current_edges`` current."""
+    """Recorded stamps: every model and descriptor current; the pairs of ``current`` aligned from these models,
+    those of ``old`` from other models, those of ``refit`` with current 3D matches but an older edge; the rest
+    never aligned."""
 
-    def __init__(self, videos: dict[str, VideoSource], current_edges: set[str]) -> None:
-        self.videos, self.current_edges = videos, current_edges
+    def __init__(self, videos: dict[str, VideoSource], current: set[str], old: set[str] = frozenset(),
+                 refit: set[str] = frozenset()) -> None:
+        self.videos, self.current, self.old, self.refit = videos, current, old, refit
 
     def get(self, name: str, car: str, key: str) -> str | None:
         if name == SFM_MODEL:
@@ -73,9 +81,11 @@ class _Stamps:
         if name == GLOBAL_DESCRIPTORS:
             return descriptors_stamp(self.videos[key])
         a, b = (self.videos[k] for k in key.split("~"))
-        if name == SIMILARITY_EDGE and key in self.current_edges:
-            return edge_fingerprint(a, b)
-        return match_fingerprint(a, b) if name == MATCHES_3D and key in self.current_edges else None
+        if key in self.old:
+            return "from-older-models"
+        if name == SIMILARITY_EDGE:
+            return edge_fingerprint(a, b) if key in self.current else ("older-edge" if key in self.refit else None)
+        return match_fingerprint(a, b) if key in self.current | self.refit else None
 
 
 def test_plan_aligns_only_the_budgets_pairs_keeps_current_edges_and_drops_stale_ones(tmp_path: Path) -> None:
@@ -87,24 +97,36 @@ def test_plan_aligns_only_the_budgets_pairs_keeps_current_edges_and_drops_stale_
         path.write_bytes(name.encode())
         videos[name] = VideoSource("car", name, path, None, None)
     instance = DagsterInstance.ephemeral()
-    # v0~v3 (across parts) was aligned before with a current edge; v1~v4 exists but its edge is out of date
-    kept, stale = pair_key("v0", "v3"), pair_key("v1", "v4")
-    instance.add_dynamic_partitions(PAIRS.name, [partition_key("car", kept), partition_key("car", stale)])
+    # four pairs outside the budget: one aligned with a current edge, one from older models, one with current 3D
+    # matches but an older edge, one requested but never aligned (an earlier sensor tick)
+    wanted = {pair_key(a, b) for a, b in budgeted_pairs(desc, 2)}
+    outside = sorted({pair_key(a, b) for a, b in combinations(sorted(desc), 2)} - wanted)
+    kept, stale, refit, queued = outside[:4]
+    instance.add_dynamic_partitions(PAIRS.name, [partition_key("car", k) for k in (kept, stale, refit, queued)])
     loads = []
 
     def load(video: VideoSource) -> np.ndarray:
         loads.append(video.video_key)
         return desc[video.video_key]
 
-    plan = plan_pairs(instance, videos.values(), stamps=_Stamps(videos, {kept}), budget=2, descriptors=load)
+    stamps = _Stamps(videos, {kept}, old={stale}, refit={refit})
+    plan = plan_pairs(instance, videos.values(), stamps=stamps, budget=2, descriptors=load)
     assert sorted(loads) == sorted(desc)  # one read of each video's descriptors
-    wanted = {pair_key(a, b) for a, b in budgeted_pairs(desc, 2)}
-    assert {r.video_key for r in plan.runs} == wanted and all(r.kind == "pair" for r in plan.runs)
+    runs = {r.video_key: r.asset_names for r in plan.runs}
+    assert set(runs) == wanted | {refit} and runs[refit] == (SIMILARITY_EDGE,)  # a cheap re-fit
     assert sorted(plan.new_partitions[PAIRS.name]) == sorted(partition_key("car", k) for k in wanted)
     assert plan.removed_partitions == {PAIRS.name: [partition_key("car", stale)]}
     plan.apply_partitions(instance)
-    assert set(instance.get_dynamic_partitions(PAIRS.name)) == {partition_key("car", k) for k in wanted | {kept}}
+    assert set(instance.get_dynamic_partitions(PAIRS.name)) == {
+        partition_key("car", k) for k in wanted | {kept, refit, queued}}
     # budget 0 is the paper's every pair: nothing is removed, the stale pair is re-aligned
-    every = plan_pairs(instance, videos.values(), stamps=_Stamps(videos, {kept}))
+    every = plan_pairs(instance, videos.values(), stamps=stamps)
     assert {r.video_key for r in every.runs} == {pair_key(a, b) for a, b in combinations(sorted(desc), 2)} - {kept}
     assert every.removed_partitions == {}
+
+    def missing(video: VideoSource) -> np.ndarray:
+        raise FileNotFoundError(video.label)
+
+    # a descriptor artifact gone from the store: that car aligns every pair rather than guess
+    fallback = plan_pairs(instance, videos.values(), stamps=stamps, budget=2, descriptors=missing)
+    assert {r.video_key for r in fallback.runs} == {r.video_key for r in every.runs}
