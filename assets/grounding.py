@@ -236,7 +236,10 @@ def _previous_models(settings: GroundingSettings, log: DagsterLogManager) -> Gro
     """The store's previous grounding model for a warm start; an unreadable one is a warning, not a failure
     (training from scratch is always possible)."""
     try:
-        return settings.previous_models()
+        previous = settings.previous_models()
     except Exception as exc:  # noqa: BLE001 (any damage to the old artifact: train from scratch)
         log.warning(f"warm start: the previous grounding model cannot be read ({exc}); training from scratch")
         return None
+    if previous is None and settings.warm_start_epochs > 0:
+        log.info(f"warm start: no previous grounding model in {settings.store_root}; training from scratch")
+    return previous

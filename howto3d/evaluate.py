@@ -139,8 +139,10 @@ def grounding_per_car(data_root: Path | str, store: Store, models: GroundingMode
             continue
         to_world, objects = reference_to_world(data_root, store, car_key, data.reference)
         cloud_m = to_world.apply(model_points(merged.reconstruction))
-        shown = set().union(*(shown_objects(load_ground_truth(v.ground_truth)) for v in videos
-                              if v.car_key == car_key and v.ground_truth is not None))
+        shown_by_video = [shown_objects(load_ground_truth(v.ground_truth)) for v in videos
+                          if v.car_key == car_key and v.ground_truth is not None]
+        # coverage is scored only where every video's truth says what it shows
+        shown = None if any(s is None for s in shown_by_video) else set().union(*shown_by_video)
         texts = taught_texts(data)
         taught = encoder.embed(texts)
         per_car.append(ground.evaluate_car(car_key, data, cloud_m, to_world, objects, models, queries, shown,

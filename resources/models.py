@@ -317,5 +317,5 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
                                                 freeze_encoder=settings.freeze_encoder,
                                                 holdout=settings.grounding_holdout,
                                                 warm_start_epochs=settings.grounding_warm_start,
-                                                store_root=settings.store_root),
+                                                store_root=str(Path(settings.store_root).absolute())),
     }

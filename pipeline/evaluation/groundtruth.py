@@ -65,7 +65,10 @@ def load_ground_truth(path: Path | str) -> GroundTruth:
     )
 
 
-def shown_objects(gt: GroundTruth) -> set[str]:
-    """The objects a video dwells on (its phases' ``focus``): what its narration is about."""
-    phases = gt.extra.get("phases") or []
+def shown_objects(gt: GroundTruth) -> set[str] | None:
+    """The objects a video dwells on (its phases' ``focus``): what its narration is about; None when the ground
+    truth does not say (no ``phases``: real captures)."""
+    phases = gt.extra.get("phases")
+    if not phases:
+        return None
     return {str(p["focus"]) for p in phases if isinstance(p, dict) and p.get("focus")}

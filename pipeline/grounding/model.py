@@ -345,7 +345,9 @@ def train_backend(data: Mapping[str, GroundingData], backend: str, config: Train
     model = GroundingModel(TextEncoder(max_length=config.max_length), {s.car: s.targets.shape[1] for s in sets})
     grids = {car: grid_summary(d) for car, d in data.items()}
     warm = warm_start(model, previous, grids, config) if config.warm_start_epochs > 0 else None
-    schedule = replace(config, epochs=config.warm_start_epochs) if warm is not None else config
+    # the short schedule only where every head starts from most of its old rows; a new or moved head needs them all
+    short = warm is not None and all(warm.get(s.car, 0) >= WARM_MIN_CARRIED * s.targets.shape[1] for s in sets)
+    schedule = replace(config, epochs=config.warm_start_epochs) if short else config
     if progress and warm is not None:
         carried = ", ".join(f"{car} {n}/{model.heads[car].out_features}" for car, n in warm.items()) or "none"
         progress(f"{backend}: warm start from the previous model (voxels carried over: {carried}), "
@@ -360,6 +362,7 @@ def train_backend(data: Mapping[str, GroundingData], backend: str, config: Train
     return TrainedGrounding(backend, model, manifest)
 
 
+WARM_MIN_CARRIED = 0.5  # fraction of a head's voxels carried over for the short warm-start schedule
 WARM_START_KEYS = ("batch_size", "encoder_lr", "head_lr", "weight_decay", "freeze_encoder", "label_sigma_voxels",
                    "max_length", "seed", "holdout")  # what the previous model must share to be started from
 

@@ -142,17 +142,20 @@ def test_warm_start_keeps_the_encoder_and_the_heads_of_unchanged_grids(encoder: 
     first = train_backend(data, "centre", replace(config, warm_start_epochs=0))
     assert first is not None and first.manifest["warm_start"] is None
     assert len(first.manifest["loss_history"]) == 40
-    # car_b's grid moved far (its merged model changed): its head starts afresh, car_a's is kept
+    # car_b's grid moved far (its merged model changed): its head starts afresh and needs the full schedule
     moved = {**data, "car_b": _grounding_data("car_b", 5.0, True)}
-    warm = train_backend(moved, "centre", config, previous=first)
-    assert warm.manifest["warm_start"] == {"voxels_carried": {"car_a": 12, "car_b": 0}, "epochs": 1}
-    # a grid shifted by one voxel keeps the rows of the 11 voxels it shares, at their new indices
+    restarted = train_backend(moved, "centre", config, previous=first)
+    assert restarted.manifest["warm_start"] == {"voxels_carried": {"car_a": 12, "car_b": 0}, "epochs": 40}
+    # a grid shifted by one voxel keeps the rows of the 11 voxels it shares, at their new indices: short schedule
     shifted = train_backend({**data, "car_b": _grounding_data("car_b", 0.1, True)}, "centre", config, previous=first)
-    assert shifted.manifest["warm_start"]["voxels_carried"] == {"car_a": 12, "car_b": 11}
+    assert shifted.manifest["warm_start"] == {"voxels_carried": {"car_a": 12, "car_b": 11}, "epochs": 1}
+    assert len(shifted.manifest["loss_history"]) == 1
     np.testing.assert_allclose(first.model.heads["car_b"].weight[1:].detach().numpy(),
                                _rows_before_training(shifted, first), atol=0)
-    assert len(warm.manifest["loss_history"]) == 1
-    cold = train_backend(moved, "centre", replace(config, epochs=1, warm_start_epochs=0))
+    # car_a's head alone carried over (car_b's data gone): the short schedule, from what car_a's head knew
+    warm = train_backend({"car_a": data["car_a"]}, "centre", config, previous=first)
+    assert warm.manifest["warm_start"] == {"voxels_carried": {"car_a": 12}, "epochs": 1}
+    cold = train_backend({"car_a": data["car_a"]}, "centre", replace(config, epochs=1, warm_start_epochs=0))
     assert warm.manifest["loss_history"][0] < cold.manifest["loss_history"][0]
     texts, labels = [t for ts in TRAIN.values() for t in ts], [k for k, ts in TRAIN.items() for _ in ts]
 
