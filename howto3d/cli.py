@@ -156,7 +156,7 @@ def cmd_eval_ground(args: argparse.Namespace) -> int:
               f"{summary['covered_false_flag_rate']:.0%} of the others wrongly called not covered")
     for backend, info in result["training"].items():
         texts = sum((info.get("texts") or {}).values())
-        epochs = (info.get("config") or {}).get("epochs")
+        epochs = (info.get("warm_start") or info.get("config") or {}).get("epochs")
         print(f"training {backend}: {texts} texts, {epochs} epochs, {info.get('train_seconds') or 0:.0f} s")
     return 0
 

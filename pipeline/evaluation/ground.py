@@ -137,7 +137,7 @@ def evaluate_car(car: str, data: GroundingData, cloud_m: np.ndarray, to_world: S
 
 def training_summary(models: GroundingModels) -> dict[str, dict[str, object]]:
     """Per backend: what its model was trained on (seconds, texts, pairs, config)."""
-    return {b: {k: t.manifest.get(k) for k in ("train_seconds", "texts", "pairs", "config")}
+    return {b: {k: t.manifest.get(k) for k in ("train_seconds", "texts", "pairs", "config", "warm_start")}
             for b, t in models.models.items()}
 
 
