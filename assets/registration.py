@@ -234,21 +234,26 @@ def training_fingerprint(video: VideoSource, tags: Tags = NO_TAGS) -> str:
 def _add_new(plan: RegistrationPlan, existing: dict[str, set[str]], instance: DagsterInstance, name: str,
              key: str) -> None:
     """Request partition ``key`` of the dynamic partitions definition ``name`` unless it exists."""
-    if name not in existing:
-        existing[name] = set(instance.get_dynamic_partitions(name))
-    if key not in existing[name]:
+    known = _known(existing, instance, name)
+    if key not in known:
         plan.new_partitions.setdefault(name, []).append(key)
-        existing[name].add(key)
+        known.add(key)
 
 
 def _drop_existing(plan: RegistrationPlan, existing: dict[str, set[str]], instance: DagsterInstance, name: str,
                    key: str) -> None:
     """Remove partition ``key`` of the dynamic partitions definition ``name`` if it exists."""
+    known = _known(existing, instance, name)
+    if key in known:
+        plan.removed_partitions.setdefault(name, []).append(key)
+        known.discard(key)
+
+
+def _known(existing: dict[str, set[str]], instance: DagsterInstance, name: str) -> set[str]:
+    """The partitions of ``name`` as this plan has them so far (read from the instance once per plan)."""
     if name not in existing:
         existing[name] = set(instance.get_dynamic_partitions(name))
-    if key in existing[name]:
-        plan.removed_partitions.setdefault(name, []).append(key)
-        existing[name].discard(key)
+    return existing[name]
 
 
 def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],

@@ -336,8 +336,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grounding-holdout", type=float, help="fraction of each car model's narration texts held out "
                    f"of training for the grounding model's held_out check (0: none; default {d.grounding_holdout})")
     p.add_argument("--grounding-warm-start", type=int, metavar="EPOCHS",
-                   help="start the grounding model from the store's previous one (its encoder, and the heads of car "
-                        "models whose voxel grid is unchanged) and train EPOCHS epochs; 0 trains from scratch "
+                   help="start the grounding model from the store's previous one (its encoder, and each head row of a "
+                        "voxel at the same place) and train EPOCHS epochs (--grounding-epochs when a car's head "
+                        "carried under half its voxels); 0 trains from scratch "
                         f"(default {d.grounding_warm_start})")
     p.set_defaults(func=cmd_run)
 

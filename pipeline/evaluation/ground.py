@@ -165,7 +165,6 @@ def summarise(per_car: Sequence[dict], queries: Mapping[str, Sequence[str]]) -> 
         errs = [e for r in per_car for o, e in r["majority"].get(b, {}).items() for _ in queries[o]]
         majority[b] = pck(errs)
     best = max(backends, key=lambda b: (_at(curves[b], 30), -backends.index(b))) if backends else None
-    verdicts = [row for r in per_car for row in r.get("coverage", [])]
     summary = {
         "best_backend": best,
         "pck_30cm": _at(curves[best], 30) if best else float("nan"),
@@ -175,7 +174,7 @@ def summarise(per_car: Sequence[dict], queries: Mapping[str, Sequence[str]]) -> 
         "chance_per_object_pck_30cm": chance_obj,
         "pck_30cm_by_backend": {b: _at(curves[b], 30) for b in backends},
         "cars": len(per_car), "queries": int(sum(r["queries"] for r in per_car)),
-        **coverage_summary(per_car, verdicts, best),
+        **coverage_summary(per_car, best),
     }
     return {"summary": summary, "thresholds_cm": THRESHOLDS_CM.tolist(),
             "pck": {b: c.tolist() for b, c in curves.items()}, "chance": chance.tolist(),
@@ -183,15 +182,16 @@ def summarise(per_car: Sequence[dict], queries: Mapping[str, Sequence[str]]) -> 
             "cars": per_car}
 
 
-def coverage_summary(per_car: Sequence[dict], verdicts: Sequence[dict], best: str | None) -> dict[str, object]:
+def coverage_summary(per_car: Sequence[dict], best: str | None) -> dict[str, object]:
     """How well "not covered" tells queries about objects no video of the car shows: the fraction of those that
     come back not covered, the fraction of the others wrongly called not covered, and the best backend's
-    PCK@30cm over the queries about shown objects."""
+    PCK@30cm over the queries about shown objects. Empty when no car has coverage verdicts."""
+    verdicts = [(r["car"], v) for r in per_car for v in r.get("coverage", [])]
     if not verdicts:
         return {}
-    unshown = [v for v in verdicts if not v["shown"]]
-    shown = [v for v in verdicts if v["shown"]]
-    shown_keys = {(r["car"], v["object"], v["query"]) for r in per_car for v in r.get("coverage", []) if v["shown"]}
+    unshown = [v for _, v in verdicts if not v["shown"]]
+    shown = [v for _, v in verdicts if v["shown"]]
+    shown_keys = {(car, v["object"], v["query"]) for car, v in verdicts if v["shown"]}
     rows = [row for r in per_car for row in r["backends"].get(best, [])
             if (r["car"], row["object"], row["query"]) in shown_keys] if best else []
     return {"queries_about_unshown_objects": len(unshown),

@@ -18,6 +18,7 @@ class TrainConfig:
     seed: int = 0
     # fraction of each car model's distinct texts held out of training to check the model on (0: none)
     holdout: float = 0.15
-    # > 0: start from the previous model (its encoder, and the heads of car models whose voxel grid is unchanged)
-    # and train this many epochs instead of ``epochs``; 0: always from scratch (the result depends only on the data)
+    # > 0: start from the previous model (its encoder, and each head row of a voxel at the same place) and train
+    # this many epochs instead of ``epochs`` (when every head carried most of its voxels); 0: always from scratch
+    # (the result depends only on the data)
     warm_start_epochs: int = 0

@@ -329,8 +329,9 @@ def train_backend(data: Mapping[str, GroundingData], backend: str, config: Train
     car's :class:`GroundingData`; None when no car has a usable pair. The manifest says what it saw.
 
     With ``config.warm_start_epochs`` > 0 and a ``previous`` model trained the same way, training starts from
-    its encoder and from the heads of the car models whose voxel grid is unchanged (:func:`warm_start`), for
-    ``warm_start_epochs`` epochs: adding a video costs a fraction of a training from scratch."""
+    its encoder and from the head rows of the voxels at the same place (:func:`warm_start`), for
+    ``warm_start_epochs`` epochs when every head carried at least :data:`WARM_MIN_CARRIED` of its voxels (else
+    the full ``epochs``): adding a video costs a fraction of a training from scratch."""
     sets = [training_set(car, list(d.usable(backend)["text"]), list(d.usable(backend)["voxel"]), d.grid.centres,
                          float(np.mean(d.grid.size)), config.label_sigma_voxels) for car, d in sorted(data.items())]
     splits = [split_holdout(s, config.holdout, config.seed) for s in sets if len(s.texts)]
@@ -396,10 +397,10 @@ def warm_start(model: GroundingModel, previous: TrainedGrounding | None, grids: 
         rows = matching_voxels(np.asarray(old_grid["centres"], float), np.asarray(new_grid["centres"], float),
                                0.5 * new_grid["voxel_size"])
         head, old = model.heads[car], previous.model.heads[car]
+        new_rows, old_rows = list(rows), list(rows.values())
         with torch.no_grad():
-            for new_row, old_row in rows.items():
-                head.weight[new_row] = old.weight[old_row]
-                head.bias[new_row] = old.bias[old_row]
+            head.weight[new_rows] = old.weight[old_rows]
+            head.bias[new_rows] = old.bias[old_rows]
         carried[car] = len(rows)
     return carried
 
