@@ -29,6 +29,7 @@ def _add_pipeline_options(p: argparse.ArgumentParser, data_required: bool = True
 
 # `howto3d run` flag -> Settings field; a flag not given keeps the store's recorded value (or the default)
 _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "matcher", "max_keypoints": "max_keypoints",
+                  "alignment_features": "alignment_features",
                   "video_pairing": "video_pairing", "pair_window": "pair_window", "pair_retrieval": "pair_retrieval",
                   "mapper": "mapper", "ba_schedule": "ba_schedule",
                   "num_frames": "num_frames", "sampling": "sampling", "seed": "seed",
@@ -283,6 +284,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--features", help=f"local features: sift, xfeat, aliked, disk (default {d.features})")
     p.add_argument("--matcher", help=f"in-video matcher: mnn or lightglue (default {d.matcher})")
     p.add_argument("--max-keypoints", type=int, help=f"keypoints per frame (default {d.max_keypoints})")
+    p.add_argument("--alignment-features",
+                   help="local features of the cross-video 2D matches, if not the --features of SfM: sift, xfeat, "
+                        "aliked, disk, extracted for the retrieved frames and tied to each model through its tracks "
+                        f"(default {d.alignment_features or 'the --features backend'})")
     p.add_argument("--video-pairing", choices=list(PAIRINGS),
                    help="in-video frame pairs matched: sequential (each frame with its --pair-window next frames, "
                         "the frames 2^k further on and its --pair-retrieval most similar ones) or exhaustive, the "

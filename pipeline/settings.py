@@ -55,7 +55,7 @@ ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     names.FEATURE_MATCHES: ("matcher", "video_pairing", "pair_window", "pair_retrieval"),
     names.SFM_MODEL: ("seed", "mapper", "ba_schedule"),
     names.GLOBAL_DESCRIPTORS: ("global_descriptor",),
-    names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs", "second_chance"),
+    names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs", "second_chance", "alignment_features"),
     names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder", "grounding_holdout",
                             "grounding_warm_start"),
 }
@@ -69,6 +69,9 @@ class Settings:
     store_root: str  # the artifact store (any path all workers share)
     features: str = "xfeat"  # local features L: sift, xfeat, aliked, disk
     max_keypoints: int = 2048  # keypoints per frame
+    # cross-video 2D matches: '' the SfM features themselves (the paper's), or another backend extracted for the
+    # retrieved frames and tied to the model through its tracks (pipeline.alignment.alignment_features)
+    alignment_features: str = ""
     matcher: str = "mnn"  # in-video matcher: mnn (the paper's) or lightglue
     video_pairing: str = "sequential"  # in-video frame pairs: sequential (+ retrieval loop closures) or exhaustive
     pair_window: int = 5  # sequential: each frame is matched with its next pair_window frames ...
@@ -105,6 +108,8 @@ class Settings:
     def __post_init__(self) -> None:
         object.__setattr__(self, "grounding_backends", tuple(self.grounding_backends))
         _choice("features", self.features, available_backends())
+        if self.alignment_features:
+            _choice("alignment_features", self.alignment_features, available_backends())
         _choice("matcher", self.matcher, available_matchers())
         _choice("video_pairing", self.video_pairing, PAIRINGS)
         _choice("mapper", self.mapper, MAPPERS)
@@ -130,6 +135,11 @@ class Settings:
         for name in ("max_keypoints", "max_long_side", "num_frame_pairs", "pair_window", "grounding_epochs", "workers",
                      "max_concurrent_runs"):
             _at_least(name, getattr(self, name), 1)
+
+    @property
+    def cross_video_features(self) -> str:
+        """The backend of the cross-video 2D matches (``alignment_features``, else ``features``)."""
+        return self.alignment_features or self.features
 
     def tag(self, asset: str) -> str:
         """What ``asset`` depends on among these settings: '' at the defaults (stores made before settings

@@ -156,6 +156,9 @@ class AlignmentSettings(ConfigurableResource):
     inlier_threshold: float = AlignmentConfig.inlier_threshold
     min_inliers: int = AlignmentConfig.min_inliers
     second_chance: bool = AlignmentConfig.second_chance
+    # cross-video features of their own ('' = the SfM features); the extractor is the `alignment_features`
+    # resource, this value keeps the pairs' fingerprints honest
+    features: str = Settings.alignment_features
 
     def config(self) -> AlignmentConfig:
         return AlignmentConfig(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode,
@@ -163,7 +166,8 @@ class AlignmentSettings(ConfigurableResource):
                                inlier_threshold=self.inlier_threshold, min_inliers=self.min_inliers,
                                second_chance=self.second_chance)
 
-    _MATCH_FIELDS = ("num_frame_pairs", "match_mode", "tolerance_px", "interpolate_depth", "second_chance")
+    _MATCH_FIELDS = ("num_frame_pairs", "match_mode", "tolerance_px", "interpolate_depth", "second_chance",
+                     "features")
     _EDGE_FIELDS = ("inlier_threshold", "min_inliers")
 
     def match_tag(self, flow_backend: str) -> str:
@@ -171,6 +175,9 @@ class AlignmentSettings(ConfigurableResource):
         Part of the pairs' fingerprints, so ``howto3d run --match-mode verified`` re-matches every pair."""
         values = {**self._values(self._MATCH_FIELDS), "flow": flow_backend}
         defaults = {**AlignmentSettings()._values(self._MATCH_FIELDS), "flow": DenseFlowResource().backend}
+        if not self.features:  # the SfM features: the tag stays what stores made before the option recorded
+            values.pop("features")
+            defaults.pop("features")
         return settings_tag(values, defaults)
 
     def edge_tag(self) -> str:
@@ -257,8 +264,9 @@ class GroundingSettings(ConfigurableResource):
 
 
 def alignment_settings(settings: Settings) -> AlignmentSettings:
+    own = settings.alignment_features if settings.alignment_features != settings.features else ""
     return AlignmentSettings(num_frame_pairs=settings.num_frame_pairs, match_mode=settings.match_mode,
-                             second_chance=settings.second_chance)
+                             second_chance=settings.second_chance, features=own)
 
 
 def alignment_tags(settings: Settings) -> tuple[str, str]:
@@ -296,6 +304,8 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
         "data_root": DataRootResource(path=str(Path(settings.data_root).absolute()),
                                       subtitle_language=settings.subtitle_language),
         "features": LocalFeaturesResource(backend=settings.features, max_keypoints=settings.max_keypoints),
+        "alignment_features": LocalFeaturesResource(backend=settings.cross_video_features,
+                                                    max_keypoints=settings.max_keypoints),
         "matcher": MatcherResource(name=settings.matcher, features=settings.features),
         "settings": ReconstructionSettings(num_frames=settings.num_frames, sampling=settings.sampling,
                                            max_long_side=settings.max_long_side, seed=settings.seed,

@@ -8,6 +8,7 @@ scale. Every rejection carries its reason.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,6 +16,7 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from pipeline.alignment.alignment_features import snap_to_tracks
 from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.cross_matching import CrossMatches, epipolar_inliers, match_frames
 from pipeline.alignment.dense_flow import DenseFlow
@@ -26,35 +28,65 @@ from pipeline.reconstruction.local_features import Features
 
 @dataclass
 class VideoView:
-    """What pairwise alignment needs of one video: frames, features, descriptors, model."""
+    """What pairwise alignment needs of one video: frames, features, descriptors, model.
+
+    ``features`` are the cross-video matching features. By default they are the SfM features themselves
+    (``sfm_features`` None: keypoint ``k`` is the model's ``points2D[k]``); with ``sfm_features`` given, they are
+    another backend's (:mod:`pipeline.alignment.alignment_features`) and :meth:`sfm_index` ties them to the model.
+    """
 
     key: str
     names: list[str]
     images: list[np.ndarray]
-    features: list[Features]
+    features: Sequence[Features]
     descriptors: np.ndarray  # (N, d) global descriptors, one per frame
     rec: pycolmap.Reconstruction
+    sfm_features: Sequence[Features] | None = None
     _tracked: dict[int, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
+    _snapped: dict[int, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
 
     def registered(self) -> np.ndarray:
         """Indices of the frames registered in the model."""
         names = {im.name for im in self.rec.images.values() if im.has_pose}
         return np.array([i for i, n in enumerate(self.names) if n in names], dtype=int)
 
-    def tracked(self, i: int) -> np.ndarray:
-        """``(K,)`` bool: which keypoints of frame ``i`` have a 3D point in the model (all False if unregistered)."""
+    def sfm_tracked(self, i: int) -> np.ndarray:
+        """``(K,)`` bool: which SfM keypoints of frame ``i`` have a 3D point in the model (all False if
+        unregistered)."""
         if i not in self._tracked:
+            sfm = self.features if self.sfm_features is None else self.sfm_features
             image = self.rec.find_image_with_name(self.names[i])
-            mask = np.zeros(len(self.features[i]), bool)
+            mask = np.zeros(len(sfm[i]), bool)
             if image is not None and image.has_pose:
                 ids = track_ids(image)[:len(mask)] >= 0
                 mask[:len(ids)] = ids
             self._tracked[i] = mask
         return self._tracked[i]
 
+    def sfm_index(self, i: int, index: np.ndarray) -> np.ndarray:
+        """``(M,)`` SfM keypoint index (or -1) of the matching keypoints ``index`` (-1 allowed) of frame ``i``."""
+        index = np.asarray(index, np.int64).reshape(-1)
+        if self.sfm_features is None:
+            return index
+        if i not in self._snapped:
+            self._snapped[i] = snap_to_tracks(self.features[i].keypoints, self.sfm_features[i].keypoints,
+                                              self.sfm_tracked(i))
+        snapped = self._snapped[i]
+        out = np.full(index.shape, -1, np.int64)
+        ok = (index >= 0) & (index < snapped.shape[0])
+        out[ok] = snapped[index[ok]]
+        return out
 
+    def tracked(self, i: int) -> np.ndarray:
+        """``(K,)`` bool over ``features[i]``: which matching keypoints lift to a 3D track of the model."""
+        if self.sfm_features is None:
+            return self.sfm_tracked(i)
+        return self.sfm_index(i, np.arange(len(self.features[i]))) >= 0
 
-
+    @property
+    def own_features(self) -> bool:
+        """Whether cross-video matching uses features of its own (interpolated depths then lift the rest)."""
+        return self.sfm_features is not None
 
 
 def select_frame_pairs(a: VideoView, b: VideoView, config: AlignmentConfig) -> pd.DataFrame:
@@ -130,7 +162,7 @@ def match_pair_3d(a: VideoView, b: VideoView, frame_pairs: pd.DataFrame, flow: D
         dense = flow.field(a.images[i], b.images[j]) if config.match_mode != "local" else None
         m2d = match_frames(a.features[i], b.features[j], dense, mode=config.match_mode,
                            tolerance_px=config.tolerance_px, epipolar_px=config.epipolar_px)
-        src, dst, xy_a, xy_b = _lift(a.rec, fa, b.rec, fb, m2d, config.interpolate_depth)
+        src, dst, xy_a, xy_b = _lift(a, i, b, j, m2d, config.interpolate_depth)
         counts.append({"frame_a": fa, "frame_b": fb, "matches_2d": len(m2d.index_a), "matches_3d": len(src)})
         chunks.append(pd.DataFrame(np.hstack([xy_a, xy_b, src, dst]), columns=_COLUMNS[2:]).assign(
             frame_a=fa, frame_b=fb))
@@ -139,18 +171,13 @@ def match_pair_3d(a: VideoView, b: VideoView, frame_pairs: pd.DataFrame, flow: D
                                                                                "matches_3d"]))
 
 
-def _lift(rec_a: pycolmap.Reconstruction, fa: str, rec_b: pycolmap.Reconstruction, fb: str, m2d: CrossMatches,
+def _lift(a: VideoView, i: int, b: VideoView, j: int, m2d: CrossMatches,
           interpolate: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """3D points of both sides and the 2D coordinates of the matches valid on both sides."""
-    pa, ok_a = lift_points(rec_a, fa, m2d.xy_a, m2d.index_a, interpolate_depth=interpolate)
-    pb, ok_b = lift_points(rec_b, fb, m2d.xy_b, m2d.index_b, interpolate_depth=interpolate)
+    """3D points of both sides of frame ``i`` of A and ``j`` of B, and the 2D coordinates of the matches valid
+    on both sides. Matches made with features of their own always interpolate depths where no track is hit."""
+    pa, ok_a = lift_points(a.rec, a.names[i], m2d.xy_a, a.sfm_index(i, m2d.index_a),
+                           interpolate_depth=interpolate or a.own_features)
+    pb, ok_b = lift_points(b.rec, b.names[j], m2d.xy_b, b.sfm_index(j, m2d.index_b),
+                           interpolate_depth=interpolate or b.own_features)
     keep = ok_a & ok_b
     return pa[keep], pb[keep], m2d.xy_a[keep], m2d.xy_b[keep]
-
-
-
-
-
-
-
-

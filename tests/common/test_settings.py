@@ -102,8 +102,8 @@ def test_a_broken_settings_file_is_one_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"howto3d.toml: not valid TOML"):
         resolve_settings(tmp_path, environ={})
     (tmp_path / SETTINGS_FILE).write_text('featurs = "sift"\n')
-    with pytest.raises(ValueError, match=r"unknown setting\(s\) featurs; valid: ba_schedule, dagster_storage, "
-                                         r"dask_scheduler, data_root, dense_flow"):
+    with pytest.raises(ValueError, match=r"unknown setting\(s\) featurs; valid: alignment_features, "
+                                         r"ba_schedule, dagster_storage, dask_scheduler, data_root, dense_flow"):
         resolve_settings(tmp_path, {"data_root": "d"}, environ={})
     (tmp_path / SETTINGS_FILE).write_text('features = "bogus"\ndata_root = "d"\n')
     with pytest.raises(ValueError, match="features: unknown value 'bogus'"):
@@ -118,17 +118,19 @@ def test_every_artifact_setting_changes_the_stamp_of_what_depends_on_it() -> Non
                "sampling": "uniform", "max_long_side": 640, "seed": 3, "dense_flow": "none", "match_mode": "local",
                "num_frame_pairs": 5, "workers": 7, "global_descriptor": "gem_aliked", "max_concurrent_runs": 4,
                "second_chance": True, "pair_budget": 3,
-               "grounding_warm_start": 10}
+               "grounding_warm_start": 10, "alignment_features": "sift"}
     expected = {"features": {LOCAL_FEATURES}, "max_keypoints": {LOCAL_FEATURES}, "matcher": {FEATURE_MATCHES},
                 "num_frames": {FRAMES}, "sampling": {FRAMES}, "max_long_side": {FRAMES}, "seed": {FRAMES, SFM_MODEL},
                 "dense_flow": {MATCHES_3D}, "match_mode": {MATCHES_3D}, "num_frame_pairs": {MATCHES_3D},
                 "workers": set(), "global_descriptor": {GLOBAL_DESCRIPTORS}, "max_concurrent_runs": set(),
                 "second_chance": {MATCHES_3D}, "pair_budget": set(),
-                "grounding_warm_start": set()}
+                "grounding_warm_start": set(), "alignment_features": {MATCHES_3D}}
     for name, value in changed.items():
         tags = stamp_tags(replace(DEFAULTS, **{name: value}))
         assert {asset for asset, tag in tags.items() if tag} == expected[name], name
     assert ARTIFACT_FIELDS[GLOBAL_DESCRIPTORS] == ("global_descriptor",)
+    # cross-video features equal to the SfM ones are the SfM features themselves: nothing to re-match
+    assert stamp_tags(replace(DEFAULTS, alignment_features=DEFAULTS.features)) == base
 
 
 def test_an_unwritable_store_is_one_line_and_exit_2(tmp_path: Path) -> None:

@@ -1,0 +1,136 @@
+"""Cross-video matching with features of their own (pipeline.alignment.alignment_features, issue 10).
+
+Two videos orbit one box of points; each video's model is built from its SfM keypoints. The cross-video
+keypoints are another detector's: a different subset of the points (half shared with the SfM keypoints, with
+their own pixel noise) plus points the SfM detector never saw. The edge found with them must agree with the one
+the SfM features give, keypoints on a track must lift to exactly that track's 3D point, and only the frames
+retrieval picks may be extracted."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import ARC_FOCAL, ARC_SIZE
+
+from pipeline.alignment.alignment_features import SNAP_PX, FeaturesOnDemand, snap_to_tracks
+from pipeline.alignment.config import AlignmentConfig
+from pipeline.alignment.dense_flow import create_dense_flow
+from pipeline.alignment.matches_3d import VideoView, match_pair_3d, select_frame_pairs
+from pipeline.alignment.similarity import estimate_similarity
+from pipeline.common.geometry import model_extent
+from pipeline.reconstruction.local_features import Features
+from pipeline.reconstruction.sfm import SfmConfig, reconstruct_video
+from synthetic.camera import look_at
+
+POINTS = 2500
+rng0 = np.random.default_rng(3)
+WORLD = rng0.uniform([-1.5, -1.0, -0.5], [1.5, 1.0, 0.5], (POINTS, 3))
+DESCRIPTORS = rng0.normal(size=(POINTS, 32))
+SFM_SEEN = rng0.random(POINTS) < 0.7  # points the SfM detector fires on
+OWN_SEEN = np.where(SFM_SEEN, rng0.random(POINTS) < 0.5, rng0.random(POINTS) < 0.8)  # the other detector's
+
+
+def _features(xy: np.ndarray, ids: np.ndarray, rng: np.random.Generator) -> Features:
+    desc = DESCRIPTORS[ids] + rng.normal(0, 0.05, (len(ids), 32))
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    kp = (xy[ids] + rng.normal(0, 0.3, (len(ids), 2))).astype(np.float32)
+    return Features(kp, desc.astype(np.float32), np.ones(len(ids), np.float32), ARC_SIZE, "test")
+
+
+class _Detector:
+    """The other backend: the frame's stored image carries its index, the detector returns that frame's own
+    keypoints and counts its calls."""
+
+    name, descriptor_dim = "other", 32
+
+    def __init__(self, own: list[Features]) -> None:
+        self.own, self.calls = own, 0
+
+    def extract(self, image: np.ndarray) -> Features:
+        self.calls += 1
+        return self.own[int(image[0, 0, 0])]
+
+
+def _video(key: str, angles: np.ndarray, seed: int) -> tuple[VideoView, list[Features]]:
+    rng = np.random.default_rng(seed)
+    names, sfm, own, visible = [], [], [], []
+    for k, deg in enumerate(angles):
+        a = np.deg2rad(deg)
+        pose = look_at(np.array([5 * np.sin(a), -0.5, -5 * np.cos(a)]), np.zeros(3), up=np.array([0, 1.0, 0]))
+        cam = WORLD @ pose[:, :3].T + pose[:, 3]
+        xy = ARC_FOCAL * cam[:, :2] / cam[:, 2:] + np.array(ARC_SIZE) / 2
+        ok = (cam[:, 2] > 0) & (xy[:, 0] > 0) & (xy[:, 0] < ARC_SIZE[0]) & (xy[:, 1] > 0) & (xy[:, 1] < ARC_SIZE[1])
+        ids = np.flatnonzero(ok & SFM_SEEN)
+        names.append(f"{key}_{k:03d}")
+        sfm.append(_features(xy, ids, rng))
+        own.append(_features(xy, np.flatnonzero(ok & OWN_SEEN), rng))
+        visible.append(ids)
+    matches = {}
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            _, ia, ja = np.intersect1d(visible[i], visible[j], return_indices=True)
+            matches[(i, j)] = np.stack([ia, ja], 1).astype(np.int64)
+    rec = reconstruct_video(key, names, sfm, matches, config=SfmConfig(num_threads=1)).reconstruction
+    descriptors = np.stack([np.cos(np.deg2rad(angles)), np.sin(np.deg2rad(angles))], axis=1).astype(np.float32)
+    images = [np.full((ARC_SIZE[1], ARC_SIZE[0], 3), k, np.uint8) for k in range(len(names))]
+    return VideoView(key, names, images, sfm, descriptors, rec), own
+
+
+@pytest.fixture(scope="module")
+def videos() -> tuple[VideoView, list[Features], VideoView, list[Features]]:
+    a, own_a = _video("a", np.linspace(-50, 10, 12), seed=1)
+    b, own_b = _video("b", np.linspace(-20, 40, 12), seed=2)
+    return a, own_a, b, own_b
+
+
+def _own(view: VideoView, own: list[Features]) -> tuple[VideoView, _Detector]:
+    detector = _Detector(own)
+    return dataclasses.replace(view, features=FeaturesOnDemand(view.images, detector), sfm_features=view.features,
+                               _tracked={}, _snapped={}), detector
+
+
+def test_snapping_takes_the_nearest_tracked_keypoint_within_the_radius() -> None:
+    sfm = np.array([[10.0, 10.0], [20.0, 20.0], [30.0, 30.0]])
+    tracked = np.array([True, False, True])
+    keypoints = np.array([[10.5, 10.4], [20.1, 20.0], [30.0, 30.0 + SNAP_PX + 0.1], [29.0, 30.0], [100.0, 5.0]])
+    assert snap_to_tracks(keypoints, sfm, tracked).tolist() == [0, -1, -1, 2, -1]
+    assert snap_to_tracks(np.zeros((0, 2)), sfm, tracked).shape == (0,)
+    assert snap_to_tracks(keypoints, sfm, np.zeros(3, bool)).tolist() == [-1] * 5
+
+
+def test_own_features_give_the_edge_the_sfm_features_give(videos: tuple) -> None:
+    a, own_a, b, own_b = videos
+    config = AlignmentConfig(num_frame_pairs=6, match_mode="local")
+    flow = create_dense_flow("none")
+    extent = model_extent(b.rec)
+    pairs = select_frame_pairs(a, b, config)
+    reference = estimate_similarity(match_pair_3d(a, b, pairs, flow, config), a.key, b.key, extent, config)
+    assert reference.accepted, reference.reason
+
+    oa, detector_a = _own(a, own_a)
+    ob, detector_b = _own(b, own_b)
+    result = match_pair_3d(oa, ob, pairs, flow, config)
+    edge = estimate_similarity(result, a.key, b.key, extent, config)
+    assert edge.accepted, edge.reason
+    points = np.asarray([p.xyz for p in a.rec.points3D.values()])
+    gap = np.linalg.norm(edge.sim.apply(points) - reference.sim.apply(points), axis=1)
+    assert np.median(gap) < 0.005 * extent, (np.median(gap), extent)
+    # only the frames of the retrieved pairs were extracted, each once
+    assert detector_a.calls == oa.features.extracted() == pairs["frame_a"].nunique() < len(a.names)
+    assert detector_b.calls == ob.features.extracted() == pairs["frame_b"].nunique() < len(b.names)
+
+
+def test_a_keypoint_on_a_track_lifts_to_that_track_and_the_rest_by_depth(videos: tuple) -> None:
+    a, own_a, _, _ = videos
+    oa, _ = _own(a, own_a)
+    i = int(a.registered()[3])
+    snapped = oa.sfm_index(i, np.arange(len(own_a[i])))
+    assert 0.2 < (snapped >= 0).mean() < 0.8  # both kinds occur: snapped to a track, and left to interpolation
+    hit = np.flatnonzero(snapped >= 0)
+    dist = np.linalg.norm(own_a[i].keypoints[hit] - a.features[i].keypoints[snapped[hit]], axis=1)
+    assert dist.max() <= SNAP_PX and a.sfm_tracked(i)[snapped[hit]].all()
+    assert np.array_equal(oa.tracked(i), snapped >= 0)
+    assert oa.sfm_index(i, np.array([-1, len(own_a[i]) + 5])).tolist() == [-1, -1]
+    assert a.sfm_index(i, np.array([4, -1])).tolist() == [4, -1]  # the SfM features need no translation
