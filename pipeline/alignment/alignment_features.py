@@ -9,9 +9,13 @@ retrieval picks (``N_M`` per video pair), and each such keypoint is tied to the 
 lands on:
 
 - a cross-video keypoint within :data:`SNAP_PX` of an SfM keypoint with a 3D track takes that keypoint's index, so
-  it lifts to exactly that track's 3D point;
-- any other gets index ``-1`` and is lifted by an interpolated depth
-  (:func:`pipeline.alignment.lift_3d.lift_points` with ``interpolate_depth``).
+  it lifts to exactly that track's 3D point (:func:`snap_to_tracks`);
+- else, a track of its own: it is matched (mutual nearest neighbours) in the nearest registered frames of its own
+  video and triangulated through the model's poses, kept when it reprojects within :data:`TRIANGULATION_PX` in
+  both frames and the rays meet at least :data:`MIN_TRIANGULATION_DEG` apart (:func:`own_tracks`);
+- else an interpolated depth (:func:`pipeline.alignment.lift_3d.lift_points` with ``interpolate_depth``).
+
+The two-view triangulation is pycolmap's (``triangulate_point``); the checks around it are written here.
 """
 
 from __future__ import annotations
@@ -20,16 +24,25 @@ from collections.abc import Sequence
 from typing import overload
 
 import numpy as np
+import pycolmap
 from scipy.spatial import cKDTree
 
 from pipeline.reconstruction.local_features import Features, LocalFeatureExtractor
+from pipeline.reconstruction.matching import mutual_nearest_neighbours
 
-__all__ = ["SNAP_PX", "FeaturesOnDemand", "snap_to_tracks"]
+__all__ = ["MIN_TRIANGULATION_DEG", "OWN_TRACK_NEIGHBOURS", "SNAP_PX", "TRIANGULATION_PX", "FeaturesOnDemand",
+           "neighbour_frames", "own_tracks", "snap_to_tracks", "triangulate_two_view"]
 
 #: A cross-video keypoint this close (pixels, at the stored frame resolution) to a tracked SfM keypoint is that
 #: keypoint: both detectors fire on the same corner within about a pixel, and a track's 3D point is more accurate
 #: than any interpolated depth.
 SNAP_PX = 1.5
+
+#: Own tracks: largest reprojection error (pixels) in any frame, smallest angle between two rays (degrees), and in
+#: how many neighbouring registered frames of the same video a keypoint is looked for.
+TRIANGULATION_PX = 2.0
+MIN_TRIANGULATION_DEG = 1.5
+OWN_TRACK_NEIGHBOURS = 4
 
 
 def snap_to_tracks(keypoints: np.ndarray, sfm_keypoints: np.ndarray, tracked: np.ndarray,
@@ -93,3 +106,124 @@ class FeaturesOnDemand(Sequence[Features]):
     def extracted(self) -> int:
         """How many frames were extracted so far."""
         return len(self._cache)
+
+
+def _frame(rec: pycolmap.Reconstruction, name: str) -> tuple[pycolmap.Camera, pycolmap.Rigid3d] | None:
+    image = rec.find_image_with_name(name)
+    if image is None or not image.has_pose:
+        return None
+    return rec.cameras[image.camera_id], image.cam_from_world()
+
+
+def _bearings(camera: pycolmap.Camera, xy: np.ndarray) -> np.ndarray:
+    """``(M, 3)`` unit rays in the camera frame of pixels ``xy`` ``(M, 2)``."""
+    rays = np.asarray(camera.cam_from_img(np.asarray(xy, np.float64).reshape(-1, 2)), np.float64).reshape(-1, 2)
+    rays = np.hstack([rays, np.ones((rays.shape[0], 1))])
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+def _reprojects(camera: pycolmap.Camera, pose: pycolmap.Rigid3d, points: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """``(M,)`` bool: the points ``(M, 3)`` lie in front of the camera and project within TRIANGULATION_PX of
+    ``xy`` ``(M, 2)`` (NaN points fail)."""
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    in_cam = points @ np.asarray(pose.rotation.matrix()).T + np.asarray(pose.translation)
+    ok = np.nan_to_num(in_cam[:, 2], nan=-1.0) > 0
+    projected = np.full((points.shape[0], 2), np.inf)
+    if ok.any():
+        projected[ok] = np.asarray(camera.img_from_cam(in_cam[ok], check_cheirality=False)).reshape(-1, 2)
+    return ok & (np.linalg.norm(projected - np.asarray(xy, np.float64).reshape(-1, 2), axis=1) <= TRIANGULATION_PX)
+
+
+def _centre(pose: pycolmap.Rigid3d) -> np.ndarray:
+    return -(np.asarray(pose.rotation.matrix()).T @ np.asarray(pose.translation))
+
+
+def triangulate_two_view(rec: pycolmap.Reconstruction, name_1: str, xy_1: np.ndarray, name_2: str,
+                         xy_2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points seen at ``xy_1`` in registered frame ``name_1`` and ``xy_2`` in ``name_2`` of ``rec``, triangulated
+    through the model's poses and checked.
+
+    Args:
+        rec: the video's reconstruction (both frames registered).
+        name_1: first frame; ``xy_1`` ``(M, 2)`` its pixels (COLMAP convention).
+        name_2: second frame; ``xy_2`` ``(M, 2)`` the matching pixels.
+
+    Returns:
+        ``(M, 3)`` model-frame points (NaN where rejected), ``(M,)`` bool kept (in front of both cameras,
+        reprojected within :data:`TRIANGULATION_PX` in both, rays at least :data:`MIN_TRIANGULATION_DEG` apart),
+        ``(M,)`` ray angle in degrees (0 where rejected).
+    """
+    m = np.asarray(xy_1).reshape(-1, 2).shape[0]
+    points = np.full((m, 3), np.nan)
+    frames = [_frame(rec, n) for n in (name_1, name_2)]
+    if m == 0 or frames[0] is None or frames[1] is None:
+        return points, np.zeros(m, bool), np.zeros(m)
+    (cam_1, pose_1), (cam_2, pose_2) = frames
+    mat_1, mat_2 = np.asarray(pose_1.matrix()), np.asarray(pose_2.matrix())
+    rays_1, rays_2 = _bearings(cam_1, xy_1), _bearings(cam_2, xy_2)
+    for k in range(m):
+        point = pycolmap.triangulate_point(mat_1, mat_2, rays_1[k], rays_2[k])
+        if point is not None:
+            points[k] = np.asarray(point).reshape(3)
+    ok = _reprojects(cam_1, pose_1, points, xy_1) & _reprojects(cam_2, pose_2, points, xy_2)
+    d1, d2 = _centre(pose_1) - points, _centre(pose_2) - points
+    cosine = (d1 * d2).sum(axis=1) / np.maximum(np.linalg.norm(d1, axis=1) * np.linalg.norm(d2, axis=1), 1e-12)
+    angles = np.where(ok, np.degrees(np.arccos(np.clip(np.nan_to_num(cosine), -1.0, 1.0))), 0.0)
+    ok &= angles >= MIN_TRIANGULATION_DEG
+    points[~ok] = np.nan
+    return points, ok, np.where(ok, angles, 0.0)
+
+
+def neighbour_frames(i: int, registered: np.ndarray, count: int = OWN_TRACK_NEIGHBOURS) -> list[int]:
+    """The ``count`` registered frames nearest to frame ``i`` in video order (``i`` itself excluded)."""
+    others = [int(j) for j in registered if int(j) != i]
+    return sorted(others, key=lambda j: (abs(j - i), j))[:count]
+
+
+def own_tracks(rec: pycolmap.Reconstruction, names: Sequence[str], features: Sequence[Features], i: int,
+               registered: np.ndarray) -> np.ndarray:
+    """``(K, 3)`` model-frame point of each cross-video keypoint of frame ``i``, triangulated with its mutual
+    nearest neighbours in the nearest registered frames of the same video (NaN where none passes).
+
+    Each neighbour's match must pass :func:`triangulate_two_view` on its own; a keypoint with two or more such
+    matches is triangulated from all of them at once (pycolmap's multi-view triangulation), kept when it
+    reprojects within :data:`TRIANGULATION_PX` in every view, else the widest-angle two-view point is kept.
+    """
+    own = features[i]
+    points, best = np.full((len(own), 3), np.nan), np.zeros(len(own))
+    here = _frame(rec, names[i])
+    if here is None or len(own) == 0:
+        return points
+    views: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(len(own))]
+    for j in neighbour_frames(i, registered):
+        pairs = mutual_nearest_neighbours(own.descriptors, features[j].descriptors)
+        if len(pairs) == 0:
+            continue
+        xy_j = features[j].keypoints[pairs[:, 1]]
+        xyz, ok, angle = triangulate_two_view(rec, names[i], own.keypoints[pairs[:, 0]], names[j], xy_j)
+        for n in np.flatnonzero(ok):
+            views[int(pairs[n, 0])].append((j, xy_j[n]))
+        better = ok & (angle > best[pairs[:, 0]])
+        points[pairs[better, 0]] = xyz[better]
+        best[pairs[better, 0]] = angle[better]
+    for k in (k for k, seen in enumerate(views) if len(seen) >= 2):
+        multi = _multi_view(rec, [(names[i], own.keypoints[k])] + [(names[j], xy) for j, xy in views[k]])
+        if multi is not None:
+            points[k] = multi
+    return points
+
+
+def _multi_view(rec: pycolmap.Reconstruction, observations: list[tuple[str, np.ndarray]]) -> np.ndarray | None:
+    """One point from its pixels in several registered frames, or None when it does not reproject in all."""
+    frames = [_frame(rec, name) for name, _ in observations]
+    if any(f is None for f in frames):
+        return None
+    rays = np.vstack([_bearings(cam, xy) for (cam, _), (_, xy) in zip(frames, observations, strict=True)])
+    point = pycolmap.triangulate_multi_view_point([np.asarray(pose.matrix()) for _, pose in frames], rays)
+    if point is None:
+        return None
+    point = np.asarray(point, np.float64).reshape(1, 3)
+    if not all(_reprojects(cam, pose, point, xy)[0] for (cam, pose), (_, xy) in zip(frames, observations,
+                                                                                     strict=True)):
+        return None
+    return point[0]

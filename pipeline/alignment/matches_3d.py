@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
-from pipeline.alignment.alignment_features import snap_to_tracks
+from pipeline.alignment.alignment_features import own_tracks, snap_to_tracks
 from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.cross_matching import CrossMatches, epipolar_inliers, match_frames
 from pipeline.alignment.dense_flow import DenseFlow
@@ -44,6 +44,7 @@ class VideoView:
     sfm_features: Sequence[Features] | None = None
     _tracked: dict[int, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
     _snapped: dict[int, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
+    _own_points: dict[int, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
 
     def registered(self) -> np.ndarray:
         """Indices of the frames registered in the model."""
@@ -77,11 +78,38 @@ class VideoView:
         out[ok] = snapped[index[ok]]
         return out
 
+    def own_points(self, i: int) -> np.ndarray:
+        """``(K, 3)`` the triangulated own track of each matching keypoint of frame ``i`` (NaN where none;
+        :func:`pipeline.alignment.alignment_features.own_tracks`). Only with features of their own."""
+        if i not in self._own_points:
+            self._own_points[i] = own_tracks(self.rec, self.names, self.features, i, self.registered())
+        return self._own_points[i]
+
     def tracked(self, i: int) -> np.ndarray:
-        """``(K,)`` bool over ``features[i]``: which matching keypoints lift to a 3D track of the model."""
+        """``(K,)`` bool over ``features[i]``: which matching keypoints lift to a 3D track of the model (with
+        features of their own: an SfM track they snap to, or a track of their own)."""
         if self.sfm_features is None:
             return self.sfm_tracked(i)
-        return self.sfm_index(i, np.arange(len(self.features[i]))) >= 0
+        return (self.sfm_index(i, np.arange(len(self.features[i]))) >= 0) | np.isfinite(self.own_points(i)).all(1)
+
+    def lift(self, i: int, xy: np.ndarray, index: np.ndarray, interpolate: bool) -> tuple[np.ndarray, np.ndarray]:
+        """``(M, 3)`` model-frame points of matches at ``xy`` (``(M, 2)``) with matching-keypoint ``index``
+        (``(M,)``, -1 allowed) in frame ``i``, and ``(M,)`` validity: the SfM track, else (features of their own)
+        the keypoint's own track, else an interpolated depth (with ``interpolate``, always for own features)."""
+        if not self.own_features:
+            return lift_points(self.rec, self.names[i], xy, index, interpolate_depth=interpolate)
+        index = np.asarray(index, np.int64).reshape(-1)
+        points, ok = lift_points(self.rec, self.names[i], xy, self.sfm_index(i, index))
+        own = self.own_points(i)
+        todo = np.flatnonzero(~ok & (index >= 0) & (index < own.shape[0]))
+        triangulated = todo[np.isfinite(own[index[todo]]).all(axis=1)]
+        points[triangulated], ok[triangulated] = own[index[triangulated]], True
+        rest = np.flatnonzero(~ok)
+        if rest.size:
+            more, more_ok = lift_points(self.rec, self.names[i], np.asarray(xy).reshape(-1, 2)[rest],
+                                        np.full(rest.size, -1), interpolate_depth=True)
+            points[rest[more_ok]], ok[rest[more_ok]] = more[more_ok], True
+        return points, ok
 
     @property
     def own_features(self) -> bool:
@@ -173,11 +201,9 @@ def match_pair_3d(a: VideoView, b: VideoView, frame_pairs: pd.DataFrame, flow: D
 
 def _lift(a: VideoView, i: int, b: VideoView, j: int, m2d: CrossMatches,
           interpolate: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """3D points of both sides of frame ``i`` of A and ``j`` of B, and the 2D coordinates of the matches valid
-    on both sides. Matches made with features of their own always interpolate depths where no track is hit."""
-    pa, ok_a = lift_points(a.rec, a.names[i], m2d.xy_a, a.sfm_index(i, m2d.index_a),
-                           interpolate_depth=interpolate or a.own_features)
-    pb, ok_b = lift_points(b.rec, b.names[j], m2d.xy_b, b.sfm_index(j, m2d.index_b),
-                           interpolate_depth=interpolate or b.own_features)
+    """3D points of both sides of frame ``i`` of A and ``j`` of B (:meth:`VideoView.lift`), and the 2D
+    coordinates of the matches valid on both sides."""
+    pa, ok_a = a.lift(i, m2d.xy_a, m2d.index_a, interpolate)
+    pb, ok_b = b.lift(j, m2d.xy_b, m2d.index_b, interpolate)
     keep = ok_a & ok_b
     return pa[keep], pb[keep], m2d.xy_a[keep], m2d.xy_b[keep]

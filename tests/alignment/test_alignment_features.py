@@ -11,10 +11,11 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pycolmap
 import pytest
 from conftest import ARC_FOCAL, ARC_SIZE
 
-from pipeline.alignment.alignment_features import SNAP_PX, FeaturesOnDemand, snap_to_tracks
+from pipeline.alignment.alignment_features import SNAP_PX, FeaturesOnDemand, neighbour_frames, snap_to_tracks
 from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.dense_flow import create_dense_flow
 from pipeline.alignment.matches_3d import VideoView, match_pair_3d, select_frame_pairs
@@ -53,9 +54,11 @@ class _Detector:
         return self.own[int(image[0, 0, 0])]
 
 
-def _video(key: str, angles: np.ndarray, seed: int) -> tuple[VideoView, list[Features]]:
+def _video(key: str, angles: np.ndarray, seed: int) -> tuple[VideoView, list[Features], tuple[list, list]]:
+    """The video (SfM features), its frames' cross-video features and the true point id of each cross-video and
+    each SfM keypoint."""
     rng = np.random.default_rng(seed)
-    names, sfm, own, visible = [], [], [], []
+    names, sfm, own, own_ids, visible = [], [], [], [], []
     for k, deg in enumerate(angles):
         a = np.deg2rad(deg)
         pose = look_at(np.array([5 * np.sin(a), -0.5, -5 * np.cos(a)]), np.zeros(3), up=np.array([0, 1.0, 0]))
@@ -65,7 +68,8 @@ def _video(key: str, angles: np.ndarray, seed: int) -> tuple[VideoView, list[Fea
         ids = np.flatnonzero(ok & SFM_SEEN)
         names.append(f"{key}_{k:03d}")
         sfm.append(_features(xy, ids, rng))
-        own.append(_features(xy, np.flatnonzero(ok & OWN_SEEN), rng))
+        own_ids.append(np.flatnonzero(ok & OWN_SEEN))
+        own.append(_features(xy, own_ids[-1], rng))
         visible.append(ids)
     matches = {}
     for i in range(len(names)):
@@ -75,14 +79,14 @@ def _video(key: str, angles: np.ndarray, seed: int) -> tuple[VideoView, list[Fea
     rec = reconstruct_video(key, names, sfm, matches, config=SfmConfig(num_threads=1)).reconstruction
     descriptors = np.stack([np.cos(np.deg2rad(angles)), np.sin(np.deg2rad(angles))], axis=1).astype(np.float32)
     images = [np.full((ARC_SIZE[1], ARC_SIZE[0], 3), k, np.uint8) for k in range(len(names))]
-    return VideoView(key, names, images, sfm, descriptors, rec), own
+    return VideoView(key, names, images, sfm, descriptors, rec), own, (own_ids, visible)
 
 
 @pytest.fixture(scope="module")
-def videos() -> tuple[VideoView, list[Features], VideoView, list[Features]]:
-    a, own_a = _video("a", np.linspace(-50, 10, 12), seed=1)
-    b, own_b = _video("b", np.linspace(-20, 40, 12), seed=2)
-    return a, own_a, b, own_b
+def videos() -> tuple:
+    a, own_a, ids_a = _video("a", np.linspace(-50, 10, 12), seed=1)
+    b, own_b, _ = _video("b", np.linspace(-20, 40, 12), seed=2)
+    return a, own_a, b, own_b, ids_a
 
 
 def _own(view: VideoView, own: list[Features]) -> tuple[VideoView, _Detector]:
@@ -101,7 +105,7 @@ def test_snapping_takes_the_nearest_tracked_keypoint_within_the_radius() -> None
 
 
 def test_own_features_give_the_edge_the_sfm_features_give(videos: tuple) -> None:
-    a, own_a, b, own_b = videos
+    a, own_a, b, own_b, _ = videos
     config = AlignmentConfig(num_frame_pairs=6, match_mode="local")
     flow = create_dense_flow("none")
     extent = model_extent(b.rec)
@@ -117,20 +121,43 @@ def test_own_features_give_the_edge_the_sfm_features_give(videos: tuple) -> None
     points = np.asarray([p.xyz for p in a.rec.points3D.values()])
     gap = np.linalg.norm(edge.sim.apply(points) - reference.sim.apply(points), axis=1)
     assert np.median(gap) < 0.005 * extent, (np.median(gap), extent)
-    # only the frames of the retrieved pairs were extracted, each once
-    assert detector_a.calls == oa.features.extracted() == pairs["frame_a"].nunique() < len(a.names)
-    assert detector_b.calls == ob.features.extracted() == pairs["frame_b"].nunique() < len(b.names)
+    # only the frames of the retrieved pairs and their neighbours (for own tracks) were extracted, each once
+    for view, detector, column in ((oa, detector_a, "frame_a"), (ob, detector_b, "frame_b")):
+        used = {view.names.index(n) for n in pairs[column]}
+        wanted = used | {j for i in used for j in neighbour_frames(i, view.registered())}
+        assert detector.calls == view.features.extracted() == len(wanted) < len(view.names)
 
 
-def test_a_keypoint_on_a_track_lifts_to_that_track_and_the_rest_by_depth(videos: tuple) -> None:
-    a, own_a, _, _ = videos
+def test_a_keypoint_lifts_to_its_track_else_to_its_own_triangulated_track(videos: tuple) -> None:
+    a, own_a, _, _, (ids_a, sfm_ids_a) = videos
     oa, _ = _own(a, own_a)
     i = int(a.registered()[3])
     snapped = oa.sfm_index(i, np.arange(len(own_a[i])))
-    assert 0.2 < (snapped >= 0).mean() < 0.8  # both kinds occur: snapped to a track, and left to interpolation
+    assert 0.2 < (snapped >= 0).mean() < 0.8  # both kinds occur: on an SfM track, and not
     hit = np.flatnonzero(snapped >= 0)
     dist = np.linalg.norm(own_a[i].keypoints[hit] - a.features[i].keypoints[snapped[hit]], axis=1)
     assert dist.max() <= SNAP_PX and a.sfm_tracked(i)[snapped[hit]].all()
-    assert np.array_equal(oa.tracked(i), snapped >= 0)
     assert oa.sfm_index(i, np.array([-1, len(own_a[i]) + 5])).tolist() == [-1, -1]
     assert a.sfm_index(i, np.array([4, -1])).tolist() == [4, -1]  # the SfM features need no translation
+
+    # the model's frame against the truth, from the SfM tracks (point ids known through the SfM keypoints)
+    image = a.rec.find_image_with_name(a.names[i])
+    pairs = [(a.rec.points3D[p.point3D_id].xyz, WORLD[sfm_ids_a[i][k]]) for k, p in enumerate(image.points2D)
+             if p.has_point3D()]
+    model_from_world = pycolmap.estimate_sim3d(np.array([w for _, w in pairs]), np.array([m for m, _ in pairs]))
+    unsnapped = np.flatnonzero(snapped < 0)
+    own = oa.own_points(i)[unsnapped]
+    triangulated = np.isfinite(own).all(axis=1)
+    assert triangulated.mean() > 0.5  # most keypoints without an SfM track get a track of their own
+    truth = WORLD[ids_a[i][unsnapped[triangulated]]] @ (model_from_world.scale * np.asarray(
+        model_from_world.rotation.matrix())).T + np.asarray(model_from_world.translation)
+    error = np.linalg.norm(own[triangulated] - truth, axis=1)
+    # within 1 % of the model (the SfM tracks, seen in all 12 frames: 0.2 %; own tracks see at most 5)
+    assert np.median(error) < 0.01 * model_extent(a.rec), (np.median(error), model_extent(a.rec))
+    assert np.array_equal(oa.tracked(i), (snapped >= 0) | np.isfinite(oa.own_points(i)).all(axis=1))
+    # lifting: SfM track points exactly, own tracks next, the rest by interpolated depth
+    lifted, ok = oa.lift(i, own_a[i].keypoints, np.arange(len(own_a[i])), interpolate=False)
+    assert ok.all()
+    ids = np.array([image.points2D[k].point3D_id for k in snapped[hit]])
+    assert np.allclose(lifted[hit], [a.rec.points3D[int(p)].xyz for p in ids])
+    assert np.allclose(lifted[unsnapped[triangulated]], own[triangulated])
