@@ -41,7 +41,7 @@ class RefinementConfig:
     pixel_sigma: float = 1.0  # the keypoints' noise, the unit of the epipolar residuals
     min_matches: int = 15  # fewer gated matches: no refinement
     max_rotation_deg: float = 5.0  # a refinement turning the edge further than this is not trusted
-    max_evaluations: int = 400  # an unconverged solution that improves is still used
+    max_evaluations: int = 200
 
 
 class FramePoses:
@@ -124,7 +124,7 @@ def refine_similarity(matches: Matches3D, sim: Sim3, rec_a: pycolmap.Reconstruct
     turn = rotation_angle_deg(refined.rotation @ sim.rotation.T)
     figures.update({"refine_sampson_px_before": before, "refine_sampson_px_after": after,
                     "refine_rotation_deg": turn, "refine_scale_change": float(np.exp(solved.x[6]) - 1)})
-    if solved.status < 0 or after > before or turn > config.max_rotation_deg:
+    if not solved.success or after > before or turn > config.max_rotation_deg:
         return sim, figures
     figures["refine_used"] = 1
     return refined, figures
