@@ -26,7 +26,6 @@ from dagster import (
 
 from pipeline.alignment.alignment_features import FeaturesOnDemand
 from pipeline.alignment.alignment_graph import AlignmentEdge, AlignmentGraphArtifact, build_alignment_graph
-from pipeline.alignment.edge_refinement import refine_edge
 from pipeline.alignment.global_descriptors import GlobalDescriptors, describe_images
 from pipeline.alignment.matches_3d import Matches3D, VideoView
 from pipeline.alignment.merged_model import MergedModel, merge_models, sim3_table, top_view_by_video
@@ -139,14 +138,13 @@ def build_alignment_assets() -> list[AssetsDefinition]:
         stamp = edge_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target), stamps.tags)
         edge = estimate_similarity(matches_3d, source, target, model_extent(sfm_model[target].reconstruction),
                                    alignment.config())
-        edge = refine_edge(edge, matches_3d, sfm_model[source].reconstruction, sfm_model[target].reconstruction)
         edge = apply_verification(edge, matches_3d, sfm_model[source].reconstruction,
                                   sfm_model[target].reconstruction)
         context.log.info(f"{context.partition_key}: {edge.reason} ({edge.num_inliers}/{edge.num_matches} inliers)")
         yield Output(edge, metadata={"accepted": edge.accepted, "reason": edge.reason,
                                       "inliers": edge.num_inliers, "matches": edge.num_matches,
                                       "inlier_ratio": edge.inlier_ratio, FINGERPRINT: stamp,
-                                      **{k: v for k, v in edge.stats.items() if k.startswith(("verify_", "refine_"))}})
+                                      **{k: v for k, v in edge.stats.items() if k.startswith("verify_")}})
         yield from check_results(SIMILARITY_EDGE, edge_gates(edge))
 
     return [global_descriptors, matches_3d, similarity_edge]

@@ -19,7 +19,7 @@ VERSIONS: dict[str, str] = {
     names.GLOBAL_DESCRIPTORS: "1",
     names.TRAINING_POINTS: "4",  # 4: hands detected inside each narration segment's window
     names.MATCHES_3D: "2",  # 2: combined matching falls back to epipolar inliers where the dense field failed
-    names.SIMILARITY_EDGE: "4",  # 3: edge verification; 4: refined by the matches' epipolar geometry
+    names.SIMILARITY_EDGE: "3",  # 3: edge verification
     names.SFM_REPORT: "1",
     names.ALIGNMENT_GRAPH: "2",
     names.MERGED_MODEL: "1",
