@@ -35,6 +35,7 @@ _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "match
                   "num_frames": "num_frames", "sampling": "sampling", "seed": "seed",
                   "global_descriptor": "global_descriptor", "dense_flow": "dense_flow", "match_mode": "match_mode",
                   "num_frame_pairs": "num_frame_pairs", "second_chance": "second_chance",
+                  "triangulate_untracked": "triangulate_untracked",
                   "pair_budget": "pair_budget",
                   "supervision": "grounding_backends",
                   "grounding_epochs": "grounding_epochs", "freeze_encoder": "freeze_encoder", "workers": "workers",
@@ -312,6 +313,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--second-chance", action=argparse.BooleanOptionalAction, default=None,
                    help="a video pair whose N_M frame pairs give no accepted Sim(3) gets N_M more, re-ranked by "
                         f"verified local matches over a wide shortlist (default {'on' if d.second_chance else 'off'})")
+    p.add_argument("--triangulate-untracked", action=argparse.BooleanOptionalAction, default=None,
+                   help="a matched keypoint without a 3D track in its model is triangulated in the nearest frames of "
+                        "its own video, so more 2D matches lift to 3D "
+                        f"(default {'on' if d.triangulate_untracked else 'off'})")
     p.add_argument("--pair-budget", type=int, metavar="K",
                    help="video pairs aligned per car: 0 aligns every pair (the paper's), K each video with its K "
                         "most similar videos, so adding a video aligns about 2K pairs, not n "

@@ -55,7 +55,8 @@ ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     names.FEATURE_MATCHES: ("matcher", "video_pairing", "pair_window", "pair_retrieval"),
     names.SFM_MODEL: ("seed", "mapper", "ba_schedule"),
     names.GLOBAL_DESCRIPTORS: ("global_descriptor",),
-    names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs", "second_chance", "alignment_features"),
+    names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs", "second_chance", "alignment_features",
+                      "triangulate_untracked"),
     names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder", "grounding_holdout",
                             "grounding_warm_start"),
 }
@@ -88,6 +89,8 @@ class Settings:
     num_frame_pairs: int = AlignmentConfig.num_frame_pairs  # N_M frame pairs per video pair
     # a video pair whose N_M frame pairs give no accepted Sim(3) gets a second, verified retrieval pass
     second_chance: bool = AlignmentConfig.second_chance
+    # matched keypoints without a 3D track are triangulated in neighbouring frames of their own video
+    triangulate_untracked: bool = AlignmentConfig.triangulate_untracked
     # video pairs aligned per car: 0 every pair (the paper's), k each video with its k most similar videos
     # (pipeline.alignment.pair_budget); which pairs exist, never what one pair's artifacts hold
     pair_budget: int = 0

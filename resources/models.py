@@ -156,6 +156,7 @@ class AlignmentSettings(ConfigurableResource):
     inlier_threshold: float = AlignmentConfig.inlier_threshold
     min_inliers: int = AlignmentConfig.min_inliers
     second_chance: bool = AlignmentConfig.second_chance
+    triangulate_untracked: bool = AlignmentConfig.triangulate_untracked
     # cross-video features of their own ('' = the SfM features); the extractor is the `alignment_features`
     # resource, this value keeps the pairs' fingerprints honest
     features: str = Settings.alignment_features
@@ -164,10 +165,10 @@ class AlignmentSettings(ConfigurableResource):
         return AlignmentConfig(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode,
                                tolerance_px=self.tolerance_px, interpolate_depth=self.interpolate_depth,
                                inlier_threshold=self.inlier_threshold, min_inliers=self.min_inliers,
-                               second_chance=self.second_chance)
+                               second_chance=self.second_chance, triangulate_untracked=self.triangulate_untracked)
 
     _MATCH_FIELDS = ("num_frame_pairs", "match_mode", "tolerance_px", "interpolate_depth", "second_chance",
-                     "features")
+                     "features", "triangulate_untracked")
     _EDGE_FIELDS = ("inlier_threshold", "min_inliers")
 
     def match_tag(self, flow_backend: str) -> str:
@@ -266,7 +267,8 @@ class GroundingSettings(ConfigurableResource):
 def alignment_settings(settings: Settings) -> AlignmentSettings:
     own = settings.alignment_features if settings.alignment_features != settings.features else ""
     return AlignmentSettings(num_frame_pairs=settings.num_frame_pairs, match_mode=settings.match_mode,
-                             second_chance=settings.second_chance, features=own)
+                             second_chance=settings.second_chance, features=own,
+                             triangulate_untracked=settings.triangulate_untracked)
 
 
 def alignment_tags(settings: Settings) -> tuple[str, str]:

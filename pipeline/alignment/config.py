@@ -24,6 +24,10 @@ class AlignmentConfig:
     match_mode: str = "combined"  # combined | local | flow (the paper's Fig. 3 ablation) | verified
     tolerance_px: float = 8.0  # t: local match kept when the dense field agrees within t pixels
     interpolate_depth: bool = False
+    # A matched keypoint without a 3D track in its video's model is triangulated in the nearest frames of its own
+    # video through the model's poses (pipeline.alignment.alignment_features.own_tracks), so that more 2D matches
+    # become 3D matches where tracks are sparse (issue 14: a 2x zoom between two videos left 13 of 15).
+    triangulate_untracked: bool = False
     inlier_threshold: float = 0.02  # RANSAC inlier distance, as a fraction of the target model's extent
     min_inliers: int = 15
     min_inlier_ratio: float = 0.1

@@ -80,7 +80,7 @@ class VideoView:
 
     def own_points(self, i: int) -> np.ndarray:
         """``(K, 3)`` the triangulated own track of each matching keypoint of frame ``i`` (NaN where none;
-        :func:`pipeline.alignment.alignment_features.own_tracks`). Only with features of their own."""
+        :func:`pipeline.alignment.alignment_features.own_tracks`)."""
         if i not in self._own_points:
             self._own_points[i] = own_tracks(self.rec, self.names, self.features, i, self.registered())
         return self._own_points[i]
@@ -92,11 +92,13 @@ class VideoView:
             return self.sfm_tracked(i)
         return (self.sfm_index(i, np.arange(len(self.features[i]))) >= 0) | np.isfinite(self.own_points(i)).all(1)
 
-    def lift(self, i: int, xy: np.ndarray, index: np.ndarray, interpolate: bool) -> tuple[np.ndarray, np.ndarray]:
+    def lift(self, i: int, xy: np.ndarray, index: np.ndarray, interpolate: bool,
+             triangulate: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """``(M, 3)`` model-frame points of matches at ``xy`` (``(M, 2)``) with matching-keypoint ``index``
-        (``(M,)``, -1 allowed) in frame ``i``, and ``(M,)`` validity: the SfM track, else (features of their own)
-        the keypoint's own track, else an interpolated depth (with ``interpolate``, always for own features)."""
-        if not self.own_features:
+        (``(M,)``, -1 allowed) in frame ``i``, and ``(M,)`` validity: the SfM track, else (with ``triangulate``,
+        always for features of their own) the keypoint's own track, else (with ``interpolate``, always for
+        features of their own) an interpolated depth."""
+        if not (self.own_features or triangulate):
             return lift_points(self.rec, self.names[i], xy, index, interpolate_depth=interpolate)
         index = np.asarray(index, np.int64).reshape(-1)
         points, ok = lift_points(self.rec, self.names[i], xy, self.sfm_index(i, index))
@@ -105,7 +107,7 @@ class VideoView:
         triangulated = todo[np.isfinite(own[index[todo]]).all(axis=1)]
         points[triangulated], ok[triangulated] = own[index[triangulated]], True
         rest = np.flatnonzero(~ok)
-        if rest.size:
+        if rest.size and (interpolate or self.own_features):
             more, more_ok = lift_points(self.rec, self.names[i], np.asarray(xy).reshape(-1, 2)[rest],
                                         np.full(rest.size, -1), interpolate_depth=True)
             points[rest[more_ok]], ok[rest[more_ok]] = more[more_ok], True
@@ -190,7 +192,7 @@ def match_pair_3d(a: VideoView, b: VideoView, frame_pairs: pd.DataFrame, flow: D
         dense = flow.field(a.images[i], b.images[j]) if config.match_mode != "local" else None
         m2d = match_frames(a.features[i], b.features[j], dense, mode=config.match_mode,
                            tolerance_px=config.tolerance_px, epipolar_px=config.epipolar_px)
-        src, dst, xy_a, xy_b = _lift(a, i, b, j, m2d, config.interpolate_depth)
+        src, dst, xy_a, xy_b = _lift(a, i, b, j, m2d, config)
         counts.append({"frame_a": fa, "frame_b": fb, "matches_2d": len(m2d.index_a), "matches_3d": len(src)})
         chunks.append(pd.DataFrame(np.hstack([xy_a, xy_b, src, dst]), columns=_COLUMNS[2:]).assign(
             frame_a=fa, frame_b=fb))
@@ -200,10 +202,10 @@ def match_pair_3d(a: VideoView, b: VideoView, frame_pairs: pd.DataFrame, flow: D
 
 
 def _lift(a: VideoView, i: int, b: VideoView, j: int, m2d: CrossMatches,
-          interpolate: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+          config: AlignmentConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """3D points of both sides of frame ``i`` of A and ``j`` of B (:meth:`VideoView.lift`), and the 2D
     coordinates of the matches valid on both sides."""
-    pa, ok_a = a.lift(i, m2d.xy_a, m2d.index_a, interpolate)
-    pb, ok_b = b.lift(j, m2d.xy_b, m2d.index_b, interpolate)
+    pa, ok_a = a.lift(i, m2d.xy_a, m2d.index_a, config.interpolate_depth, config.triangulate_untracked)
+    pb, ok_b = b.lift(j, m2d.xy_b, m2d.index_b, config.interpolate_depth, config.triangulate_untracked)
     keep = ok_a & ok_b
     return pa[keep], pb[keep], m2d.xy_a[keep], m2d.xy_b[keep]

@@ -92,7 +92,7 @@ def videos() -> tuple:
 def _own(view: VideoView, own: list[Features]) -> tuple[VideoView, _Detector]:
     detector = _Detector(own)
     return dataclasses.replace(view, features=FeaturesOnDemand(view.images, detector), sfm_features=view.features,
-                               _tracked={}, _snapped={}), detector
+                               _tracked={}, _snapped={}, _own_points={}), detector
 
 
 def test_snapping_takes_the_nearest_tracked_keypoint_within_the_radius() -> None:
@@ -161,3 +161,29 @@ def test_a_keypoint_lifts_to_its_track_else_to_its_own_triangulated_track(videos
     ids = np.array([image.points2D[k].point3D_id for k in snapped[hit]])
     assert np.allclose(lifted[hit], [a.rec.points3D[int(p)].xyz for p in ids])
     assert np.allclose(lifted[unsnapped[triangulated]], own[triangulated])
+
+
+def test_untracked_sfm_keypoints_are_triangulated_on_request(videos: tuple) -> None:
+    """With the SfM features themselves (``triangulate_untracked``): a keypoint whose track is gone from the
+    model lifts to nothing by default and, triangulated in its neighbouring frames, to where the track was."""
+    a = videos[0]
+    rec = pycolmap.Reconstruction(a.rec)
+    removed = {pid: p.xyz.copy() for pid, p in list(rec.points3D.items())[::3]}
+    for pid in removed:
+        rec.delete_point3D(pid)
+    i = int(a.registered()[5])
+    image, before = rec.find_image_with_name(a.names[i]), a.rec.find_image_with_name(a.names[i])
+    lost = np.array([k for k, p in enumerate(before.points2D) if p.has_point3D() and p.point3D_id in removed])
+    assert len(lost) > 100 and not any(image.points2D[int(k)].has_point3D() for k in lost)
+    view = dataclasses.replace(a, rec=rec, _tracked={}, _snapped={}, _own_points={})
+    xy = a.features[i].keypoints[lost]
+    _, ok = view.lift(i, xy, lost, interpolate=False)
+    assert not ok.any()  # the paper's lift: only keypoints on a track
+    points, ok = view.lift(i, xy, lost, interpolate=False, triangulate=True)
+    assert ok.mean() > 0.8, ok.mean()
+    truth = np.array([removed[before.points2D[int(k)].point3D_id] for k in lost])
+    error = np.linalg.norm(points[ok] - truth[ok], axis=1)
+    assert np.median(error) < 0.01 * model_extent(a.rec), np.median(error)
+    kept = np.array([k for k, p in enumerate(image.points2D) if p.has_point3D()][:50])
+    points, ok = view.lift(i, a.features[i].keypoints[kept], kept, interpolate=False, triangulate=True)
+    assert ok.all() and np.allclose(points, [rec.points3D[image.points2D[int(k)].point3D_id].xyz for k in kept])

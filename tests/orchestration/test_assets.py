@@ -262,7 +262,7 @@ SETTING_CHANGES = [
     ("num_frames", 12, _WHOLE_CHAIN, False), ("sampling", "uniform", _WHOLE_CHAIN, False),
     ("max_long_side", 512, _WHOLE_CHAIN, False), ("seed", 5, _WHOLE_CHAIN, False),
     ("dense_flow", "none", set(), True), ("match_mode", "flow", set(), True), ("num_frame_pairs", 4, set(), True),
-    ("alignment_features", "sift", set(), True),
+    ("alignment_features", "sift", set(), True), ("triangulate_untracked", True, set(), True),
     # the in-video loop closures are retrieved with D: a new descriptor re-matches and re-maps the videos
     ("global_descriptor", "gem_aliked", {"global_descriptors", "feature_matches", "sfm_model", "training_points"},
      False),
