@@ -18,7 +18,7 @@ VERSIONS: dict[str, str] = {
     names.SFM_MODEL: "3",  # 2: the model sanity check; 3: the bundle-adjustment schedule for video
     names.GLOBAL_DESCRIPTORS: "1",
     names.TRAINING_POINTS: "4",  # 4: hands detected inside each narration segment's window
-    names.MATCHES_3D: "2",  # 2: combined matching falls back to epipolar inliers where the dense field failed
+    names.MATCHES_3D: "3",  # 2: epipolar fallback where the dense field failed; 3: SIFT alignment features (default)
     names.SIMILARITY_EDGE: "3",  # 3: edge verification
     names.SFM_REPORT: "1",
     names.ALIGNMENT_GRAPH: "2",

@@ -286,9 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--matcher", help=f"in-video matcher: mnn or lightglue (default {d.matcher})")
     p.add_argument("--max-keypoints", type=int, help=f"keypoints per frame (default {d.max_keypoints})")
     p.add_argument("--alignment-features",
-                   help="local features of the cross-video 2D matches, if not the --features of SfM: sift, xfeat, "
-                        "aliked, disk, extracted for the retrieved frames and tied to each model through its tracks "
-                        f"(default {d.alignment_features or 'the --features backend'})")
+                   help="local features of the cross-video 2D matches: sift, xfeat, aliked, disk, extracted for "
+                        "the retrieved frames and tied to each model through its tracks; the --features backend (or "
+                        f"'') matches with the SfM features themselves, the paper's (default {d.alignment_features})")
     p.add_argument("--video-pairing", choices=list(PAIRINGS),
                    help="in-video frame pairs matched: sequential (each frame with its --pair-window next frames, "
                         "the frames 2^k further on and its --pair-retrieval most similar ones) or exhaustive, the "

@@ -70,9 +70,10 @@ class Settings:
     store_root: str  # the artifact store (any path all workers share)
     features: str = "xfeat"  # local features L: sift, xfeat, aliked, disk
     max_keypoints: int = 2048  # keypoints per frame
-    # cross-video 2D matches: '' the SfM features themselves (the paper's), or another backend extracted for the
-    # retrieved frames and tied to the model through its tracks (pipeline.alignment.alignment_features)
-    alignment_features: str = ""
+    # cross-video 2D matches: another backend than the SfM features, extracted for the retrieved frames and tied to
+    # the model through its tracks (pipeline.alignment.alignment_features; SIFT's scale invariance connects videos
+    # filmed at different zoom), or '' for the SfM features themselves (the paper's single L)
+    alignment_features: str = "sift"
     matcher: str = "mnn"  # in-video matcher: mnn (the paper's) or lightglue
     video_pairing: str = "sequential"  # in-video frame pairs: sequential (+ retrieval loop closures) or exhaustive
     pair_window: int = 5  # sequential: each frame is matched with its next pair_window frames ...

@@ -176,9 +176,6 @@ class AlignmentSettings(ConfigurableResource):
         Part of the pairs' fingerprints, so ``howto3d run --match-mode verified`` re-matches every pair."""
         values = {**self._values(self._MATCH_FIELDS), "flow": flow_backend}
         defaults = {**AlignmentSettings()._values(self._MATCH_FIELDS), "flow": DenseFlowResource().backend}
-        if not self.features:  # the SfM features: the tag stays what stores made before the option recorded
-            values.pop("features")
-            defaults.pop("features")
         return settings_tag(values, defaults)
 
     def edge_tag(self) -> str:

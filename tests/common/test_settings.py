@@ -118,8 +118,9 @@ def test_every_artifact_setting_changes_the_stamp_of_what_depends_on_it() -> Non
                "sampling": "uniform", "max_long_side": 640, "seed": 3, "dense_flow": "none", "match_mode": "local",
                "num_frame_pairs": 5, "workers": 7, "global_descriptor": "gem_aliked", "max_concurrent_runs": 4,
                "second_chance": True, "pair_budget": 3,
-               "grounding_warm_start": 10, "alignment_features": "sift", "triangulate_untracked": True}
-    expected = {"features": {LOCAL_FEATURES}, "max_keypoints": {LOCAL_FEATURES}, "matcher": {FEATURE_MATCHES},
+               "grounding_warm_start": 10, "alignment_features": "aliked", "triangulate_untracked": True}
+    expected = {"features": {LOCAL_FEATURES, MATCHES_3D}, "max_keypoints": {LOCAL_FEATURES},
+                "matcher": {FEATURE_MATCHES},
                 "num_frames": {FRAMES}, "sampling": {FRAMES}, "max_long_side": {FRAMES}, "seed": {FRAMES, SFM_MODEL},
                 "dense_flow": {MATCHES_3D}, "match_mode": {MATCHES_3D}, "num_frame_pairs": {MATCHES_3D},
                 "workers": set(), "global_descriptor": {GLOBAL_DESCRIPTORS}, "max_concurrent_runs": set(),
@@ -130,8 +131,9 @@ def test_every_artifact_setting_changes_the_stamp_of_what_depends_on_it() -> Non
         tags = stamp_tags(replace(DEFAULTS, **{name: value}))
         assert {asset for asset, tag in tags.items() if tag} == expected[name], name
     assert ARTIFACT_FIELDS[GLOBAL_DESCRIPTORS] == ("global_descriptor",)
-    # cross-video features equal to the SfM ones are the SfM features themselves: nothing to re-match
-    assert stamp_tags(replace(DEFAULTS, alignment_features=DEFAULTS.features)) == base
+    # cross-video features equal to the SfM ones are the SfM features themselves ('')
+    same = stamp_tags(replace(DEFAULTS, alignment_features=DEFAULTS.features))
+    assert same == stamp_tags(replace(DEFAULTS, alignment_features=""))
 
 
 def test_an_unwritable_store_is_one_line_and_exit_2(tmp_path: Path) -> None:
