@@ -257,8 +257,8 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
 _CHAIN_FROM_FEATURES = {"local_features", "feature_matches", "sfm_model", "training_points"}
 _WHOLE_CHAIN = _CHAIN_FROM_FEATURES | {"frames", "global_descriptors"}
 SETTING_CHANGES = [
-    # SfM with SIFT: the cross-video matches are then made with the SfM features themselves, re-matched
-    ("features", "sift", _CHAIN_FROM_FEATURES, True), ("max_keypoints", 1024, _CHAIN_FROM_FEATURES, False),
+    ("features", "sift", _CHAIN_FROM_FEATURES, False),  # the pairs wait for their new models
+    ("max_keypoints", 1024, _CHAIN_FROM_FEATURES, False),
     ("matcher", "lightglue", {"feature_matches", "sfm_model", "training_points"}, False),
     ("num_frames", 12, _WHOLE_CHAIN, False), ("sampling", "uniform", _WHOLE_CHAIN, False),
     ("max_long_side", 512, _WHOLE_CHAIN, False), ("seed", 5, _WHOLE_CHAIN, False),
