@@ -191,11 +191,12 @@ def own_tracks(rec: pycolmap.Reconstruction, names: Sequence[str], features: Seq
     """
     own = features[i]
     points, best = np.full((len(own), 3), np.nan), np.zeros(len(own))
-    here = _frame(rec, names[i])
-    if here is None or len(own) == 0:
+    neighbours = neighbour_frames(i, registered)
+    frames = {j: _frame(rec, names[j]) for j in [i, *neighbours]}  # looked up once, not once per keypoint
+    if frames[i] is None or len(own) == 0:
         return points
     views: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(len(own))]
-    for j in neighbour_frames(i, registered):
+    for j in neighbours:
         pairs = mutual_nearest_neighbours(own.descriptors, features[j].descriptors)
         if len(pairs) == 0:
             continue
@@ -207,23 +208,20 @@ def own_tracks(rec: pycolmap.Reconstruction, names: Sequence[str], features: Seq
         points[pairs[better, 0]] = xyz[better]
         best[pairs[better, 0]] = angle[better]
     for k in (k for k, seen in enumerate(views) if len(seen) >= 2):
-        multi = _multi_view(rec, [(names[i], own.keypoints[k])] + [(names[j], xy) for j, xy in views[k]])
+        multi = _multi_view([(frames[i], own.keypoints[k])] + [(frames[j], xy) for j, xy in views[k]])
         if multi is not None:
             points[k] = multi
     return points
 
 
-def _multi_view(rec: pycolmap.Reconstruction, observations: list[tuple[str, np.ndarray]]) -> np.ndarray | None:
-    """One point from its pixels in several registered frames, or None when it does not reproject in all."""
-    frames = [_frame(rec, name) for name, _ in observations]
-    if any(f is None for f in frames):
-        return None
-    rays = np.vstack([_bearings(cam, xy) for (cam, _), (_, xy) in zip(frames, observations, strict=True)])
-    point = pycolmap.triangulate_multi_view_point([np.asarray(pose.matrix()) for _, pose in frames], rays)
+def _multi_view(observations: list[tuple[tuple[pycolmap.Camera, pycolmap.Rigid3d], np.ndarray]]) -> np.ndarray | None:
+    """One point from its pixels in several registered frames (``((camera, pose), xy)`` each), or None when it
+    does not reproject in all."""
+    rays = np.vstack([_bearings(cam, xy) for (cam, _), xy in observations])
+    point = pycolmap.triangulate_multi_view_point([np.asarray(pose.matrix()) for (_, pose), _ in observations], rays)
     if point is None:
         return None
     point = np.asarray(point, np.float64).reshape(1, 3)
-    if not all(_reprojects(cam, pose, point, xy)[0] for (cam, pose), (_, xy) in zip(frames, observations,
-                                                                                     strict=True)):
+    if not all(_reprojects(cam, pose, point, xy)[0] for (cam, pose), xy in observations):
         return None
     return point[0]
