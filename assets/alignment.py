@@ -46,7 +46,7 @@ from pipeline.common.store import (
 )
 from pipeline.evaluation.quality import edge_gates, graph_gates
 from pipeline.reconstruction.frames import FrameSet
-from pipeline.reconstruction.local_features import VideoFeatures
+from pipeline.reconstruction.local_features import LocalFeatureExtractor, VideoFeatures
 from pipeline.reconstruction.sfm import SfmModel
 from resources.io_managers import PAIR_INPUT
 from resources.models import (
@@ -74,16 +74,15 @@ def _car_in(name: str) -> AssetIn:
 
 
 def _views(frames: dict[str, FrameSet], features: dict[str, VideoFeatures], descriptors: dict[str, GlobalDescriptors],
-           models: dict[str, SfmModel], matching: LocalFeaturesResource | None = None) -> list[VideoView]:
-    """Both videos of a pair; with ``matching`` of another backend than a video's SfM features, its frames are
-    matched with that backend's features, extracted on demand (pipeline.alignment.alignment_features)."""
+           models: dict[str, SfmModel], matching: LocalFeatureExtractor | None = None) -> list[VideoView]:
+    """Both videos of a pair; with a ``matching`` extractor (cross-video features of their own), its frames are
+    matched with that extractor's features, extracted on demand (pipeline.alignment.alignment_features)."""
     views = []
     for k in sorted(frames):
         sfm = features[k].features
-        own = matching is not None and matching.backend != features[k].backend
-        matched = FeaturesOnDemand(frames[k].images, matching.extractor()) if own else sfm
+        matched = FeaturesOnDemand(frames[k].images, matching) if matching is not None else sfm
         views.append(VideoView(k, frames[k].names, frames[k].images, matched, descriptors[k].descriptors,
-                               models[k].reconstruction, sfm_features=sfm if own else None))
+                               models[k].reconstruction, sfm_features=sfm if matching is not None else None))
     return views
 
 
@@ -109,20 +108,21 @@ def build_alignment_assets() -> list[AssetsDefinition]:
            description="Top-N_M frame pairs, flow-filtered 2D matches and their 3D-3D lifts for a video pair.")
     def matches_3d(context: AssetExecutionContext, frames: dict, local_features: dict, global_descriptors: dict,
                    sfm_model: dict, flow: DenseFlowResource, alignment: AlignmentSettings,
-                   alignment_features: LocalFeaturesResource, data_root: DataRootResource,
+                   features: LocalFeaturesResource, data_root: DataRootResource,
                    stamps: StampsResource) -> Output[Matches3D]:
         t0 = time.perf_counter()
         car_key, pair = split_partition(context.partition_key)
         source, target = pair.split("~")
         stamp = match_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target), stamps.tags)
-        a, b = _views(frames, local_features, global_descriptors, sfm_model, alignment_features)
+        extractor = alignment.extractor(features)
+        a, b = _views(frames, local_features, global_descriptors, sfm_model, extractor)
         config = alignment.config()
         pairs_table, result, second = pair_matches_3d(a, b, flow.flow(), config)
         context.log.info(f"{context.partition_key}: {len(pairs_table)} frame pairs, {len(result.table)} 3D matches"
                          + (" (with a second retrieval pass)" if second else ""))
         return Output(result, metadata={
             "frame_pairs": len(pairs_table), "matches_3d": len(result.table), "second_chance": second,
-            "flow": flow.backend, "features": alignment_features.backend,
+            "flow": flow.backend, "features": alignment.features if extractor is not None else features.backend,
             "mode": config.match_mode, "seconds": time.perf_counter() - t0, FINGERPRINT: stamp,
             "pairs": MetadataValue.md(result.per_frame_pair.head(20).to_markdown(index=False))})
 

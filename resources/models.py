@@ -157,15 +157,26 @@ class AlignmentSettings(ConfigurableResource):
     min_inliers: int = AlignmentConfig.min_inliers
     second_chance: bool = AlignmentConfig.second_chance
     triangulate_untracked: bool = AlignmentConfig.triangulate_untracked
-    # cross-video features of their own ('' = the SfM features); the extractor is the `alignment_features`
-    # resource, this value keeps the pairs' fingerprints honest
+    # cross-video features of their own ('' = the SfM features): one setting names both the extractor
+    # (:meth:`extractor`) and the pairs' fingerprints (:meth:`match_tag`), so the two cannot disagree
     features: str = Settings.alignment_features
+    _extractor: Any = PrivateAttr(default=None)
 
     def config(self) -> AlignmentConfig:
         return AlignmentConfig(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode,
                                tolerance_px=self.tolerance_px, interpolate_depth=self.interpolate_depth,
                                inlier_threshold=self.inlier_threshold, min_inliers=self.min_inliers,
                                second_chance=self.second_chance, triangulate_untracked=self.triangulate_untracked)
+
+    def extractor(self, sfm: LocalFeaturesResource) -> LocalFeatureExtractor | None:
+        """The cross-video features' extractor, with the SfM features' keypoint budget and device, built once per
+        process; None where the pairs match with the SfM features themselves (``features`` '' or the same)."""
+        if not self.features or self.features == sfm.backend:
+            return None
+        if self._extractor is None:
+            limit_torch_threads(sfm.torch_threads)
+            self._extractor = create_extractor(self.features, max_keypoints=sfm.max_keypoints, device=sfm.device)
+        return self._extractor
 
     _MATCH_FIELDS = ("num_frame_pairs", "match_mode", "tolerance_px", "interpolate_depth", "second_chance",
                      "features", "triangulate_untracked")
@@ -303,8 +314,6 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
         "data_root": DataRootResource(path=str(Path(settings.data_root).absolute()),
                                       subtitle_language=settings.subtitle_language),
         "features": LocalFeaturesResource(backend=settings.features, max_keypoints=settings.max_keypoints),
-        "alignment_features": LocalFeaturesResource(backend=settings.cross_video_features,
-                                                    max_keypoints=settings.max_keypoints),
         "matcher": MatcherResource(name=settings.matcher, features=settings.features),
         "settings": ReconstructionSettings(num_frames=settings.num_frames, sampling=settings.sampling,
                                            max_long_side=settings.max_long_side, seed=settings.seed,

@@ -13,6 +13,7 @@ import numpy as np
 from . import camera as cam
 from . import hand as hd
 from . import narration as nar
+from . import overlap as ov
 from . import scene as sc
 from . import textures as tx
 from .layout import CAR_MODELS, GROUP_IDS, TARGET_OBJECTS, Layout, build_layout, car_rng
@@ -327,6 +328,19 @@ class _Writer:
         }
 
 
+def overlapping_plans(layout: Layout, preset: Preset, seed: int, realism: Realism,
+                      progress: Callable[[str], None] | None = None) -> list[VideoPlan]:
+    """The car's video plans, every video sharing views with another (synthetic.overlap.ensure_overlap)."""
+    points = ov.surface_samples(layout)
+
+    def seen(plan: VideoPlan) -> np.ndarray:
+        shoot = prepare_shoot(layout, seed, plan, realism)
+        return ov.seen_samples(shoot.K, shoot.path.cam_from_world, plan.width, plan.height, points)
+
+    say = (lambda m: progress(f"{layout.car_model}/{m}")) if progress is not None else None
+    return ov.ensure_overlap(plan_videos(preset, layout.car_model, seed), seen, progress=say)
+
+
 def generate(
     preset: str,
     seed: int,
@@ -357,7 +371,7 @@ def generate(
             car_dir = out_dir / car
             car_dir.mkdir(parents=True, exist_ok=True)
             writer = _Writer(renderer, layout, p, seed, car_dir, level)
-            for plan in plan_videos(p, car, seed):
+            for plan in overlapping_plans(layout, p, seed, level, progress):
                 path, msg = writer.video(plan)
                 written.append(path)
                 if progress is not None:

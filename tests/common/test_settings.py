@@ -136,6 +136,18 @@ def test_every_artifact_setting_changes_the_stamp_of_what_depends_on_it() -> Non
     assert same == stamp_tags(replace(DEFAULTS, alignment_features=""))
 
 
+def test_one_resource_names_the_cross_video_features_for_the_extractor_and_the_fingerprint() -> None:
+    """A UI launch that overrides the pairs' features changes what extracts them and their stamp together."""
+    resources = build_resources(Settings("data", "store"))
+    sfm, alignment = resources["features"], resources["alignment"]
+    assert "alignment_features" not in resources  # no second resource that could name another backend
+    assert alignment.extractor(sfm).name == Settings.alignment_features != sfm.backend
+    overridden = AlignmentSettings(features="aliked")
+    assert overridden.extractor(sfm).name == "aliked" and overridden.match_tag("pixelmap") != ""
+    for same in ("", sfm.backend):  # the SfM features themselves: no extractor of their own
+        assert AlignmentSettings(features=same).extractor(sfm) is None
+
+
 def test_an_unwritable_store_is_one_line_and_exit_2(tmp_path: Path) -> None:
     (tmp_path / "data" / "car").mkdir(parents=True)
     (tmp_path / "data" / "car" / "v.mp4").write_bytes(b"x")
