@@ -62,11 +62,16 @@ def evaluate_sfm(data_root: Path | str, store_root: Path | str,
     return rows, sfm.summarise(rows)
 
 
-def stored_edges(store: Store, car_key: str, videos: list[str]) -> dict[tuple[str, str], SimilarityEdge]:
-    """Every stored pairwise edge between ``videos`` of the car, keyed by (a, b) with a < b."""
+def stored_edges(store: Store, car_key: str, videos: list[str],
+                 only: set[str] | None = None) -> dict[tuple[str, str], SimilarityEdge]:
+    """Every stored pairwise edge between ``videos`` of the car, keyed by (a, b) with a < b; with ``only``, just
+    those pair keys (the pairs the car's graph was built from: an older edge file of a pair left out since is
+    not a current result)."""
     edges = {}
     for i, a in enumerate(sorted(videos)):
         for b in sorted(videos)[i + 1:]:
+            if only is not None and pair_key(a, b) not in only:
+                continue
             edge = store.load_if_present(car_key, SIMILARITY_EDGE, pair_key(a, b))
             if edge is not None:
                 edges[(a, b)] = edge
@@ -93,7 +98,7 @@ def evaluate_alignment(data_root: Path | str, store_root: Path | str, car: str |
         if graph is None or not videos:
             continue
         truths = _video_truths(store, car_key, videos)
-        edges = stored_edges(store, car_key, [v.video_key for v in videos])
+        edges = stored_edges(store, car_key, [v.video_key for v in videos], graph.pairs_built_from())
         # direct matching (the paper's baseline) uses every accepted pairwise estimate, including edges the
         # graph's cycle check later dropped
         direct = {p: e.sim for p, e in edges.items() if e.accepted and e.sim is not None and set(p) <= set(truths)}

@@ -21,6 +21,7 @@ import pandas as pd
 from pipeline.alignment.similarity import Sim3
 from pipeline.common.artifacts import write_parquet
 from pipeline.common.geometry import rotation_angle_deg
+from pipeline.common.store import pair_key, split_pair
 
 #: Cycle-check tolerances. Measured on the bench (35 videos, 70 accepted edges, every one within 4 cm of the
 #: truth): a correct edge disagrees with its best alternative path by up to 4.6 deg and 0.20 extents at the
@@ -244,6 +245,14 @@ class AlignmentGraphArtifact:
             write_parquet(folder / f"{name}.parquet", table)
         write_parquet(folder / "rejected_edges.parquet", self.rejected)
         (folder / "car.txt").write_text(self.car)
+
+    def pairs_built_from(self) -> set[str]:
+        """The pair keys (``a~b``) of every edge this graph was built from: kept, dropped by the cycle check or
+        rejected. An edge file in the store outside this set is stale (a pair a budget left out since)."""
+        kept = [(e.source, e.target) for e in self.graph.edges]
+        dropped = [(c.source, c.target) for c in self.graph.dropped]
+        rejected = [split_pair(str(k).rsplit("/", 1)[-1]) for k in self.rejected.get("pair", [])]
+        return {pair_key(a, b) for a, b in kept + dropped + rejected}
 
     @classmethod
     def load(cls, folder: Path) -> AlignmentGraphArtifact:

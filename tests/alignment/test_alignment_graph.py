@@ -104,3 +104,24 @@ def test_cycle_check_compares_where_the_scene_is_not_at_the_model_origin() -> No
     wrong = _edge(worlds, "a", "c", 20, noise=_about(centres["c"], 30.0))
     graph = build_alignment_graph(list(worlds), edges[:2] + [wrong], extents, centres=centres)
     assert [(d.source, d.target) for d in graph.dropped] == [("a", "c")]
+
+
+def test_eval_reads_only_the_edges_the_graph_was_built_from(tmp_path: Path) -> None:
+    """An edge file of a pair a budget left out since (stale) is not scored as a current result."""
+    from howto3d.evaluate import stored_edges
+    from pipeline.alignment.alignment_graph import AlignmentGraphArtifact
+    from pipeline.alignment.similarity import SimilarityEdge, edges_table
+    from pipeline.common.store import SIMILARITY_EDGE, Store, pair_key
+
+    worlds = {v: Sim3(1.0, np.eye(3), np.array([float(i), 0.0, 0.0])) for i, v in enumerate("abcd")}
+    graph = build_alignment_graph(list("abcd"), [_edge(worlds, "a", "b"), _edge(worlds, "b", "c")])
+    rejected = SimilarityEdge("c", "d", False, "5 inliers (need 15)", 40)
+    artifact = AlignmentGraphArtifact("car", graph, edges_table({pair_key("c", "d"): rejected}))
+    store = Store(tmp_path)
+    for a, b in ("ab", "bc", "cd", "ad"):  # a~d: aligned once, left out of the current graph
+        store.save(SimilarityEdge(a, b, True, "", 100, 90, 0.9, 0.01, worlds[a]), "car", SIMILARITY_EDGE,
+                   pair_key(a, b))
+    assert artifact.pairs_built_from() == {"a~b", "b~c", "c~d"}
+    assert set(stored_edges(store, "car", list("abcd"), artifact.pairs_built_from())) == {("a", "b"), ("b", "c"),
+                                                                                           ("c", "d")}
+    assert ("a", "d") in stored_edges(store, "car", list("abcd"))  # without the graph's pairs: every file
