@@ -12,6 +12,7 @@ Adding a video adds only its pairs; the per-car graph is then re-derived from al
 import time
 from collections.abc import Iterator
 
+import numpy as np
 from dagster import (
     AllPartitionMapping,
     AssetCheckResult,
@@ -24,7 +25,6 @@ from dagster import (
     asset,
 )
 
-from pipeline.alignment.alignment_features import FeaturesOnDemand
 from pipeline.alignment.alignment_graph import AlignmentEdge, AlignmentGraphArtifact, build_alignment_graph
 from pipeline.alignment.global_descriptors import GlobalDescriptors, describe_images
 from pipeline.alignment.matches_3d import Matches3D, VideoView
@@ -35,6 +35,7 @@ from pipeline.alignment.verification import apply_verification
 from pipeline.common.geometry import model_centre, model_extent
 from pipeline.common.pictures import png_markdown
 from pipeline.common.store import (
+    ALIGNMENT_FEATURES,
     ALIGNMENT_GRAPH,
     FRAMES,
     GLOBAL_DESCRIPTORS,
@@ -46,7 +47,7 @@ from pipeline.common.store import (
 )
 from pipeline.evaluation.quality import edge_gates, graph_gates
 from pipeline.reconstruction.frames import FrameSet
-from pipeline.reconstruction.local_features import LocalFeatureExtractor, VideoFeatures
+from pipeline.reconstruction.local_features import VideoFeatures
 from pipeline.reconstruction.sfm import SfmModel
 from resources.io_managers import PAIR_INPUT
 from resources.models import (
@@ -60,7 +61,13 @@ from resources.models import (
 
 from .checks import check_results, check_specs
 from .partitions import ALIGNMENT_GROUP, CARS, PAIRS, VIDEOS, split_partition
-from .registration import FINGERPRINT, descriptors_stamp, edge_fingerprint, match_fingerprint
+from .registration import (
+    FINGERPRINT,
+    alignment_features_stamp,
+    descriptors_stamp,
+    edge_fingerprint,
+    match_fingerprint,
+)
 from .versions import VERSIONS
 
 
@@ -73,16 +80,27 @@ def _car_in(name: str) -> AssetIn:
     return AssetIn(key=AssetKey(name), partition_mapping=AllPartitionMapping())
 
 
+def _has_own(cross: VideoFeatures, sfm: VideoFeatures) -> bool:
+    """Whether a video's cross-video features are of their own backend (else the SfM features serve)."""
+    return len(cross) == len(sfm) and cross.backend != sfm.backend
+
+
+def _matched_backends(cross: dict[str, VideoFeatures], sfm: dict[str, VideoFeatures]) -> str:
+    """The backend(s) a pair's 2D matches were made with, for the asset's metadata."""
+    return ", ".join(sorted({(cross[k] if _has_own(cross[k], f) else f).backend for k, f in sfm.items()}))
+
+
 def _views(frames: dict[str, FrameSet], features: dict[str, VideoFeatures], descriptors: dict[str, GlobalDescriptors],
-           models: dict[str, SfmModel], matching: LocalFeatureExtractor | None = None) -> list[VideoView]:
-    """Both videos of a pair; with a ``matching`` extractor (cross-video features of their own), its frames are
-    matched with that extractor's features, extracted on demand (pipeline.alignment.alignment_features)."""
+           models: dict[str, SfmModel], cross: dict[str, VideoFeatures]) -> list[VideoView]:
+    """Both videos of a pair; a video whose ``alignment_features`` hold features of another backend than its SfM
+    features is matched with those (pipeline.alignment.alignment_features), else with its SfM features."""
     views = []
     for k in sorted(frames):
         sfm = features[k].features
-        matched = FeaturesOnDemand(frames[k].images, matching) if matching is not None else sfm
-        views.append(VideoView(k, frames[k].names, frames[k].images, matched, descriptors[k].descriptors,
-                               models[k].reconstruction, sfm_features=sfm if matching is not None else None))
+        own = _has_own(cross[k], features[k])
+        views.append(VideoView(k, frames[k].names, frames[k].images, cross[k].features if own else sfm,
+                               descriptors[k].descriptors, models[k].reconstruction,
+                               sfm_features=sfm if own else None))
     return views
 
 
@@ -102,27 +120,48 @@ def build_alignment_assets() -> list[AssetsDefinition]:
             "backend": descriptor.backend, "dim": int(desc.shape[1]) if desc.ndim == 2 else 0,
             "seconds_per_frame": (time.perf_counter() - t0) / max(len(frames), 1), FINGERPRINT: stamp})
 
+    @asset(name=ALIGNMENT_FEATURES, code_version=VERSIONS[ALIGNMENT_FEATURES], **per_video,
+           ins={"frames": AssetIn(key=AssetKey(FRAMES))},
+           description="Local features of every sampled frame for the cross-video matches, of their own backend "
+                       "(alignment_features); empty where the pairs match with the SfM features.")
+    def alignment_features(context: AssetExecutionContext, frames: FrameSet, features: LocalFeaturesResource,
+                           alignment: AlignmentSettings, data_root: DataRootResource,
+                           stamps: StampsResource) -> Output[VideoFeatures]:
+        t0 = time.perf_counter()
+        stamp = alignment_features_stamp(data_root.video_at(context.partition_key), stamps.tags)
+        extractor = alignment.extractor(features)
+        if extractor is None:  # the pairs use the SfM features themselves: nothing to extract or store
+            return Output(VideoFeatures(frames.video, features.backend, [], []), metadata={
+                "backend": f"{features.backend} (the SfM features)", FINGERPRINT: stamp})
+        feats = [extractor.extract(im) for im in frames.images]
+        counts = [len(f) for f in feats]
+        context.log.info(f"{frames.video}: {extractor.name} median {int(np.median(counts))} keypoints/frame "
+                         "for the cross-video matches")
+        return Output(VideoFeatures(frames.video, extractor.name, frames.names, feats), metadata={
+            "backend": extractor.name, "median_keypoints": int(np.median(counts)), FINGERPRINT: stamp,
+            "seconds_per_frame": (time.perf_counter() - t0) / max(len(feats), 1)})
+
     @asset(name=MATCHES_3D, code_version=VERSIONS[MATCHES_3D], **per_pair,
            ins={"frames": _pair_in(FRAMES), "local_features": _pair_in(LOCAL_FEATURES),
-                "global_descriptors": _pair_in(GLOBAL_DESCRIPTORS), "sfm_model": _pair_in(SFM_MODEL)},
+                "global_descriptors": _pair_in(GLOBAL_DESCRIPTORS), "sfm_model": _pair_in(SFM_MODEL),
+                "alignment_features": _pair_in(ALIGNMENT_FEATURES)},
            description="Top-N_M frame pairs, flow-filtered 2D matches and their 3D-3D lifts for a video pair.")
     def matches_3d(context: AssetExecutionContext, frames: dict, local_features: dict, global_descriptors: dict,
-                   sfm_model: dict, flow: DenseFlowResource, alignment: AlignmentSettings,
-                   features: LocalFeaturesResource, data_root: DataRootResource,
+                   sfm_model: dict, alignment_features: dict, flow: DenseFlowResource, alignment: AlignmentSettings,
+                   data_root: DataRootResource,
                    stamps: StampsResource) -> Output[Matches3D]:
         t0 = time.perf_counter()
         car_key, pair = split_partition(context.partition_key)
         source, target = pair.split("~")
         stamp = match_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target), stamps.tags)
-        extractor = alignment.extractor(features)
-        a, b = _views(frames, local_features, global_descriptors, sfm_model, extractor)
+        a, b = _views(frames, local_features, global_descriptors, sfm_model, alignment_features)
         config = alignment.config()
         pairs_table, result, second = pair_matches_3d(a, b, flow.flow(), config)
         context.log.info(f"{context.partition_key}: {len(pairs_table)} frame pairs, {len(result.table)} 3D matches"
                          + (" (with a second retrieval pass)" if second else ""))
         return Output(result, metadata={
             "frame_pairs": len(pairs_table), "matches_3d": len(result.table), "second_chance": second,
-            "flow": flow.backend, "features": alignment.features if extractor is not None else features.backend,
+            "flow": flow.backend, "features": _matched_backends(alignment_features, local_features),
             "mode": config.match_mode, "seconds": time.perf_counter() - t0, FINGERPRINT: stamp,
             "pairs": MetadataValue.md(result.per_frame_pair.head(20).to_markdown(index=False))})
 
@@ -147,7 +186,7 @@ def build_alignment_assets() -> list[AssetsDefinition]:
                                       **{k: v for k, v in edge.stats.items() if k.startswith("verify_")}})
         yield from check_results(SIMILARITY_EDGE, edge_gates(edge))
 
-    return [global_descriptors, matches_3d, similarity_edge]
+    return [global_descriptors, alignment_features, matches_3d, similarity_edge]
 
 
 def build_car_alignment_assets() -> list[AssetsDefinition]:

@@ -45,8 +45,8 @@ from .sensors import build_new_video_sensor, build_rescan_schedule
 def build_definitions(config: Settings, io_manager: IOManager | None = None) -> Definitions:
     """The asset graph, jobs, sensor and schedule for ``config`` (the same for any catalogue)."""
     tags = stamp_tags(config)
-    descriptors, *pair_assets = build_alignment_assets()
-    video_assets = [*build_video_assets(), descriptors, *build_video_grounding_assets()]
+    descriptors, cross_features, *pair_assets = build_alignment_assets()
+    video_assets = [*build_video_assets(), descriptors, cross_features, *build_video_grounding_assets()]
     car_assets = build_car_assets() + build_car_alignment_assets() + build_car_grounding_assets()
     jobs = [
         define_asset_job(VIDEO_JOB, selection=AssetSelection.assets(*video_assets)),  # partitioned by videos

@@ -27,6 +27,7 @@ from dagster import (
 from pipeline.alignment.pair_budget import budgeted_pairs
 from pipeline.common.data_root import VideoSource
 from pipeline.common.store import (
+    ALIGNMENT_FEATURES,
     ALIGNMENT_GRAPH,
     FEATURE_MATCHES,
     FRAMES,
@@ -67,7 +68,8 @@ Tags = Mapping[str, str]  # asset name -> the tag of the settings it depends on 
 NO_TAGS: Tags = {}
 # The versions at which the chain's stamps were first recorded: while every step is at them (and the settings
 # at their defaults) a model's stamp is the short ``r<version>-<video fingerprint>`` older stores carry.
-STAMP_BASELINE = {FRAMES: "1", LOCAL_FEATURES: "1", FEATURE_MATCHES: "1", GLOBAL_DESCRIPTORS: "1"}
+STAMP_BASELINE = {FRAMES: "1", LOCAL_FEATURES: "1", FEATURE_MATCHES: "1", GLOBAL_DESCRIPTORS: "1",
+                  ALIGNMENT_FEATURES: "1"}
 CHAIN_STEPS = (FRAMES, LOCAL_FEATURES, FEATURE_MATCHES)  # the per-video steps before sfm_model, in order
 
 
@@ -181,6 +183,10 @@ def _needs(records: RecordedStamps, video: VideoSource, tags: Tags) -> tuple[tup
         names += (GLOBAL_DESCRIPTORS,)
         if FRAMES not in names:
             reasons.append("global descriptors out of date")
+    if FRAMES in names or recorded(ALIGNMENT_FEATURES) != alignment_features_stamp(video, tags):
+        names += (ALIGNMENT_FEATURES,)
+        if FRAMES not in names:
+            reasons.append("cross-video features out of date or missing")
     if recorded(NARRATION) != narration_fingerprint(video):
         names = (NARRATION, *names)
         reasons.append("narration new or changed")
@@ -220,6 +226,12 @@ def descriptors_stamp(video: VideoSource, tags: Tags = NO_TAGS) -> str:
     """What a video's global descriptors were computed from (its frames and the descriptor backend)."""
     tag = _chain_tag(tags, (FRAMES, GLOBAL_DESCRIPTORS), "")
     return video.fingerprint("video") if not tag else f"g{tag}-{video.fingerprint('video')}"
+
+
+def alignment_features_stamp(video: VideoSource, tags: Tags = NO_TAGS) -> str:
+    """What a video's cross-video features were computed from (its frames and the alignment features' backend)."""
+    frames = chain_stamps(video, tags)[0]
+    return f"a{VERSIONS[ALIGNMENT_FEATURES]}{tags.get(ALIGNMENT_FEATURES, '')}-{frames}"
 
 
 def narration_fingerprint(video: VideoSource) -> str:
@@ -268,8 +280,9 @@ def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
         _add_new(plan, existing, instance, VIDEOS.name, partition_key(video.car_key, video.video_key))
         assets, reason = _needs(stamps, video, tags)
         if assets:
-            # the run's target state: the model, narration and descriptor stamps it will record
-            stamp = training_fingerprint(video, tags) + _chain_tag(tags, (FRAMES, GLOBAL_DESCRIPTORS), "")
+            # the run's target state: the model, narration, descriptor and cross-video feature stamps it records
+            stamp = (training_fingerprint(video, tags) + _chain_tag(tags, (FRAMES, GLOBAL_DESCRIPTORS), "")
+                     + f"-a{VERSIONS[ALIGNMENT_FEATURES]}{tags.get(ALIGNMENT_FEATURES, '')}")
             plan.runs.append(PlannedRun(video.car_key, video.video_key, video.label, assets, reason,
                                         run_key=f"{video.car_key}/{video.video_key}/{stamp}"))
     return plan
@@ -294,7 +307,8 @@ def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], tags: T
     stamps = stamps or RecordedStamps(instance)
     for car, car_videos in by_car.items():
         ready = [v for v in car_videos if stamps.get(SFM_MODEL, car, v.video_key) == model_fingerprint(v, tags)
-                 and stamps.get(GLOBAL_DESCRIPTORS, car, v.video_key) == descriptors_stamp(v, tags)]
+                 and stamps.get(GLOBAL_DESCRIPTORS, car, v.video_key) == descriptors_stamp(v, tags)
+                 and stamps.get(ALIGNMENT_FEATURES, car, v.video_key) == alignment_features_stamp(v, tags)]
         ready.sort(key=lambda v: v.video_key)
         wanted = _wanted_pairs(ready, budget, descriptors)
         for i, a in enumerate(ready):
@@ -354,7 +368,8 @@ def _pair_run(stamps: RecordedStamps, car: str, key: str, a: VideoSource, b: Vid
 def match_fingerprint(a: VideoSource, b: VideoSource, tags: Tags = NO_TAGS) -> str:
     """What a pair's 3D-3D matches were computed from (recorded on ``matches_3d``): the two models, the
     descriptors that retrieved the frame pairs and the matching settings."""
-    tag = tags.get(MATCHES_3D, "") + _chain_tag(tags, (GLOBAL_DESCRIPTORS,), "")
+    tag = tags.get(MATCHES_3D, "") + _chain_tag(tags, (GLOBAL_DESCRIPTORS,), "") + \
+        _chain_tag(tags, (ALIGNMENT_FEATURES,), "")
     return f"m{VERSIONS[MATCHES_3D]}{tag}-{pair_fingerprint(a, b, tags)}"
 
 

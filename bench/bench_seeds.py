@@ -70,7 +70,20 @@ def run_seed(seed: int, tag: str, flags: list[str], from_tag: str | None = None,
             "manual_not_covered_recall": manual["summary"].get("not_covered_recall", float("nan")),
             "manual_false_flags": manual["summary"].get("covered_false_flag_rate", float("nan")),
             "best_backend": ground["summary"]["best_backend"],
-            "pck_30cm_by_backend": ground["summary"]["pck_30cm_by_backend"], "texts_by_backend": texts}
+            "pck_30cm_by_backend": ground["summary"]["pck_30cm_by_backend"],
+            "pck_30cm_shown_by_backend": ground["summary"].get("pck_30cm_shown_by_backend", {}),
+            "texts_by_backend": texts}
+
+
+def backend_rows(rows: list[dict]) -> list[dict]:
+    """Grounding PCK@30cm of every backend (``combined`` included) over the queries about shown objects, per seed
+    and the mean: is the combined vote at least as good as the best single backend (issue 14, item 4)?"""
+    backends = sorted({b for r in rows for b in r.get("pck_30cm_shown_by_backend", {})})
+    table = [{"seed": r["seed"], **{b: r["pck_30cm_shown_by_backend"].get(b, float("nan")) for b in backends}}
+             for r in rows]
+    if table:
+        table.append({"seed": "mean", **{b: float(np.nanmean([t[b] for t in table])) for b in backends}})
+    return table
 
 
 def summary_rows(rows: list[dict]) -> list[dict]:
@@ -97,6 +110,7 @@ def main() -> int:
         print(json.dumps(rows[-1], default=float), flush=True)
     summary = summary_rows(rows)
     print_rows([{k: r[k] for k in ("seed", *FIGURES, "best_backend")} for r in rows] + summary)
+    print_rows(backend_rows(rows))
     if args.json:
         args.json.write_text(json.dumps({"seeds": rows, "summary": summary}, default=float, indent=1))
     return 0

@@ -55,6 +55,8 @@ ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     names.FEATURE_MATCHES: ("matcher", "video_pairing", "pair_window", "pair_retrieval"),
     names.SFM_MODEL: ("seed", "mapper", "ba_schedule"),
     names.GLOBAL_DESCRIPTORS: ("global_descriptor",),
+    # the backend of its own, or none where it equals the SfM features (resources.models.alignment_features_tag)
+    names.ALIGNMENT_FEATURES: ("alignment_features", "features", "max_keypoints"),
     names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs", "second_chance", "alignment_features",
                       "triangulate_untracked"),
     names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder", "grounding_holdout",

@@ -31,7 +31,7 @@ from pipeline.reconstruction.frames import FrameSamplingConfig, FrameSet
 from pipeline.reconstruction.local_features import LocalFeatureExtractor, create_extractor
 from pipeline.reconstruction.matching import Matcher, create_matcher, video_pairs
 from pipeline.reconstruction.sfm import SfmConfig, SfmModel
-from pipeline.settings import Settings, settings_tag
+from pipeline.settings import DEFAULTS, Settings, settings_tag
 from resources.io_managers import StoreIOManager
 
 
@@ -272,8 +272,20 @@ class GroundingSettings(ConfigurableResource):
                            warm_start_epochs=self.warm_start_epochs)
 
 
+def own_alignment_features(settings: Settings) -> str:
+    """The cross-video features' backend where it differs from the SfM features', else '' (the SfM features)."""
+    return settings.alignment_features if settings.alignment_features != settings.features else ""
+
+
+def alignment_features_tag(settings: Settings) -> str:
+    """The ``alignment_features`` asset's settings tag: its own backend ('' for none) and the keypoint budget."""
+    def values(s: Settings) -> dict[str, object]:
+        return {"features": own_alignment_features(s), "max_keypoints": s.max_keypoints}
+    return settings_tag(values(settings), values(DEFAULTS))
+
+
 def alignment_settings(settings: Settings) -> AlignmentSettings:
-    own = settings.alignment_features if settings.alignment_features != settings.features else ""
+    own = own_alignment_features(settings)
     return AlignmentSettings(num_frame_pairs=settings.num_frame_pairs, match_mode=settings.match_mode,
                              second_chance=settings.second_chance, features=own,
                              triangulate_untracked=settings.triangulate_untracked)
@@ -304,6 +316,7 @@ def stamp_tags(settings: Settings) -> dict[str, str]:
     tags = {name: settings.tag(name) for name in (names.FRAMES, names.LOCAL_FEATURES, names.FEATURE_MATCHES,
                                                   names.SFM_MODEL, names.GLOBAL_DESCRIPTORS)}
     tags[names.MATCHES_3D], tags[names.SIMILARITY_EDGE] = alignment_tags(settings)
+    tags[names.ALIGNMENT_FEATURES] = alignment_features_tag(settings)
     return tags
 
 

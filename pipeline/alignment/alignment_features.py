@@ -4,9 +4,9 @@ The paper uses one feature transform ``L`` for both jobs: the per-video reconstr
 videos (section 3.3). On real imagery the two jobs want different backends: SIFT at full resolution gives the most
 accurate per-video models, while learned features (XFeat) match far better across the viewpoint and lighting
 changes between two videos (docs/benchmarks.md, "Real imagery"). With ``alignment_features`` set to another
-backend, the cross-video matches are made with that backend's keypoints, extracted on demand for the few frames
-retrieval picks (``N_M`` per video pair), and each such keypoint is tied to the model through the SfM keypoint it
-lands on:
+backend, the cross-video matches are made with that backend's keypoints (the per-video ``alignment_features``
+asset: every sampled frame extracted once per video, not once per video pair), and each such keypoint is tied to
+the model through the SfM keypoint it lands on:
 
 - a cross-video keypoint within :data:`SNAP_PX` of an SfM keypoint with a 3D track takes that keypoint's index, so
   it lifts to exactly that track's 3D point (:func:`snap_to_tracks`);
@@ -21,17 +21,16 @@ The two-view triangulation is pycolmap's (``triangulate_point``); the checks aro
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import overload
 
 import numpy as np
 import pycolmap
 from scipy.spatial import cKDTree
 
-from pipeline.reconstruction.local_features import Features, LocalFeatureExtractor
+from pipeline.reconstruction.local_features import Features
 from pipeline.reconstruction.matching import mutual_nearest_neighbours
 
-__all__ = ["MIN_TRIANGULATION_DEG", "OWN_TRACK_NEIGHBOURS", "SNAP_PX", "TRIANGULATION_PX", "FeaturesOnDemand",
-           "neighbour_frames", "own_tracks", "snap_to_tracks", "triangulate_two_view"]
+__all__ = ["MIN_TRIANGULATION_DEG", "OWN_TRACK_NEIGHBOURS", "SNAP_PX", "TRIANGULATION_PX", "neighbour_frames",
+           "own_tracks", "snap_to_tracks", "triangulate_two_view"]
 
 #: A cross-video keypoint this close (pixels, at the stored frame resolution) to a tracked SfM keypoint is that
 #: keypoint: both detectors fire on the same corner within about a pixel, and a track's 3D point is more accurate
@@ -70,42 +69,6 @@ def snap_to_tracks(keypoints: np.ndarray, sfm_keypoints: np.ndarray, tracked: np
     hit = np.isfinite(dist)
     out[hit] = candidates[nearest[hit]]
     return out
-
-
-class FeaturesOnDemand(Sequence[Features]):
-    """The cross-video features of a video's frames, extracted the first time a frame is asked for.
-
-    Alignment looks at ``N_M`` frames of each video, not all of them, so extracting lazily costs a few frames per
-    pair. Lives as long as one ``matches_3d`` step (not pickled, nothing global).
-    """
-
-    def __init__(self, images: Sequence[np.ndarray], extractor: LocalFeatureExtractor) -> None:
-        self._images = images
-        self._extractor = extractor
-        self._cache: dict[int, Features] = {}
-
-    def __len__(self) -> int:
-        return len(self._images)
-
-    @overload
-    def __getitem__(self, index: int) -> Features: ...
-
-    @overload
-    def __getitem__(self, index: slice) -> list[Features]: ...
-
-    def __getitem__(self, index: int | slice) -> Features | list[Features]:
-        if isinstance(index, slice):
-            return [self[i] for i in range(*index.indices(len(self)))]
-        i = index + len(self) if index < 0 else index
-        if not 0 <= i < len(self):
-            raise IndexError(index)
-        if i not in self._cache:
-            self._cache[i] = self._extractor.extract(self._images[i])
-        return self._cache[i]
-
-    def extracted(self) -> int:
-        """How many frames were extracted so far."""
-        return len(self._cache)
 
 
 def _frame(rec: pycolmap.Reconstruction, name: str) -> tuple[pycolmap.Camera, pycolmap.Rigid3d] | None:

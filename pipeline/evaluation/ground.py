@@ -192,9 +192,16 @@ def coverage_summary(per_car: Sequence[dict], best: str | None) -> dict[str, obj
     unshown = [v for _, v in verdicts if not v["shown"]]
     shown = [v for _, v in verdicts if v["shown"]]
     shown_keys = {(car, v["object"], v["query"]) for car, v in verdicts if v["shown"]}
-    rows = [row for r in per_car for row in r["backends"].get(best, [])
-            if (r["car"], row["object"], row["query"]) in shown_keys] if best else []
+
+    def shown_pck(backend: str) -> float:
+        rows = [row for r in per_car for row in r["backends"].get(backend, [])
+                if (r["car"], row["object"], row["query"]) in shown_keys]
+        return _at(pck([row["error_cm"] for row in rows]), 30) if rows else float("nan")
+
+    backends = sorted({b for r in per_car for b in r["backends"]})
     return {"queries_about_unshown_objects": len(unshown),
             "not_covered_recall": float(np.mean([not v["covered"] for v in unshown])) if unshown else float("nan"),
             "covered_false_flag_rate": float(np.mean([not v["covered"] for v in shown])) if shown else float("nan"),
-            "pck_30cm_shown_objects": _at(pck([row["error_cm"] for row in rows]), 30) if rows else float("nan")}
+            "pck_30cm_shown_objects": shown_pck(best) if best else float("nan"),
+            # per backend, over the queries a video of the car can answer (the others no backend can get right)
+            "pck_30cm_shown_by_backend": {b: shown_pck(b) for b in backends}}

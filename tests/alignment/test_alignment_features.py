@@ -15,7 +15,7 @@ import pycolmap
 import pytest
 from conftest import ARC_FOCAL, ARC_SIZE
 
-from pipeline.alignment.alignment_features import SNAP_PX, FeaturesOnDemand, neighbour_frames, snap_to_tracks
+from pipeline.alignment.alignment_features import SNAP_PX, snap_to_tracks
 from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.dense_flow import create_dense_flow
 from pipeline.alignment.matches_3d import VideoView, match_pair_3d, select_frame_pairs
@@ -38,20 +38,6 @@ def _features(xy: np.ndarray, ids: np.ndarray, rng: np.random.Generator) -> Feat
     desc /= np.linalg.norm(desc, axis=1, keepdims=True)
     kp = (xy[ids] + rng.normal(0, 0.3, (len(ids), 2))).astype(np.float32)
     return Features(kp, desc.astype(np.float32), np.ones(len(ids), np.float32), ARC_SIZE, "test")
-
-
-class _Detector:
-    """The other backend: the frame's stored image carries its index, the detector returns that frame's own
-    keypoints and counts its calls."""
-
-    name, descriptor_dim = "other", 32
-
-    def __init__(self, own: list[Features]) -> None:
-        self.own, self.calls = own, 0
-
-    def extract(self, image: np.ndarray) -> Features:
-        self.calls += 1
-        return self.own[int(image[0, 0, 0])]
 
 
 def _video(key: str, angles: np.ndarray, seed: int) -> tuple[VideoView, list[Features], tuple[list, list]]:
@@ -89,10 +75,10 @@ def videos() -> tuple:
     return a, own_a, b, own_b, ids_a
 
 
-def _own(view: VideoView, own: list[Features]) -> tuple[VideoView, _Detector]:
-    detector = _Detector(own)
-    return dataclasses.replace(view, features=FeaturesOnDemand(view.images, detector), sfm_features=view.features,
-                               _tracked={}, _snapped={}, _own_points={}), detector
+def _own(view: VideoView, own: list[Features]) -> VideoView:
+    """The view matched with the other backend's features (as the ``alignment_features`` asset stores them)."""
+    return dataclasses.replace(view, features=own, sfm_features=view.features, _tracked={}, _snapped={},
+                               _own_points={})
 
 
 def test_snapping_takes_the_nearest_tracked_keypoint_within_the_radius() -> None:
@@ -113,24 +99,18 @@ def test_own_features_give_the_edge_the_sfm_features_give(videos: tuple) -> None
     reference = estimate_similarity(match_pair_3d(a, b, pairs, flow, config), a.key, b.key, extent, config)
     assert reference.accepted, reference.reason
 
-    oa, detector_a = _own(a, own_a)
-    ob, detector_b = _own(b, own_b)
+    oa, ob = _own(a, own_a), _own(b, own_b)
     result = match_pair_3d(oa, ob, pairs, flow, config)
     edge = estimate_similarity(result, a.key, b.key, extent, config)
     assert edge.accepted, edge.reason
     points = np.asarray([p.xyz for p in a.rec.points3D.values()])
     gap = np.linalg.norm(edge.sim.apply(points) - reference.sim.apply(points), axis=1)
     assert np.median(gap) < 0.005 * extent, (np.median(gap), extent)
-    # only the frames of the retrieved pairs and their neighbours (for own tracks) were extracted, each once
-    for view, detector, column in ((oa, detector_a, "frame_a"), (ob, detector_b, "frame_b")):
-        used = {view.names.index(n) for n in pairs[column]}
-        wanted = used | {j for i in used for j in neighbour_frames(i, view.registered())}
-        assert detector.calls == view.features.extracted() == len(wanted) < len(view.names)
 
 
 def test_a_keypoint_lifts_to_its_track_else_to_its_own_triangulated_track(videos: tuple) -> None:
     a, own_a, _, _, (ids_a, sfm_ids_a) = videos
-    oa, _ = _own(a, own_a)
+    oa = _own(a, own_a)
     i = int(a.registered()[3])
     snapped = oa.sfm_index(i, np.arange(len(own_a[i])))
     assert 0.2 < (snapped >= 0).mean() < 0.8  # both kinds occur: on an SfM track, and not

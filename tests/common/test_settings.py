@@ -13,6 +13,7 @@ import pytest
 
 from pipeline.alignment.config import AlignmentConfig
 from pipeline.common.store import (
+    ALIGNMENT_FEATURES,
     FEATURE_MATCHES,
     FRAMES,
     GLOBAL_DESCRIPTORS,
@@ -119,13 +120,14 @@ def test_every_artifact_setting_changes_the_stamp_of_what_depends_on_it() -> Non
                "num_frame_pairs": 5, "workers": 7, "global_descriptor": "gem_aliked", "max_concurrent_runs": 4,
                "second_chance": True, "pair_budget": 3,
                "grounding_warm_start": 10, "alignment_features": "aliked", "triangulate_untracked": True}
-    expected = {"features": {LOCAL_FEATURES, MATCHES_3D}, "max_keypoints": {LOCAL_FEATURES},
+    expected = {"features": {LOCAL_FEATURES, MATCHES_3D, ALIGNMENT_FEATURES},
+                "max_keypoints": {LOCAL_FEATURES, ALIGNMENT_FEATURES},
                 "matcher": {FEATURE_MATCHES},
                 "num_frames": {FRAMES}, "sampling": {FRAMES}, "max_long_side": {FRAMES}, "seed": {FRAMES, SFM_MODEL},
                 "dense_flow": {MATCHES_3D}, "match_mode": {MATCHES_3D}, "num_frame_pairs": {MATCHES_3D},
                 "workers": set(), "global_descriptor": {GLOBAL_DESCRIPTORS}, "max_concurrent_runs": set(),
                 "second_chance": {MATCHES_3D}, "pair_budget": set(),
-                "grounding_warm_start": set(), "alignment_features": {MATCHES_3D},
+                "grounding_warm_start": set(), "alignment_features": {MATCHES_3D, ALIGNMENT_FEATURES},
                 "triangulate_untracked": {MATCHES_3D}}
     for name, value in changed.items():
         tags = stamp_tags(replace(DEFAULTS, **{name: value}))

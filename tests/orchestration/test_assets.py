@@ -68,7 +68,7 @@ def tiny_videos(tiny_data: Path) -> list:
 
 
 VIDEO_ASSETS = ("frames", "narration", "local_features", "feature_matches", "sfm_model", "global_descriptors",
-                "training_points")
+                "alignment_features", "training_points")
 
 
 def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos: list, tmp_path: Path) -> None:
@@ -254,7 +254,7 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
 
 
 # what a changed setting must re-plan: per video (every video) and per pair
-_CHAIN_FROM_FEATURES = {"local_features", "feature_matches", "sfm_model", "training_points"}
+_CHAIN_FROM_FEATURES = {"local_features", "feature_matches", "sfm_model", "training_points", "alignment_features"}
 _WHOLE_CHAIN = _CHAIN_FROM_FEATURES | {"frames", "global_descriptors"}
 SETTING_CHANGES = [
     ("features", "sift", _CHAIN_FROM_FEATURES, False),  # the pairs wait for their new models
@@ -263,7 +263,8 @@ SETTING_CHANGES = [
     ("num_frames", 12, _WHOLE_CHAIN, False), ("sampling", "uniform", _WHOLE_CHAIN, False),
     ("max_long_side", 512, _WHOLE_CHAIN, False), ("seed", 5, _WHOLE_CHAIN, False),
     ("dense_flow", "none", set(), True), ("match_mode", "flow", set(), True), ("num_frame_pairs", 4, set(), True),
-    ("alignment_features", "aliked", set(), True), ("triangulate_untracked", True, set(), True),
+    ("alignment_features", "aliked", {"alignment_features"}, False),  # the pairs wait for the new features
+    ("triangulate_untracked", True, set(), True),
     # the in-video loop closures are retrieved with D: a new descriptor re-matches and re-maps the videos
     ("global_descriptor", "gem_aliked", {"global_descriptors", "feature_matches", "sfm_model", "training_points"},
      False),
@@ -298,7 +299,7 @@ def _check_setting_changes(config: Settings, instance: DagsterInstance, videos: 
     for video in videos:
         counts = {a: _materialisations(instance, car, a, video.video_key) for a in VIDEO_ASSETS}
         assert counts == {"frames": 1, "narration": 1, "local_features": 1, "feature_matches": 2, "sfm_model": 2,
-                          "global_descriptors": 2, "training_points": 2}, counts
+                          "global_descriptors": 2, "alignment_features": 1, "training_points": 2}, counts
     assert stored_settings(config.store_root).global_descriptor == "gem_aliked"
     assert run_pipeline(other, out=lambda _s: None, stages=("videos",)) == []
     assert [r.video_key for r in plan_pairs(instance, videos, tags=stamp_tags(other)).runs] == [pair]
