@@ -98,6 +98,11 @@ def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos:
     assert len(matches.pairs) < NUM_FRAMES * (NUM_FRAMES - 1) // 2
     assert len(narration.segments) > 0
     assert descriptors.descriptors.shape[0] == NUM_FRAMES
+    # the cross-video features (default SIFT beside the XFeat models): every frame, once, inside the image
+    cross = memory.values[(car, "alignment_features", first.video_key)]
+    assert cross.backend == "sift" and cross.names == frames.names and min(cross.keypoint_counts()) > 100
+    assert all((f.keypoints >= -0.5).all() and (f.keypoints <= np.array(f.image_size) + 0.5).all()
+               for f in cross.features)
     np.testing.assert_allclose(np.linalg.norm(descriptors.descriptors, axis=1), 1.0, atol=1e-4)
     row = score_model(first.label, model.reconstruction, model.frame_names, load_ground_truth(first.ground_truth))
     assert row["registered_fraction"] >= 0.95
@@ -128,6 +133,7 @@ def test_every_asset_with_the_in_memory_io_manager(tiny_data: Path, tiny_videos:
     assert result.success
     edge = memory.values[(car, "similarity_edge", pair)]
     assert edge.reason and (edge.accepted == (edge.sim is not None))
+    assert result.asset_materializations_for_node("matches_3d")[0].metadata["features"].value == "sift"
     (check,) = result.get_asset_check_evaluations()
     assert check.check_name == "edge_accepted" and check.passed == edge.accepted
     assert materialize(all_assets, selection=[AssetKey("alignment_graph"), AssetKey("merged_model")],
