@@ -3,6 +3,7 @@ its defaults on each, scored against ground truth; mean and worst seed per figur
 
     .venv/bin/python bench/bench_seeds.py                         # seeds 11 12 13 14 15, default settings
     .venv/bin/python bench/bench_seeds.py --run-flag=--second-chance --tag second_chance --from-tag defaults
+    .venv/bin/python bench/bench_seeds.py --speech --tag speech --from-tag defaults   # narrations as ASR hears them
 
 The defaults were tuned on seed 0 (and the ``bench`` preset's seed 0), so seeds 11-15 are unseen. Each seed
 renders into ``data/bench_seeds/seed_S`` once and runs ``howto3d run`` into a fresh store
@@ -28,6 +29,7 @@ import numpy as np
 from howto3d.evaluate import evaluate_alignment, evaluate_grounding, evaluate_sfm
 from howto3d.tables import print_rows
 from synthetic import generate
+from synthetic.speech import speak_data_root
 
 ROOT = Path(__file__).resolve().parents[1]
 UNSEEN_SEEDS = (11, 12, 13, 14, 15)
@@ -39,10 +41,15 @@ MANUAL_QUERIES = ROOT / "bench" / "queries" / "manual_wording.csv"
 
 
 def run_seed(seed: int, tag: str, flags: list[str], from_tag: str | None = None,
-             eval_only: bool = False) -> dict[str, object]:
+             eval_only: bool = False, speech: bool = False) -> dict[str, object]:
     data = ROOT / "data" / "bench_seeds" / f"seed_{seed}"
     if not data.is_dir():
         generate("demo", seed, data, progress=print)
+    if speech:  # the same videos, narrations re-worded as auto-captions of real speech
+        spoken = data.with_name(f"seed_{seed}_speech")
+        if not spoken.is_dir():
+            speak_data_root(data, spoken, seed)
+        data = spoken
     store = ROOT / "store" / "bench_seeds" / tag / f"seed_{seed}"
     seconds: float | None = None
     if not eval_only:
@@ -101,12 +108,15 @@ def main() -> int:
     parser.add_argument("--tag", default="defaults", help="names the stores of this configuration")
     parser.add_argument("--from-tag", help="copy this tag's finished stores first, so that only the assets the "
                         "--run-flag settings change re-materialise")
+    parser.add_argument("--speech", action="store_true",
+                        help="the seeds' narrations re-worded as auto-captions of real speech (synthetic.speech); "
+                             "with --from-tag only the narrations and the grounding re-run")
     parser.add_argument("--eval-only", action="store_true", help="score the tag's finished stores again, no runs")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     rows = []
     for seed in args.seeds:
-        rows.append(run_seed(seed, args.tag, args.run_flag, args.from_tag, args.eval_only))
+        rows.append(run_seed(seed, args.tag, args.run_flag, args.from_tag, args.eval_only, args.speech))
         print(json.dumps(rows[-1], default=float), flush=True)
     summary = summary_rows(rows)
     print_rows([{k: r[k] for k in ("seed", *FIGURES, "best_backend")} for r in rows] + summary)

@@ -58,7 +58,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
     from synthetic import generate
 
     paths = generate(
-        args.preset, args.seed, Path(args.out), progress=print, cars=args.cars or None, realism=args.realism
+        args.preset, args.seed, Path(args.out), progress=print, cars=args.cars or None, realism=args.realism,
+        speech=args.speech,
     )
     print(f"wrote {len(paths)} video(s) under {args.out}")
     return 0
@@ -274,6 +275,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cars", nargs="*", help="restrict to these car models")
     p.add_argument("--realism", choices=["clean", "real"], default=None,
                    help="camera and scene degradations (default: the preset's; bench: real, others: clean)")
+    p.add_argument("--speech", action="store_true",
+                   help="narrations as auto-captions of real speech: no punctuation, fillers, restarts, off-topic "
+                        "chat, misheard words, the maker's own part names (synthetic/speech.py)")
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("run", help="register videos as partitions and materialise the asset graph",

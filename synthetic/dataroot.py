@@ -15,6 +15,7 @@ from . import hand as hd
 from . import narration as nar
 from . import overlap as ov
 from . import scene as sc
+from . import speech as sp
 from . import textures as tx
 from .layout import CAR_MODELS, GROUP_IDS, TARGET_OBJECTS, Layout, build_layout, car_rng
 from .presets import PRESETS, Preset
@@ -199,10 +200,11 @@ class _Writer:
     """Renders and writes the videos of one car."""
 
     def __init__(
-        self, renderer: Renderer, layout: Layout, preset: Preset, seed: int, out: Path, realism: Realism
+        self, renderer: Renderer, layout: Layout, preset: Preset, seed: int, out: Path, realism: Realism,
+        speech: bool = False,
     ) -> None:
         self.r, self.layout, self.preset, self.seed, self.out = renderer, layout, preset, seed, out
-        self.realism = realism
+        self.realism, self.speech = realism, speech
 
     def video(self, plan: VideoPlan) -> tuple[Path, str]:
         t_start = time.time()
@@ -210,6 +212,8 @@ class _Writer:
         load_shoot(self.r, self.layout, shoot)
         frames = self._render_frames(shoot)
         cues = self._narration(plan, shoot.path, shoot.rng)
+        if self.speech:  # its own random stream: the videos and the rest of the data root stay as they were
+            cues = sp.speak(cues, self.layout.car_model, car_rng(self.seed, self.layout.car_model, 300 + plan.index))
         (self.out / f"{plan.video_id}.srt").write_text(nar.to_srt(cues), encoding="utf-8")
         gt = self._gt(plan, shoot, frames, cues)
         (self.out / f"{plan.video_id}.gt.json").write_text(json.dumps(gt, indent=1), encoding="utf-8")
@@ -296,6 +300,7 @@ class _Writer:
             "world_frame": WORLD_FRAME,
             "camera_model": "PINHOLE",
             "sweep": plan.sweep,
+            **({"speech": True} if self.speech else {}),  # absent: the generator's own wording
             "frames": frames,
             "objects": {k: np.round(lay.objects[k], 6).tolist() for k in TARGET_OBJECTS},
             "keypoints": {k: np.round(v, 6).tolist() for k, v in lay.keypoints.items()},
@@ -348,10 +353,12 @@ def generate(
     progress: Callable[[str], None] | None = None,
     cars: Sequence[str] | None = None,
     realism: str | None = None,
+    speech: bool = False,
 ) -> list[Path]:
     """Write a data root; return the paths of the written video files. Deterministic by seed.
 
-    ``realism`` overrides the preset's level (``clean``, ``real``: see :mod:`synthetic.realism`).
+    ``realism`` overrides the preset's level (``clean``, ``real``: see :mod:`synthetic.realism`); ``speech``
+    re-words the narrations as auto-captions of real speech read (:mod:`synthetic.speech`).
     Layout: ``out_dir/<car_model>/<video_id>.{mp4,srt,gt.json}`` (see docs/synthetic.md).
     """
     p = PRESETS[preset]
@@ -370,7 +377,7 @@ def generate(
             renderer.set_textures(tx.degrade(textures, level).layers)
             car_dir = out_dir / car
             car_dir.mkdir(parents=True, exist_ok=True)
-            writer = _Writer(renderer, layout, p, seed, car_dir, level)
+            writer = _Writer(renderer, layout, p, seed, car_dir, level, speech)
             for plan in overlapping_plans(layout, p, seed, level, progress):
                 path, msg = writer.video(plan)
                 written.append(path)
