@@ -139,7 +139,7 @@ def build_alignment_assets() -> list[AssetsDefinition]:
                          "for the cross-video matches")
         return Output(VideoFeatures(frames.video, extractor.name, frames.names, feats), metadata={
             "backend": extractor.name, "median_keypoints": int(np.median(counts)), FINGERPRINT: stamp,
-            "seconds_per_frame": (time.perf_counter() - t0) / max(len(feats), 1)})
+            "seconds": time.perf_counter() - t0, "seconds_per_frame": (time.perf_counter() - t0) / max(len(feats), 1)})
 
     @asset(name=MATCHES_3D, code_version=VERSIONS[MATCHES_3D], **per_pair,
            ins={"frames": _pair_in(FRAMES), "local_features": _pair_in(LOCAL_FEATURES),
