@@ -167,8 +167,9 @@ def cmd_eval_ground(args: argparse.Namespace) -> int:
 def _add_query_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--store", required=True)
     p.add_argument("--car", required=True)
-    p.add_argument("--backend", help="supervision backend of the model to use, or combined: the mean of every trained "
-                                     "backend's voxel probabilities (default: centre)")
+    p.add_argument("--backend", help="supervision backend of the model to use, or combined: every trained backend's "
+                                     "voxel probabilities, averaged with weights by its training pairs for the car "
+                                     "(default: centre)")
     p.add_argument("--data", help="data root: with ground truth, answers are also given in metres")
 
 

@@ -273,13 +273,21 @@ class TrainedGrounding:
 
 
 class CombinedModel:
-    """The votes of several backends' models: the mean of their voxel probabilities (issue 14, item 4). Answers
-    only for the car models every member has a head for."""
+    """The votes of several backends' models (issue 14, item 4): their voxel probabilities averaged, each weighted
+    per car model by how much supervision it had there (``weights``: one ``{car: training pairs}`` per member, as
+    the manifests record; equal weights without). A backend that found few training pairs for a car (the hand
+    detector on a car whose videos show few hands) then sways that car's answers little. Measured on the seed
+    sweep (docs/benchmarks.md): equal weights 0.868 PCK@30cm over the shown objects, these weights 0.895, the
+    best single backend (``centre``) 0.874. Answers only for the car models every member has a head for."""
 
-    def __init__(self, members: Sequence[GroundingModel]) -> None:
+    def __init__(self, members: Sequence[GroundingModel],
+                 weights: Sequence[Mapping[str, float]] | None = None) -> None:
         if not members:
             raise ValueError("a combined model needs at least one member")
+        if weights is not None and len(weights) != len(members):
+            raise ValueError(f"{len(weights)} weight tables for {len(members)} members")
         self.members = list(members)
+        self.weights = [dict(w) for w in weights] if weights is not None else None
         self.encoder = self.members[0].encoder
         cars = set.intersection(*(set(m.heads) for m in self.members))
         self.heads = {car: self.members[0].heads[car] for car in sorted(cars)}
@@ -290,7 +298,11 @@ class CombinedModel:
             raise KeyError(f"no grounding head for car model {car!r} in every combined backend")
         if not texts:
             return np.zeros((0, self.heads[car].out_features), np.float32)
-        return np.mean([m.scores(car, texts) for m in self.members], axis=0)
+        votes = [m.scores(car, texts) for m in self.members]
+        w = np.array([wt.get(car, 0.0) for wt in self.weights], float) if self.weights else np.ones(len(votes))
+        if w.sum() <= 0:
+            w = np.ones(len(votes))
+        return np.tensordot(w / w.sum(), np.stack(votes), axes=1).astype(np.float32)
 
 
 COMBINED = "combined"  # the backend name of the members' votes
@@ -307,7 +319,8 @@ class GroundingModels:
         if len(self.models) < 2:
             return dict(self.models)
         members = sorted(self.models)
-        combined = CombinedModel([self.models[b].model for b in members])
+        combined = CombinedModel([self.models[b].model for b in members],
+                                 [self.models[b].manifest.get("pairs", {}) for b in members])
         return {**self.models, COMBINED: TrainedGrounding(COMBINED, combined, {"backend": COMBINED,
                                                                                 "members": members})}
 

@@ -184,7 +184,7 @@ def _rows_before_training(shifted: object, first: object) -> np.ndarray:
 
 
 def test_combined_backend_averages_the_members_probabilities(encoder: TextEncoder) -> None:
-    from pipeline.grounding.model import COMBINED
+    from pipeline.grounding.model import COMBINED, CombinedModel
 
     centres = np.arange(12, dtype=float)[:, None] * np.array([[0.1, 0.0, 0.0]])
     sets = _sets(centres)
@@ -193,13 +193,18 @@ def test_combined_backend_averages_the_members_probabilities(encoder: TextEncode
         model = GroundingModel(encoder, {"car_a": 12, "car_b": 12} if backend == "centre" else {"car_a": 12})
         train_grounding(model, sets[:1] if backend == "hands" else sets,
                         TrainConfig(epochs=20, freeze_encoder=True, head_lr=1e-2, seed=seed))
-        members[backend] = TrainedGrounding(backend, model, {"backend": backend})
+        pairs = {"car_a": 30, "car_b": 30} if backend == "centre" else {"car_a": 10}
+        members[backend] = TrainedGrounding(backend, model, {"backend": backend, "pairs": pairs})
     assert set(GroundingModels({"centre": members["centre"]}).with_combined()) == {"centre"}  # one: no votes
     every = GroundingModels(members).with_combined()
     combined = every[COMBINED].model
     assert set(every) == {"centre", "hands", COMBINED} and list(combined.heads) == ["car_a"]  # heads all share
     texts = list(QUERIES.values())
-    np.testing.assert_allclose(combined.scores("car_a", texts), 0.5 * (members["centre"].model.scores(
+    # weighted by the members' training pairs for the car: 30 against 10
+    np.testing.assert_allclose(combined.scores("car_a", texts), 0.75 * members["centre"].model.scores(
+        "car_a", texts) + 0.25 * members["hands"].model.scores("car_a", texts), atol=1e-6)
+    equal = CombinedModel([members["centre"].model, members["hands"].model])  # no weights: the plain mean
+    np.testing.assert_allclose(equal.scores("car_a", texts), 0.5 * (members["centre"].model.scores(
         "car_a", texts) + members["hands"].model.scores("car_a", texts)), atol=1e-6)
     assert combined.scores("car_a", []).shape == (0, 12)
     with pytest.raises(KeyError, match="car_b"):
