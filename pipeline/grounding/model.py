@@ -277,8 +277,8 @@ class CombinedModel:
     per car model by how much supervision it had there (``weights``: one ``{car: training pairs}`` per member, as
     the manifests record; equal weights without). A backend that found few training pairs for a car (the hand
     detector on a car whose videos show few hands) then sways that car's answers little. Measured on the seed
-    sweep (docs/benchmarks.md): equal weights 0.868 PCK@30cm over the shown objects, these weights 0.895, the
-    best single backend (``centre``) 0.874. Answers only for the car models every member has a head for."""
+    sweep (docs/benchmarks.md, mean of five seeds): equal weights 0.860 PCK@30cm over the shown objects, these
+    weights 0.895, the best single backend (``centre``) 0.878. Answers only for the car models every member has a head for."""
 
     def __init__(self, members: Sequence[GroundingModel],
                  weights: Sequence[Mapping[str, float]] | None = None) -> None:
