@@ -60,7 +60,7 @@ ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs", "second_chance", "alignment_features",
                       "triangulate_untracked"),
     names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder", "grounding_holdout",
-                            "grounding_warm_start"),
+                            "grounding_warm_start", "grounding_augment"),
 }
 
 
@@ -104,6 +104,8 @@ class Settings:
     grounding_holdout: float = TrainConfig.holdout
     # > 0: the grounding model starts from the store's previous one and trains this many epochs (0: from scratch)
     grounding_warm_start: int = TrainConfig.warm_start_epochs
+    # probability that a training text is perturbed in a batch (pipeline.grounding.augment); 0: none
+    grounding_augment: float = TrainConfig.augment
     workers: int = min(os.cpu_count() or 1, 8)  # partitions `howto3d run` runs at once; the executor's steps
     max_concurrent_runs: int = 2  # runs the Dagster daemon starts at once (UI and sensor runs are queued)
     executor: str = "local"  # where a run's steps execute: local (worker processes here) or dask
@@ -133,6 +135,8 @@ class Settings:
         if self.dask_scheduler and "://" not in self.dask_scheduler:
             raise ValueError(f"dask_scheduler: {self.dask_scheduler!r} is not an address like tcp://HOST:PORT")
         _at_least("num_frames", self.num_frames, 2)
+        if not 0 <= self.grounding_augment <= 1:
+            raise ValueError(f"grounding_augment: {self.grounding_augment} is not a probability between 0 and 1")
         if not 0 <= self.grounding_holdout <= 0.5:
             raise ValueError(f"grounding_holdout: {self.grounding_holdout} is not a fraction between 0 and 0.5")
         _at_least("pair_retrieval", self.pair_retrieval, 0)

@@ -253,6 +253,7 @@ class GroundingSettings(ConfigurableResource):
     # measured on the scale car's 25 texts: 17.4 s on two threads against 29.1 s on one
     torch_threads: int = 0
     warm_start_epochs: int = TrainConfig.warm_start_epochs  # > 0: start from the store's previous model
+    augment: float = TrainConfig.augment  # probability a training text is perturbed (pipeline.grounding.augment)
     store_root: str = ""  # where the previous model is read for a warm start
 
     def previous_models(self) -> GroundingModels | None:
@@ -269,7 +270,7 @@ class GroundingSettings(ConfigurableResource):
     def train_config(self) -> TrainConfig:
         return TrainConfig(epochs=self.epochs, batch_size=self.batch_size, freeze_encoder=self.freeze_encoder,
                            label_sigma_voxels=self.label_sigma_voxels, seed=self.seed, holdout=self.holdout,
-                           warm_start_epochs=self.warm_start_epochs)
+                           warm_start_epochs=self.warm_start_epochs, augment=self.augment)
 
 
 def own_alignment_features(settings: Settings) -> str:
@@ -348,5 +349,6 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
                                                 freeze_encoder=settings.freeze_encoder,
                                                 holdout=settings.grounding_holdout,
                                                 warm_start_epochs=settings.grounding_warm_start,
+                                                augment=settings.grounding_augment,
                                                 store_root=str(Path(settings.store_root).absolute())),
     }

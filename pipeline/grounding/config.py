@@ -22,3 +22,7 @@ class TrainConfig:
     # this many epochs instead of ``epochs`` (when every head carried most of its voxels); 0: always from scratch
     # (the result depends only on the data)
     warm_start_epochs: int = 0
+    # probability that a training text is perturbed in a batch (pipeline.grounding.augment: lower case without
+    # punctuation, dropped, repeated and swapped words, the noise of spoken narration); 0: the texts as they are.
+    # Only with a fine-tuned encoder: a frozen one encodes every text once
+    augment: float = 0.0

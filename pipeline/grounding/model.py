@@ -30,6 +30,7 @@ from torch import nn
 
 from pipeline.common.artifacts import write_json
 from pipeline.common.geometry import l2_normalise
+from pipeline.grounding.augment import augment_batch
 from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.training_pairs import GroundingData
 
@@ -209,6 +210,7 @@ def train_grounding(model: GroundingModel, sets: Sequence[CarTrainingSet], confi
         raise ValueError("no training pairs for any car model")
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
+    noise = np.random.default_rng([config.seed, 1])  # its own stream: the batch schedule is the same either way
     for p in model.encoder.parameters():
         p.requires_grad_(not config.freeze_encoder)
     groups = [{"params": model.heads.parameters(), "lr": config.head_lr}]
@@ -227,7 +229,7 @@ def train_grounding(model: GroundingModel, sets: Sequence[CarTrainingSet], confi
             if cached is not None:
                 logits = model.heads[s.car](cached[c][torch.from_numpy(rows)])
             else:
-                logits = model.logits(s.car, [s.texts[i] for i in rows])
+                logits = model.logits(s.car, augment_batch([s.texts[i] for i in rows], config.augment, noise))
             target = torch.from_numpy(s.targets[rows])
             w = torch.from_numpy(s.weights[rows])
             loss = ((-(target * torch.log_softmax(logits, -1)).sum(-1)) * w).sum() / w.sum()
@@ -278,7 +280,8 @@ class CombinedModel:
     the manifests record; equal weights without). A backend that found few training pairs for a car (the hand
     detector on a car whose videos show few hands) then sways that car's answers little. Measured on the seed
     sweep (docs/benchmarks.md, mean of five seeds): equal weights 0.860 PCK@30cm over the shown objects, these
-    weights 0.895, the best single backend (``centre``) 0.878. Answers only for the car models every member has a head for."""
+    weights 0.895, the best single backend (``centre``) 0.878. Answers only for the car models every member has a
+    head for."""
 
     def __init__(self, members: Sequence[GroundingModel],
                  weights: Sequence[Mapping[str, float]] | None = None) -> None:
@@ -378,7 +381,7 @@ def train_backend(data: Mapping[str, GroundingData], backend: str, config: Train
 
 WARM_MIN_CARRIED = 0.5  # fraction of a head's voxels carried over for the short warm-start schedule
 WARM_START_KEYS = ("batch_size", "encoder_lr", "head_lr", "weight_decay", "freeze_encoder", "label_sigma_voxels",
-                   "max_length", "seed", "holdout")  # what the previous model must share to be started from
+                   "max_length", "seed", "holdout", "augment")  # what the previous model must share to be started from
 
 
 def grid_summary(data: GroundingData) -> dict:
@@ -398,8 +401,8 @@ def warm_start(model: GroundingModel, previous: TrainedGrounding | None, grids: 
     if previous is None:
         return None
     before = previous.manifest
-    if before.get("encoder") != ENCODER_NAME or any(before.get("config", {}).get(k) != getattr(config, k)
-                                                     for k in WARM_START_KEYS):
+    trained_with = {**asdict(TrainConfig()), **before.get("config", {})}  # a key added since: its default
+    if before.get("encoder") != ENCODER_NAME or any(trained_with[k] != getattr(config, k) for k in WARM_START_KEYS):
         return None
     model.encoder.load_state_dict(previous.model.encoder.state_dict())
     carried = {}
