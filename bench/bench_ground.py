@@ -1,6 +1,10 @@
-"""Text-grounding ablation: supervision backend x (fine-tuned | frozen) encoder, on a store's training pairs.
+"""Text-grounding ablation: supervision backend x training variant, on a store's training pairs.
 
     python bench/bench_ground.py --data data/demo --store store/demo --epochs 30
+    python bench/bench_ground.py --data D --store S --backends centre --variants fine-tuned cls augment
+
+Variants: ``fine-tuned`` (the default model), ``frozen`` (heads only), ``cls`` (CLS-token pooling instead of the mean
+over the tokens), ``augment`` (training texts perturbed with probability 0.5, pipeline.grounding.augment).
 
 Uses the ``grounding_data`` artifacts already in the store (run ``howto3d run`` first). For every
 supervision backend and encoder mode, one shared-encoder model with a head per car model is trained
@@ -21,10 +25,15 @@ from howto3d.evaluate import grounding_per_car
 from howto3d.tables import format_table
 from pipeline.common.data_root import scan_data_root
 from pipeline.common.store import GROUNDING_DATA, Store
-from pipeline.evaluation.ground import DEFAULT_QUERIES, summarise
+from pipeline.evaluation.ground import DEFAULT_QUERIES, load_queries, summarise
 from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.model import GroundingModels, train_backend
 from resources.models import limit_torch_threads
+
+VARIANTS: dict[str, dict[str, object]] = {
+    "fine-tuned": {}, "frozen": {"freeze_encoder": True, "head_lr": 1e-2}, "cls": {"pooling": "cls"},
+    "augment": {"augment": 0.5},
+}
 
 
 def load_data(data: str, store: str) -> dict:
@@ -42,24 +51,29 @@ def main() -> None:
     ap.add_argument("--store", required=True)
     ap.add_argument("--backends", nargs="+", default=["centre", "hands", "phrase_mil"])
     ap.add_argument("--epochs", type=int, default=30)
+    ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=["fine-tuned", "frozen"])
+    ap.add_argument("--queries", help="CSV of object,query rows (default: the built-in queries)")
     ap.add_argument("--json")
     args = ap.parse_args()
+    queries = load_queries(args.queries) if args.queries else DEFAULT_QUERIES
     limit_torch_threads(1)
     datasets = load_data(args.data, args.store)
     rows, results = [], {}
     for backend in args.backends:
-        for frozen in (False, True):
-            config = TrainConfig(epochs=args.epochs, freeze_encoder=frozen, head_lr=1e-2 if frozen else 3e-3)
+        for variant in args.variants:
+            config = TrainConfig(epochs=args.epochs, **VARIANTS[variant])
             trained = train_backend(datasets, backend, config)
             if trained is None:
                 continue
             seconds = trained.manifest["train_seconds"]
             models = GroundingModels({backend: trained})
-            per_car = grounding_per_car(args.data, Store(args.store), models, DEFAULT_QUERIES)
-            summary = summarise(per_car, DEFAULT_QUERIES)["summary"]
-            name = f"{backend} ({'frozen' if frozen else 'fine-tuned'})"
+            per_car = grounding_per_car(args.data, Store(args.store), models, queries)
+            summary = summarise(per_car, queries)["summary"]
+            name = f"{backend} ({variant})"
             results[name] = {"seconds": seconds, **summary}
-            rows.append({"variant": name, "pck@30cm": summary["pck_30cm"], "chance": summary["chance_pck_30cm"],
+            rows.append({"variant": name, "pck@30cm": summary["pck_30cm"],
+                         "shown": summary.get("pck_30cm_shown_objects", float("nan")),
+                         "chance": summary["chance_pck_30cm"],
                          "majority": summary["majority_pck_30cm"], "train_s": seconds,
                          "texts": sum(len(d.usable(backend)["text"].unique()) for d in datasets.values()),
                          **{o[:12]: v for o, v in summary["per_object_pck_30cm"].items()}})

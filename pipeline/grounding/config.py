@@ -26,3 +26,4 @@ class TrainConfig:
     # punctuation, dropped, repeated and swapped words, the noise of spoken narration); 0: the texts as they are.
     # Only with a fine-tuned encoder: a frozen one encodes every text once
     augment: float = 0.0
+    pooling: str = "mean"  # the text encoder's pooling: mean over the tokens (the default) or the CLS token's

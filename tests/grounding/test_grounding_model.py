@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.model import (
@@ -209,3 +210,17 @@ def test_combined_backend_averages_the_members_probabilities(encoder: TextEncode
     assert combined.scores("car_a", []).shape == (0, 12)
     with pytest.raises(KeyError, match="car_b"):
         combined.scores("car_b", texts)
+
+
+def test_cls_pooling_takes_the_first_token_and_mean_pooling_the_average() -> None:
+    cls = TextEncoder(pooling="cls")
+    texts = ["pull out the dipstick", "undo the negative battery cable"]
+    batch = cls.tokenizer(texts, padding=True, return_tensors="pt")
+    with torch.no_grad():
+        tokens = cls.bert(**batch).last_hidden_state
+        np.testing.assert_allclose(cls(texts).numpy(), tokens[:, 0].numpy(), atol=1e-5)
+        cls.pooling = "mean"
+        mask = batch["attention_mask"].unsqueeze(-1).float()
+        np.testing.assert_allclose(cls(texts).numpy(), ((tokens * mask).sum(1) / mask.sum(1)).numpy(), atol=1e-5)
+    with pytest.raises(ValueError, match="pooling: unknown value 'max'; valid: mean, cls"):
+        TextEncoder(pooling="max")
