@@ -225,7 +225,7 @@ def build_grounding_model_asset() -> AssetsDefinition:
             "cars": ", ".join(sorted(available)), "missing_cars": ", ".join(missing) or "(none)",
             "backends": ", ".join(trained), "requested_backends": ", ".join(grounding_settings.backends),
             "epochs": config.epochs, "freeze_encoder": config.freeze_encoder, "holdout": config.holdout,
-            "warm_start_epochs": config.warm_start_epochs, "augment": config.augment,
+            "warm_start_epochs": config.warm_start_epochs, "augment": config.augment, "pooling": config.pooling,
             **meta, **gates[0].figures})
         yield from check_results(GROUNDING_MODEL, gates)
 

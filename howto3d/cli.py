@@ -40,7 +40,7 @@ _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "match
                   "supervision": "grounding_backends",
                   "grounding_epochs": "grounding_epochs", "freeze_encoder": "freeze_encoder", "workers": "workers",
                   "grounding_holdout": "grounding_holdout", "grounding_warm_start": "grounding_warm_start",
-                  "grounding_augment": "grounding_augment",
+                  "grounding_augment": "grounding_augment", "grounding_pooling": "grounding_pooling",
                   "executor": "executor", "dask_scheduler": "dask_scheduler", "dagster_storage": "dagster_storage",
                   "subtitle_language": "subtitle_language"}
 
@@ -354,6 +354,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grounding-augment", type=float, metavar="P",
                    help="perturb each training text with probability P per batch (lower case, no punctuation, dropped, "
                         f"repeated and swapped words: spoken narration's noise; default {d.grounding_augment})")
+    p.add_argument("--grounding-pooling", choices=["cls", "mean"],
+                   help="the text encoder's pooling for grounding: the CLS token's, or the mean over the tokens "
+                        f"(default {d.grounding_pooling})")
     p.add_argument("--grounding-warm-start", type=int, metavar="EPOCHS",
                    help="start the grounding model from the store's previous one (its encoder, and each head row of a "
                         "voxel at the same place) and train EPOCHS epochs (--grounding-epochs when a car's head "

@@ -235,7 +235,8 @@ def _grounding_current(instance: DagsterInstance, config: Settings) -> bool:
             and meta.get("epochs") == config.grounding_epochs and meta.get("freeze_encoder") == config.freeze_encoder
             and meta.get("holdout", 0.0) == config.grounding_holdout
             and meta.get("warm_start_epochs", 0) == config.grounding_warm_start
-            and meta.get("augment", 0.0) == config.grounding_augment)
+            and meta.get("augment", 0.0) == config.grounding_augment
+            and meta.get("pooling", "mean") == config.grounding_pooling)
 
 
 class Engine(Protocol):

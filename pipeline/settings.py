@@ -34,7 +34,7 @@ from pipeline.alignment.global_descriptors import available_global_descriptors
 from pipeline.common import store as names
 from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.data_root import DEFAULT_LANGUAGE, LANGUAGE_CODE
-from pipeline.grounding.config import TrainConfig
+from pipeline.grounding.config import POOLINGS, TrainConfig
 from pipeline.grounding.supervision import SUPERVISION_BACKENDS
 from pipeline.reconstruction.frames import SAMPLING_STRATEGIES, FrameSamplingConfig
 from pipeline.reconstruction.local_features import available_backends
@@ -60,7 +60,7 @@ ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs", "second_chance", "alignment_features",
                       "triangulate_untracked"),
     names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder", "grounding_holdout",
-                            "grounding_warm_start", "grounding_augment"),
+                            "grounding_warm_start", "grounding_augment", "grounding_pooling"),
 }
 
 
@@ -106,6 +106,7 @@ class Settings:
     grounding_warm_start: int = TrainConfig.warm_start_epochs
     # probability that a training text is perturbed in a batch (pipeline.grounding.augment); 0: none
     grounding_augment: float = TrainConfig.augment
+    grounding_pooling: str = TrainConfig.pooling  # the text encoder's pooling for grounding: cls or mean
     workers: int = min(os.cpu_count() or 1, 8)  # partitions `howto3d run` runs at once; the executor's steps
     max_concurrent_runs: int = 2  # runs the Dagster daemon starts at once (UI and sensor runs are queued)
     executor: str = "local"  # where a run's steps execute: local (worker processes here) or dask
@@ -135,6 +136,7 @@ class Settings:
         if self.dask_scheduler and "://" not in self.dask_scheduler:
             raise ValueError(f"dask_scheduler: {self.dask_scheduler!r} is not an address like tcp://HOST:PORT")
         _at_least("num_frames", self.num_frames, 2)
+        _choice("grounding_pooling", self.grounding_pooling, POOLINGS)
         if not 0 <= self.grounding_augment <= 1:
             raise ValueError(f"grounding_augment: {self.grounding_augment} is not a probability between 0 and 1")
         if not 0 <= self.grounding_holdout <= 0.5:

@@ -254,6 +254,7 @@ class GroundingSettings(ConfigurableResource):
     torch_threads: int = 0
     warm_start_epochs: int = TrainConfig.warm_start_epochs  # > 0: start from the store's previous model
     augment: float = TrainConfig.augment  # probability a training text is perturbed (pipeline.grounding.augment)
+    pooling: str = TrainConfig.pooling  # the text encoder's pooling (cls or mean)
     store_root: str = ""  # where the previous model is read for a warm start
 
     def previous_models(self) -> GroundingModels | None:
@@ -270,7 +271,7 @@ class GroundingSettings(ConfigurableResource):
     def train_config(self) -> TrainConfig:
         return TrainConfig(epochs=self.epochs, batch_size=self.batch_size, freeze_encoder=self.freeze_encoder,
                            label_sigma_voxels=self.label_sigma_voxels, seed=self.seed, holdout=self.holdout,
-                           warm_start_epochs=self.warm_start_epochs, augment=self.augment)
+                           warm_start_epochs=self.warm_start_epochs, augment=self.augment, pooling=self.pooling)
 
 
 def own_alignment_features(settings: Settings) -> str:
@@ -350,5 +351,6 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
                                                 holdout=settings.grounding_holdout,
                                                 warm_start_epochs=settings.grounding_warm_start,
                                                 augment=settings.grounding_augment,
+                                                pooling=settings.grounding_pooling,
                                                 store_root=str(Path(settings.store_root).absolute())),
     }

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+POOLINGS = ("mean", "cls")  # the text encoder's pooling (pipeline.grounding.model.TextEncoder)
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -26,4 +28,6 @@ class TrainConfig:
     # punctuation, dropped, repeated and swapped words, the noise of spoken narration); 0: the texts as they are.
     # Only with a fine-tuned encoder: a frozen one encodes every text once
     augment: float = 0.0
-    pooling: str = "mean"  # the text encoder's pooling: mean over the tokens (the default) or the CLS token's
+    # the text encoder's pooling for grounding: the CLS token's, or the mean over the tokens (the sentence encoder's
+    # own); CLS measured 0.86 against 0.77 PCK@30cm on spoken narrations and equal on written ones (docs/benchmarks.md)
+    pooling: str = "cls"

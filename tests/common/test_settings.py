@@ -120,7 +120,7 @@ def test_every_artifact_setting_changes_the_stamp_of_what_depends_on_it() -> Non
                "num_frame_pairs": 5, "workers": 7, "global_descriptor": "gem_aliked", "max_concurrent_runs": 4,
                "second_chance": True, "pair_budget": 3,
                "grounding_warm_start": 10, "alignment_features": "aliked", "triangulate_untracked": True,
-               "grounding_augment": 0.3}
+               "grounding_augment": 0.3, "grounding_pooling": "mean"}
     expected = {"features": {LOCAL_FEATURES, MATCHES_3D, ALIGNMENT_FEATURES},
                 "max_keypoints": {LOCAL_FEATURES, ALIGNMENT_FEATURES},
                 "matcher": {FEATURE_MATCHES},
@@ -129,7 +129,7 @@ def test_every_artifact_setting_changes_the_stamp_of_what_depends_on_it() -> Non
                 "workers": set(), "global_descriptor": {GLOBAL_DESCRIPTORS}, "max_concurrent_runs": set(),
                 "second_chance": {MATCHES_3D}, "pair_budget": set(),
                 "grounding_warm_start": set(), "alignment_features": {MATCHES_3D, ALIGNMENT_FEATURES},
-                "triangulate_untracked": {MATCHES_3D}, "grounding_augment": set()}
+                "triangulate_untracked": {MATCHES_3D}, "grounding_augment": set(), "grounding_pooling": set()}
     for name, value in changed.items():
         tags = stamp_tags(replace(DEFAULTS, **{name: value}))
         assert {asset for asset, tag in tags.items() if tag} == expected[name], name
