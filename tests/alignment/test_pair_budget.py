@@ -13,6 +13,7 @@ from dagster import DagsterInstance
 from assets.partitions import PAIRS, partition_key
 from assets.registration import (
     SIMILARITY_EDGE,
+    alignment_features_stamp,
     descriptors_stamp,
     edge_fingerprint,
     match_fingerprint,
@@ -21,7 +22,7 @@ from assets.registration import (
 )
 from pipeline.alignment.pair_budget import budgeted_pairs, video_similarities
 from pipeline.common.data_root import VideoSource
-from pipeline.common.store import GLOBAL_DESCRIPTORS, SFM_MODEL, pair_key
+from pipeline.common.store import ALIGNMENT_FEATURES, GLOBAL_DESCRIPTORS, SFM_MODEL, pair_key
 
 
 def _scenes(seed: int = 0) -> dict[str, np.ndarray]:
@@ -80,6 +81,8 @@ class _Stamps:
             return model_fingerprint(self.videos[key])
         if name == GLOBAL_DESCRIPTORS:
             return descriptors_stamp(self.videos[key])
+        if name == ALIGNMENT_FEATURES:
+            return alignment_features_stamp(self.videos[key])
         a, b = (self.videos[k] for k in key.split("~"))
         if key in self.old:
             return "from-older-models"
