@@ -148,11 +148,6 @@ class Settings:
                      "max_concurrent_runs"):
             _at_least(name, getattr(self, name), 1)
 
-    @property
-    def cross_video_features(self) -> str:
-        """The backend of the cross-video 2D matches (``alignment_features``, else ``features``)."""
-        return self.alignment_features or self.features
-
     def tag(self, asset: str) -> str:
         """What ``asset`` depends on among these settings: '' at the defaults (stores made before settings
         were stamped stay current), else ``s`` and 8 hex digits of a hash of the values."""
