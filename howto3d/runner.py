@@ -36,6 +36,7 @@ from howto3d.safety import launch_tags, store_lock, sweep_dead_runs, sweep_scrat
 from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.data_root import VideoSource, car_models, scan_data_root, scan_report
 from pipeline.common.store import GROUNDING_DATA, NARRATION, SFM_MODEL, Store
+from pipeline.grounding.config import TRAINED_BEFORE_OPTION
 from pipeline.settings import DEFAULTS, SETTINGS_FILE, STAGES, Settings, record_settings, stored_settings
 from resources.models import stamp_tags
 
@@ -235,8 +236,8 @@ def _grounding_current(instance: DagsterInstance, config: Settings) -> bool:
             and meta.get("epochs") == config.grounding_epochs and meta.get("freeze_encoder") == config.freeze_encoder
             and meta.get("holdout", 0.0) == config.grounding_holdout
             and meta.get("warm_start_epochs", 0) == config.grounding_warm_start
-            and meta.get("augment", 0.0) == config.grounding_augment
-            and meta.get("pooling", "mean") == config.grounding_pooling)
+            and meta.get("augment", TRAINED_BEFORE_OPTION["augment"]) == config.grounding_augment
+            and meta.get("pooling", TRAINED_BEFORE_OPTION["pooling"]) == config.grounding_pooling)
 
 
 class Engine(Protocol):

@@ -31,3 +31,8 @@ class TrainConfig:
     # the text encoder's pooling for grounding: the CLS token's, or the mean over the tokens (the sentence encoder's
     # own); CLS measured 0.86 against 0.77 PCK@30cm on spoken narrations and equal on written ones (docs/benchmarks.md)
     pooling: str = "cls"
+
+
+# What every model trained before an option existed was trained with, where that differs from today's default: read
+# for a manifest or a materialisation that does not record the option (loading, warm starts, "is it current").
+TRAINED_BEFORE_OPTION: dict[str, object] = {"pooling": "mean", "augment": 0.0}
