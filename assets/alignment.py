@@ -137,9 +137,10 @@ def build_alignment_assets() -> list[AssetsDefinition]:
         counts = [len(f) for f in feats]
         context.log.info(f"{frames.video}: {extractor.name} median {int(np.median(counts))} keypoints/frame "
                          "for the cross-video matches")
+        seconds = time.perf_counter() - t0
         return Output(VideoFeatures(frames.video, extractor.name, frames.names, feats), metadata={
             "backend": extractor.name, "median_keypoints": int(np.median(counts)), FINGERPRINT: stamp,
-            "seconds": time.perf_counter() - t0, "seconds_per_frame": (time.perf_counter() - t0) / max(len(feats), 1)})
+            "seconds": seconds, "seconds_per_frame": seconds / max(len(feats), 1)})
 
     @asset(name=MATCHES_3D, code_version=VERSIONS[MATCHES_3D], **per_pair,
            ins={"frames": _pair_in(FRAMES), "local_features": _pair_in(LOCAL_FEATURES),

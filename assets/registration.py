@@ -228,10 +228,14 @@ def descriptors_stamp(video: VideoSource, tags: Tags = NO_TAGS) -> str:
     return video.fingerprint("video") if not tag else f"g{tag}-{video.fingerprint('video')}"
 
 
+def _alignment_features_tag(tags: Tags) -> str:
+    """The ``alignment_features`` step's version and settings tag."""
+    return f"a{VERSIONS[ALIGNMENT_FEATURES]}{tags.get(ALIGNMENT_FEATURES, '')}"
+
+
 def alignment_features_stamp(video: VideoSource, tags: Tags = NO_TAGS) -> str:
     """What a video's cross-video features were computed from (its frames and the alignment features' backend)."""
-    frames = chain_stamps(video, tags)[0]
-    return f"a{VERSIONS[ALIGNMENT_FEATURES]}{tags.get(ALIGNMENT_FEATURES, '')}-{frames}"
+    return f"{_alignment_features_tag(tags)}-{chain_stamps(video, tags)[0]}"
 
 
 def narration_fingerprint(video: VideoSource) -> str:
@@ -282,7 +286,7 @@ def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
         if assets:
             # the run's target state: the model, narration, descriptor and cross-video feature stamps it records
             stamp = (training_fingerprint(video, tags) + _chain_tag(tags, (FRAMES, GLOBAL_DESCRIPTORS), "")
-                     + f"-a{VERSIONS[ALIGNMENT_FEATURES]}{tags.get(ALIGNMENT_FEATURES, '')}")
+                     + f"-{_alignment_features_tag(tags)}")
             plan.runs.append(PlannedRun(video.car_key, video.video_key, video.label, assets, reason,
                                         run_key=f"{video.car_key}/{video.video_key}/{stamp}"))
     return plan
