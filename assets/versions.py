@@ -17,7 +17,7 @@ VERSIONS: dict[str, str] = {
     names.FEATURE_MATCHES: "2",  # 2: sequential + retrieval pairs
     names.SFM_MODEL: "3",  # 2: the model sanity check; 3: the bundle-adjustment schedule for video
     names.GLOBAL_DESCRIPTORS: "1",
-    names.ALIGNMENT_FEATURES: "1",
+    names.ALIGNMENT_FEATURES: "2",  # 2: SIFT without the upsampled octave (ALIGNMENT_FEATURE_OPTIONS)
     names.TRAINING_POINTS: "4",  # 4: hands detected inside each narration segment's window
     names.MATCHES_3D: "3",  # 2: epipolar fallback where the dense field failed; 3: SIFT alignment features (default)
     names.SIMILARITY_EDGE: "3",  # 3: edge verification

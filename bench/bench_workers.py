@@ -10,11 +10,16 @@ Renders (once) the ``demo`` preset's first car into ``data/bench_workers`` and r
 fresh store per worker count, timing the whole ``howto3d run``; prints wall time and the speed-up over
 the first count. Both runs use the same frames and settings, so their results must agree: the table
 also gives registered frames and mean reprojection error per run.
+
+``cpu_s`` is the whole machine's busy CPU time (``/proc/stat``: user, nice, system, irq) while the command ran,
+so run it on an otherwise idle machine; ``cores_busy`` is that divided by the wall time. On a machine of C
+cores no worker count can beat C / cores_busy of one worker: printed as ``ceiling``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import subprocess
 import sys
@@ -49,13 +54,17 @@ def main() -> int:
         shutil.rmtree(store, ignore_errors=True)
         cmd = [sys.executable, "-m", "howto3d.cli", "run", "--data", str(data), "--store", str(store),
                "--workers", str(n), "--executor", executor, "--keep-going", "--stages"]
-        walls = {}
+        walls: dict[str, float] = {}
+        cpu: dict[str, float] = {}
         for stages in [[s] for s in args.stages] if args.per_stage else [args.stages]:
-            t0 = time.perf_counter()
+            t0, cpu0 = time.perf_counter(), _busy_cpu_seconds()
             subprocess.run(cmd + stages, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
             walls[" + ".join(stages)] = round(time.perf_counter() - t0, 1)
+            cpu[" + ".join(stages)] = _busy_cpu_seconds() - cpu0
         _, summary = evaluate_sfm(data, store)
-        rows.append({"executor": executor, "workers": n, "wall_s": round(sum(walls.values()), 1),
+        wall = sum(walls.values())
+        rows.append({"executor": executor, "workers": n, "wall_s": round(wall, 1),
+                     "cpu_s": round(sum(cpu.values()), 1), "cores_busy": round(sum(cpu.values()) / wall, 2),
                      **({f"{k} s": v for k, v in walls.items()} if args.per_stage else {}),
                      "registered": f"{summary['registered']}/{summary['frames']}",
                      "median_centre_error_cm": round(summary["median_centre_error_cm"], 3)})
@@ -65,7 +74,21 @@ def main() -> int:
         for stage in args.stages if args.per_stage else []:
             row[f"{stage} speed-up"] = round(rows[0][f"{stage} s"] / row[f"{stage} s"], 2)
     print_rows(rows, args.json)
+    cores = os.cpu_count() or 1
+    print(f"ceiling: {cores} cores / {rows[0]['cores_busy']} cores busy with {rows[0]['workers']} worker(s) "
+          f"= {cores / rows[0]['cores_busy']:.2f}x at most over that run")
     return 0
+
+
+def _busy_cpu_seconds() -> float:
+    """The machine's busy CPU seconds since boot, all cores (``/proc/stat``; NaN where there is none). Worker
+    processes forked by a fork server are not children of the command, so its rusage would miss them."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    except OSError:
+        return float("nan")
+    user, nice, system, _idle, _iowait, irq, softirq = (int(v) for v in fields[:7])
+    return (user + nice + system + irq + softirq) / os.sysconf("SC_CLK_TCK")
 
 
 if __name__ == "__main__":

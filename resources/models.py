@@ -16,7 +16,7 @@ import numpy as np
 from dagster import ConfigurableResource, IOManager
 from pydantic import PrivateAttr
 
-from pipeline.alignment.config import AlignmentConfig
+from pipeline.alignment.config import ALIGNMENT_FEATURE_OPTIONS, AlignmentConfig
 from pipeline.alignment.dense_flow import DenseFlow, create_dense_flow
 from pipeline.alignment.global_descriptors import GlobalDescriptor, create_global_descriptor
 from pipeline.common import store as names
@@ -175,7 +175,8 @@ class AlignmentSettings(ConfigurableResource):
             return None
         if self._extractor is None:
             limit_torch_threads(sfm.torch_threads)
-            self._extractor = create_extractor(self.features, max_keypoints=sfm.max_keypoints, device=sfm.device)
+            self._extractor = create_extractor(self.features, max_keypoints=sfm.max_keypoints, device=sfm.device,
+                                               **ALIGNMENT_FEATURE_OPTIONS.get(self.features, {}))
         return self._extractor
 
     _MATCH_FIELDS = ("num_frame_pairs", "match_mode", "tolerance_px", "interpolate_depth", "second_chance",

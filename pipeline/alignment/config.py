@@ -4,6 +4,16 @@ and its acceptance rules."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
+
+#: Extractor options of the cross-video features (``alignment_features``) that differ from the SfM preset of the
+#: same backend (pipeline.reconstruction.local_features.LOCAL_FEATURE_PRESETS). SIFT without the upsampled first
+#: octave, with a lower peak threshold to keep the keypoint count up (1608 instead of 2048 on 960x540 demo
+#: frames), is 3x cheaper per frame (0.21 s against 0.62 s) and aligns as well: seeds 13 and 15 and the real
+#: splits side by side in docs/benchmarks.md ("Cross-video features of their own").
+ALIGNMENT_FEATURE_OPTIONS: dict[str, dict[str, Any]] = {
+    "sift": {"first_octave": 0, "peak_threshold": 0.004},
+}
 
 
 @dataclass(frozen=True)

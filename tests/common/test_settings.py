@@ -9,6 +9,8 @@ import time
 from dataclasses import fields, replace
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
 from pipeline.alignment.config import AlignmentConfig
@@ -22,6 +24,7 @@ from pipeline.common.store import (
     SFM_MODEL,
 )
 from pipeline.reconstruction.frames import FrameSamplingConfig
+from pipeline.reconstruction.local_features import create_extractor
 from pipeline.settings import (
     ARTIFACT_FIELDS,
     DEFAULTS,
@@ -149,6 +152,18 @@ def test_one_resource_names_the_cross_video_features_for_the_extractor_and_the_f
     assert overridden.extractor(sfm).name == "aliked" and overridden.match_tag("pixelmap") != ""
     for same in ("", sfm.backend):  # the SfM features themselves: no extractor of their own
         assert AlignmentSettings(features=same).extractor(sfm) is None
+
+
+def test_the_cross_video_sift_skips_the_upsampled_octave_the_sfm_sift_keeps() -> None:
+    """ALIGNMENT_FEATURE_OPTIONS: the pairs' SIFT starts at the frame's own resolution (3x cheaper), SfM's SIFT
+    upsamples once; each keypoint's ``scores`` is its scale, so only the SfM one finds keypoints below 1.6 px."""
+    texture = cv2.resize(np.random.default_rng(0).integers(0, 255, (60, 80), dtype=np.uint8), (320, 240),
+                         interpolation=cv2.INTER_CUBIC)
+    sfm_sift = create_extractor("sift", max_keypoints=2048).extract(texture)
+    resources = build_resources(Settings("data", "store"))
+    pairs_sift = resources["alignment"].extractor(resources["features"]).extract(texture)
+    assert sfm_sift.scores.min() < 1.5 and pairs_sift.scores.min() > 1.6
+    assert 0.25 * len(sfm_sift) < len(pairs_sift) < len(sfm_sift)
 
 
 def test_an_unwritable_store_is_one_line_and_exit_2(tmp_path: Path) -> None:
