@@ -158,33 +158,44 @@ def own_tracks(rec: pycolmap.Reconstruction, names: Sequence[str], features: Seq
     frames = {j: _frame(rec, names[j]) for j in [i, *neighbours]}  # looked up once, not once per keypoint
     if frames[i] is None or len(own) == 0:
         return points
-    views: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(len(own))]
+    views: list[list[tuple[int, int]]] = [[] for _ in range(len(own))]  # per keypoint: (frame, its match there)
+    matched: dict[int, np.ndarray] = {}  # frame -> (M, 2) pixels of the keypoints' matches there
     for j in neighbours:
         pairs = mutual_nearest_neighbours(own.descriptors, features[j].descriptors)
         if len(pairs) == 0:
             continue
-        xy_j = features[j].keypoints[pairs[:, 1]]
-        xyz, ok, angle = triangulate_two_view(rec, names[i], own.keypoints[pairs[:, 0]], names[j], xy_j)
+        matched[j] = features[j].keypoints[pairs[:, 1]]
+        xyz, ok, angle = triangulate_two_view(rec, names[i], own.keypoints[pairs[:, 0]], names[j], matched[j])
         for n in np.flatnonzero(ok):
-            views[int(pairs[n, 0])].append((j, xy_j[n]))
+            views[int(pairs[n, 0])].append((j, int(n)))
         better = ok & (angle > best[pairs[:, 0]])
         points[pairs[better, 0]] = xyz[better]
         best[pairs[better, 0]] = angle[better]
-    for k in (k for k, seen in enumerate(views) if len(seen) >= 2):
-        multi = _multi_view([(frames[i], own.keypoints[k])] + [(frames[j], xy) for j, xy in views[k]])
-        if multi is not None:
-            points[k] = multi
+    multi = [k for k, seen in enumerate(views) if len(seen) >= 2]
+    if multi:
+        xyz, ok = _multi_view(frames, i, own.keypoints, matched, [(k, views[k]) for k in multi])
+        points[np.asarray(multi)[ok]] = xyz[ok]
     return points
 
 
-def _multi_view(observations: list[tuple[tuple[pycolmap.Camera, pycolmap.Rigid3d], np.ndarray]]) -> np.ndarray | None:
-    """One point from its pixels in several registered frames (``((camera, pose), xy)`` each), or None when it
-    does not reproject in all."""
-    rays = np.vstack([_bearings(cam, xy) for (cam, _), xy in observations])
-    point = pycolmap.triangulate_multi_view_point([np.asarray(pose.matrix()) for (_, pose), _ in observations], rays)
-    if point is None:
-        return None
-    point = np.asarray(point, np.float64).reshape(1, 3)
-    if not all(_reprojects(cam, pose, point, xy)[0] for (cam, pose), xy in observations):
-        return None
-    return point[0]
+def _multi_view(frames: dict[int, tuple[pycolmap.Camera, pycolmap.Rigid3d] | None], i: int, keypoints: np.ndarray,
+                matched: dict[int, np.ndarray], tracks: list[tuple[int, list[tuple[int, int]]]]
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """``(T, 3)`` points and ``(T,)`` kept: each track (keypoint ``k`` of frame ``i`` at ``keypoints[k]`` and its
+    matches ``matched[j][n]`` in frames ``j``) triangulated from all its views at once, kept where it reprojects
+    in every view. Rays and reprojections are computed per frame for all tracks together."""
+    mats = {j: np.asarray(f[1].matrix()) for j, f in frames.items() if f is not None}
+    rays_i = _bearings(frames[i][0], keypoints[[k for k, _ in tracks]])
+    rays = {j: _bearings(frames[j][0], xy) for j, xy in matched.items()}
+    points = np.full((len(tracks), 3), np.nan)
+    for row, (_, seen) in enumerate(tracks):
+        point = pycolmap.triangulate_multi_view_point([mats[i]] + [mats[j] for j, _ in seen],
+                                                      np.vstack([rays_i[row]] + [rays[j][n] for j, n in seen]))
+        if point is not None:
+            points[row] = np.asarray(point, np.float64).reshape(3)
+    ok = _reprojects(*frames[i], points, keypoints[[k for k, _ in tracks]])
+    for j, xy in matched.items():
+        here = np.array([(row, n) for row, (_, seen) in enumerate(tracks) for jj, n in seen if jj == j], int)
+        if len(here):  # a track has at most one view per frame (mutual nearest neighbours), so rows are unique
+            ok[here[:, 0]] &= _reprojects(*frames[j], points[here[:, 0]], xy[here[:, 1]])
+    return points, ok
