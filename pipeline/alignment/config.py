@@ -10,7 +10,7 @@ from typing import Any
 #: same backend (pipeline.reconstruction.local_features.LOCAL_FEATURE_PRESETS). SIFT without the upsampled first
 #: octave, with a lower peak threshold to keep the keypoint count up (1608 instead of 2048 on 960x540 demo
 #: frames), is 3x cheaper per frame (0.21 s against 0.62 s) and aligns as well: seeds 13 and 15 and the real
-#: splits side by side in docs/benchmarks.md ("Cross-video features of their own").
+#: splits side by side in docs/benchmarks.md ("The cross-video SIFT without the upsampled octave").
 ALIGNMENT_FEATURE_OPTIONS: dict[str, dict[str, Any]] = {
     "sift": {"first_octave": 0, "peak_threshold": 0.004},
 }
