@@ -57,10 +57,10 @@ def main() -> int:
         walls: dict[str, float] = {}
         cpu: dict[str, float] = {}
         for stages in [[s] for s in args.stages] if args.per_stage else [args.stages]:
-            t0, cpu0 = time.perf_counter(), _busy_cpu_seconds()
+            label, t0, cpu0 = " + ".join(stages), time.perf_counter(), _busy_cpu_seconds()
             subprocess.run(cmd + stages, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
-            walls[" + ".join(stages)] = round(time.perf_counter() - t0, 1)
-            cpu[" + ".join(stages)] = _busy_cpu_seconds() - cpu0
+            walls[label] = round(time.perf_counter() - t0, 1)
+            cpu[label] = _busy_cpu_seconds() - cpu0
         _, summary = evaluate_sfm(data, store)
         wall = sum(walls.values())
         rows.append({"executor": executor, "workers": n, "wall_s": round(wall, 1),

@@ -185,17 +185,21 @@ def _multi_view(frames: dict[int, tuple[pycolmap.Camera, pycolmap.Rigid3d] | Non
     matches ``matched[j][n]`` in frames ``j``) triangulated from all its views at once, kept where it reprojects
     in every view. Rays and reprojections are computed per frame for all tracks together."""
     mats = {j: np.asarray(f[1].matrix()) for j, f in frames.items() if f is not None}
-    rays_i = _bearings(frames[i][0], keypoints[[k for k, _ in tracks]])
+    xy_i = keypoints[[k for k, _ in tracks]]
+    rays_i = _bearings(frames[i][0], xy_i)
     rays = {j: _bearings(frames[j][0], xy) for j, xy in matched.items()}
     points = np.full((len(tracks), 3), np.nan)
+    seen_in: dict[int, list[tuple[int, int]]] = {j: [] for j in matched}  # frame -> (track row, its match there)
     for row, (_, seen) in enumerate(tracks):
+        for j, n in seen:
+            seen_in[j].append((row, n))
         point = pycolmap.triangulate_multi_view_point([mats[i]] + [mats[j] for j, _ in seen],
                                                       np.vstack([rays_i[row]] + [rays[j][n] for j, n in seen]))
         if point is not None:
             points[row] = np.asarray(point, np.float64).reshape(3)
-    ok = _reprojects(*frames[i], points, keypoints[[k for k, _ in tracks]])
-    for j, xy in matched.items():
-        here = np.array([(row, n) for row, (_, seen) in enumerate(tracks) for jj, n in seen if jj == j], int)
-        if len(here):  # a track has at most one view per frame (mutual nearest neighbours), so rows are unique
-            ok[here[:, 0]] &= _reprojects(*frames[j], points[here[:, 0]], xy[here[:, 1]])
+    ok = _reprojects(*frames[i], points, xy_i)
+    for j, here in seen_in.items():
+        if here:  # a track has at most one view per frame (mutual nearest neighbours), so rows are unique
+            rows, ns = np.array(here, int).T
+            ok[rows] &= _reprojects(*frames[j], points[rows], matched[j][ns])
     return points, ok
