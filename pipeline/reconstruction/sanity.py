@@ -21,15 +21,17 @@ reprojection error does not make:
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from itertools import combinations
 
 import cv2
 import networkx as nx
 import numpy as np
 import pandas as pd
 import pycolmap
+from scipy import sparse
 
 from pipeline.common.geometry import rotation_angle_deg
 from pipeline.reconstruction.local_features import Features
@@ -135,15 +137,23 @@ PAIR_COLUMNS = ["frame_a", "frame_b", "free_inliers", "model_inliers", "rotation
 
 def pair_table(rec: pycolmap.Reconstruction, names: Sequence[str], features: Sequence[Features],
                matches: Mapping[tuple[int, int], np.ndarray], config: SanityConfig) -> pd.DataFrame:
-    """:func:`pair_agreement` of the registered frame pairs :func:`_checked_pairs` picks, one row each."""
+    """:func:`pair_agreement` of the registered frame pairs :func:`_checked_pairs` picks, one row each.
+
+    The free fits run on a thread pool (OpenCV releases the GIL; each fit is seeded on its own, so the rows do
+    not depend on the number of threads)."""
     images = _registered(rec)
+    jobs = [(i, j) for i, j in _checked_pairs(matches, config) if names[i] in images and names[j] in images]
+
+    def fit(pair: tuple[int, int]) -> dict[str, float] | None:
+        i, j = pair
+        m = matches[pair]
+        return pair_agreement(rec, images[names[i]], images[names[j]], features[i].keypoints[m[:, 0]],
+                              features[j].keypoints[m[:, 1]], config)
+
+    with ThreadPoolExecutor(max_workers=max(1, min(len(jobs), os.cpu_count() or 1))) as pool:
+        found_all = list(pool.map(fit, jobs))
     rows = []
-    for i, j in _checked_pairs(matches, config):
-        a, b = images.get(names[i]), images.get(names[j])
-        if a is None or b is None:
-            continue
-        m = matches[(i, j)]
-        found = pair_agreement(rec, a, b, features[i].keypoints[m[:, 0]], features[j].keypoints[m[:, 1]], config)
+    for (i, j), found in zip(jobs, found_all, strict=True):
         if found is None:
             continue
         agrees = (found["rotation_error_deg"] <= config.max_rotation_deg
@@ -180,13 +190,20 @@ def inconsistent_cameras(pairs: pd.DataFrame, config: SanityConfig) -> dict[str,
 def covisibility_graph(rec: pycolmap.Reconstruction, exclude: set[str] = frozenset()) -> nx.Graph:
     """Registered cameras (by name) linked by the number of 3D points they both observe."""
     names = {im.image_id: im.name for im in rec.images.values() if im.has_pose and im.name not in exclude}
+    column = {image_id: k for k, image_id in enumerate(sorted(names))}
+    rows, cols = [], []
+    for row, point in enumerate(rec.points3D.values()):
+        seen = {column[el.image_id] for el in point.track.elements if el.image_id in column}
+        rows.extend([row] * len(seen))
+        cols.extend(seen)
+    # observations (points x cameras, 0/1); its Gram matrix counts the points each two cameras share
+    seen_by = sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(max(rec.num_points3D(), 1), len(column)))
+    shared = sparse.triu(seen_by.T @ seen_by, k=1).tocoo()
+    by_column = {k: names[image_id] for image_id, k in column.items()}
     graph = nx.Graph()
     graph.add_nodes_from(names.values())
-    for point in rec.points3D.values():
-        seen = sorted({el.image_id for el in point.track.elements if el.image_id in names})
-        for a, b in combinations(seen, 2):
-            u, v = names[a], names[b]
-            graph.add_edge(u, v, weight=graph.get_edge_data(u, v, {"weight": 0})["weight"] + 1)
+    graph.add_weighted_edges_from((by_column[a], by_column[b], int(w)) for a, b, w in
+                                  zip(shared.row, shared.col, shared.data, strict=True))
     return graph
 
 
