@@ -55,7 +55,7 @@ class SfmConfig:
     min_model_size: int = 6
     min_num_matches: int = 15
     ransac_max_error: float = 4.0  # pixels, two-view geometric verification
-    ransac_max_trials: int = 500  # per pair; 2000 made verification 3x slower at unchanged accuracy (benchmarks)
+    ransac_max_trials: int = 2000
     num_threads: int = -1
     random_seed: int = 0
     min_registered_fraction: float = 0.2
@@ -176,10 +176,10 @@ def _verification_options(config: SfmConfig) -> pycolmap.TwoViewGeometryOptions:
     opts = pycolmap.TwoViewGeometryOptions()
     opts.min_num_inliers = config.min_num_matches
     opts.ransac.max_error = config.ransac_max_error
-    # Mutual-NN matches carry many outliers, so most pairs run to the cap: COLMAP's default of 10k trials made
-    # verification dominate SfM time (55 s for 120 temple pairs) for no registration gain, and 2000 still cost
-    # 3x the time of 500 at the same accuracy on the demo, fountain-P11 and fox-phone (docs/benchmarks.md,
-    # "Two-view verification with 500 RANSAC trials").
+    # Mutual-NN matches carry many outliers; COLMAP's default of 10k trials per pair made
+    # verification dominate SfM time (55 s for 120 temple pairs) for no registration gain. Fewer than 2000 is
+    # not safe: 500 or 1000 trials were as accurate on the demo, fountain-P11 and fox-phone but broke
+    # templeSparseRing's SIFT model (4-5 of 16 cameras left instead of 13; docs/benchmarks.md).
     opts.ransac.max_num_trials = config.ransac_max_trials
     opts.ransac.random_seed = config.random_seed
     return opts
