@@ -179,8 +179,6 @@ def build_video_assets() -> list[AssetsDefinition]:
             "sanity_removed_frames": len(model.removed),
             "sanity_agreeing_pairs": f"{int(s.get('sanity_agreeing_pairs', 0))}/"
                                      f"{int(s.get('sanity_checked_pairs', 0))}",
-            # pairs whose matches fit the model's pose and their own free pose equally well (they do not vote)
-            "sanity_ambiguous_pairs": int(s.get("sanity_ambiguous_pairs", 0)),
             "sanity_removed": MetadataValue.md("\n".join(f"- {n}: {why}" for n, why in sorted(model.removed.items()))
                                                or "(none: every registered camera agrees with its two-view "
                                                   "geometries)"),

@@ -15,8 +15,7 @@ VERSIONS: dict[str, str] = {
     names.NARRATION: "2",
     names.LOCAL_FEATURES: "1",
     names.FEATURE_MATCHES: "2",  # 2: sequential + retrieval pairs
-    # 2: the model sanity check; 3: the bundle-adjustment schedule for video; 4: ambiguous pairs abstain
-    names.SFM_MODEL: "4",
+    names.SFM_MODEL: "3",  # 2: the model sanity check; 3: the bundle-adjustment schedule for video
     names.GLOBAL_DESCRIPTORS: "1",
     names.ALIGNMENT_FEATURES: "2",  # 2: SIFT without the upsampled octave (ALIGNMENT_FEATURE_OPTIONS)
     names.TRAINING_POINTS: "4",  # 4: hands detected inside each narration segment's window

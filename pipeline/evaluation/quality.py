@@ -52,8 +52,7 @@ def model_gates(model: SfmModel) -> list[Gate]:
         "every registered camera agrees with its two-view geometries" if not removed else
         f"{len(removed)} camera(s) de-registered by the sanity check: {', '.join(removed)}",
         {"removed": len(removed), "agreeing_pairs": int(s.get("sanity_agreeing_pairs", 0)),
-         "checked_pairs": int(s.get("sanity_checked_pairs", 0)),
-         "ambiguous_pairs": int(s.get("sanity_ambiguous_pairs", 0))})
+         "checked_pairs": int(s.get("sanity_checked_pairs", 0))})
     return [registered, sanity]
 
 

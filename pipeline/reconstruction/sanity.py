@@ -9,11 +9,8 @@ reprojection error does not make:
   pose), compared with the relative pose of the two cameras in the model. A pair *agrees* when the
   rotations differ by at most ``max_rotation_deg``, the translation directions by at most
   ``max_translation_deg`` (where parallax fixes the direction), and the model's epipolar geometry
-  explains at least ``min_support`` of the free fit's inliers. A pair that disagrees although the model's
-  epipolar geometry explains at least ``ambiguous_support`` of the free fit's inliers is *ambiguous*: its
-  matches fit both poses equally well (short arcs of dense SIFT tracks on real footage give free fits 14-170
-  deg off that way), so it abstains. A camera is suspect when the pairs that agree carry less than
-  ``min_agreeing_fraction`` of its unambiguous pairs' matches (weighted by the free fit's inliers);
+  explains at least ``min_support`` of the free fit's inliers. A camera is suspect when the pairs that
+  agree carry less than ``min_agreeing_fraction`` of its matches (weighted by the free fit's inliers);
   suspects are taken out worst first, and the fractions of the others recomputed without them.
 - **Weak parts.** The co-visibility graph (cameras, shared 3D points) is cut where it is thinnest
   (Stoer-Wagner); when the cut shares less than ``weak_cut_ratio`` of the smaller side's own co-visibility,
@@ -50,8 +47,6 @@ class SanityConfig:
     max_translation_deg: float = 30.0  # ... and the translation directions, where parallax fixes them
     min_parallax_deg: float = 2.0  # median ray angle below which the translation direction is not checked
     min_support: float = 0.5  # the model's geometry must explain this fraction of the free fit's inliers
-    # a disagreeing pair whose free inliers the model explains this well cannot tell the poses apart: it abstains
-    ambiguous_support: float = 0.95
     min_agreeing_fraction: float = 0.5  # share of a camera's (weighted) pairs that must agree
     min_free_inliers: int = 20  # a free fit with fewer inliers says nothing
     weak_cut_ratio: float = 0.02  # split when the thinnest cut < this x the smaller side's co-visibility
@@ -76,7 +71,6 @@ class ModelCheck:
         pairs = self.pairs
         return {"suspect_frames": len(self.suspects), "split_off_frames": len(self.split_off),
                 "checked_pairs": len(pairs), "agreeing_pairs": int(pairs["agrees"].sum()) if len(pairs) else 0,
-                "ambiguous_pairs": int(pairs["ambiguous"].sum()) if len(pairs) else 0,
                 "median_pair_rotation_error_deg": float(pairs["rotation_error_deg"].median()) if len(pairs)
                 else float("nan"),
                 "weakest_cut_ratio": self.weakest_cut_ratio if np.isfinite(self.weakest_cut_ratio) else float("nan")}
@@ -138,7 +132,7 @@ def _checked_pairs(matches: Mapping[tuple[int, int], np.ndarray], config: Sanity
 
 
 PAIR_COLUMNS = ["frame_a", "frame_b", "free_inliers", "model_inliers", "rotation_error_deg",
-                "translation_error_deg", "agrees", "ambiguous"]
+                "translation_error_deg", "agrees"]
 
 
 def pair_table(rec: pycolmap.Reconstruction, names: Sequence[str], features: Sequence[Features],
@@ -165,15 +159,14 @@ def pair_table(rec: pycolmap.Reconstruction, names: Sequence[str], features: Seq
         agrees = (found["rotation_error_deg"] <= config.max_rotation_deg
                   and not found["translation_error_deg"] > config.max_translation_deg
                   and found["model_inliers"] >= config.min_support * found["free_inliers"])
-        ambiguous = not agrees and found["model_inliers"] >= config.ambiguous_support * found["free_inliers"]
-        rows.append({"frame_a": names[i], "frame_b": names[j], **found, "agrees": agrees, "ambiguous": ambiguous})
+        rows.append({"frame_a": names[i], "frame_b": names[j], **found, "agrees": agrees})
     return pd.DataFrame(rows, columns=PAIR_COLUMNS)
 
 
 def _agreeing_fractions(pairs: pd.DataFrame, excluded: set[str]) -> dict[str, float]:
     weights: dict[str, list[float]] = {}
     for row in pairs.itertuples():
-        if row.frame_a in excluded or row.frame_b in excluded or row.ambiguous:
+        if row.frame_a in excluded or row.frame_b in excluded:
             continue
         agree = float(row.agrees)
         for name in (row.frame_a, row.frame_b):

@@ -4,21 +4,13 @@ found, whatever their reprojection error."""
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 import pycolmap
 import pytest
 from conftest import synthetic_arc_video
 
 from pipeline.evaluation.quality import model_gates
 from pipeline.reconstruction.local_features import Features
-from pipeline.reconstruction.sanity import (
-    PAIR_COLUMNS,
-    SanityConfig,
-    apply_check,
-    check_model,
-    inconsistent_cameras,
-    weak_block,
-)
+from pipeline.reconstruction.sanity import SanityConfig, apply_check, check_model, weak_block
 from pipeline.reconstruction.sfm import SfmConfig, SfmModel, model_stats, reconstruct_video
 
 
@@ -50,9 +42,6 @@ def test_planted_misregistration_is_flagged(video: tuple) -> None:
         spin * pose.rotation, np.asarray(pose.translation) + np.array([0.6, 0.0, 0.0])))
     check = check_model(rec, names, feats, matches)
     assert list(check.suspects) == [names[4]], check.suspects
-    planted = check.pairs[(check.pairs["frame_a"] == names[4]) | (check.pairs["frame_b"] == names[4])]
-    # no pair agrees, and most of them tell the two poses apart (the ambiguous ones abstain)
-    assert not planted["agrees"].any() and planted["ambiguous"].sum() < len(planted) / 2, planted
     assert "two-view geometries" in check.suspects[names[4]]
     apply_check(rec, check)
     assert rec.num_reg_images() == len(names) - 1 and rec.find_image_with_name(names[4]).has_pose is False
@@ -60,29 +49,6 @@ def test_planted_misregistration_is_flagged(video: tuple) -> None:
     model = SfmModel("test/arc", rec, names, stats=model_stats(rec, len(names)), removed=check.suspects)
     registered, sanity = model_gates(model)
     assert registered.passed and not sanity.passed and sanity.severity == "WARN" and names[4] in sanity.description
-
-
-def _pairs(rows: list[tuple[str, str, int, int, float, bool]]) -> pd.DataFrame:
-    """Pair rows (frame_a, frame_b, free inliers, model inliers, rotation error, agrees) with the check's rule
-    for ``ambiguous``."""
-    config = SanityConfig()
-    return pd.DataFrame([{"frame_a": a, "frame_b": b, "free_inliers": free, "model_inliers": model,
-                          "rotation_error_deg": rot, "translation_error_deg": float("nan"), "agrees": agrees,
-                          "ambiguous": not agrees and model >= config.ambiguous_support * free}
-                         for a, b, free, model, rot, agrees in rows], columns=PAIR_COLUMNS)
-
-
-def test_pairs_that_fit_both_poses_abstain() -> None:
-    """A camera whose disagreeing pairs are explained by the model as well as by their free fit (the short SIFT
-    arcs of fox-phone) is kept; the same disagreement with the model explaining few of the free inliers (a
-    wrong pose) flags it."""
-    agreeing = [("a", "b", 200, 198, 0.5, True), ("b", "c", 200, 199, 0.4, True)]
-    ambiguous = _pairs(agreeing + [("c", "d", 180, 177, 40.0, False), ("b", "d", 190, 186, 25.0, False),
-                                   ("a", "d", 150, 149, 0.9, True)])
-    assert inconsistent_cameras(ambiguous, SanityConfig()) == {}
-    wrong = _pairs(agreeing + [("c", "d", 180, 60, 40.0, False), ("b", "d", 190, 70, 25.0, False),
-                               ("a", "d", 150, 149, 0.9, True)])
-    assert list(inconsistent_cameras(wrong, SanityConfig())) == ["d"]
 
 
 def test_weakly_attached_block_is_split_off() -> None:
