@@ -135,6 +135,14 @@ PAIR_COLUMNS = ["frame_a", "frame_b", "free_inliers", "model_inliers", "rotation
                 "translation_error_deg", "agrees"]
 
 
+MAX_FIT_THREADS = 4  # a worker is one of several on its machine: a few threads use its cores, more only contend
+
+
+def _usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS says, else the machine's count)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
 def pair_table(rec: pycolmap.Reconstruction, names: Sequence[str], features: Sequence[Features],
                matches: Mapping[tuple[int, int], np.ndarray], config: SanityConfig) -> pd.DataFrame:
     """:func:`pair_agreement` of the registered frame pairs :func:`_checked_pairs` picks, one row each.
@@ -150,7 +158,7 @@ def pair_table(rec: pycolmap.Reconstruction, names: Sequence[str], features: Seq
         return pair_agreement(rec, images[names[i]], images[names[j]], features[i].keypoints[m[:, 0]],
                               features[j].keypoints[m[:, 1]], config)
 
-    with ThreadPoolExecutor(max_workers=max(1, min(len(jobs), os.cpu_count() or 1))) as pool:
+    with ThreadPoolExecutor(max_workers=max(1, min(len(jobs), _usable_cores(), MAX_FIT_THREADS))) as pool:
         found_all = list(pool.map(fit, jobs))
     rows = []
     for (i, j), found in zip(jobs, found_all, strict=True):
