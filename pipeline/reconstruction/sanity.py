@@ -147,8 +147,8 @@ def pair_table(rec: pycolmap.Reconstruction, names: Sequence[str], features: Seq
                matches: Mapping[tuple[int, int], np.ndarray], config: SanityConfig) -> pd.DataFrame:
     """:func:`pair_agreement` of the registered frame pairs :func:`_checked_pairs` picks, one row each.
 
-    The free fits run on a thread pool (OpenCV releases the GIL; each fit is seeded on its own, so the rows do
-    not depend on the number of threads)."""
+    The free fits run on a thread pool (OpenCV releases the GIL; USAC sets its random state per call, so the rows
+    do not depend on the number of threads: checked identical to the serial loop on demo and real models)."""
     images = _registered(rec)
     jobs = [(i, j) for i, j in _checked_pairs(matches, config) if names[i] in images and names[j] in images]
 
