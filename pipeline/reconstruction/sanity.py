@@ -51,6 +51,7 @@ class SanityConfig:
     min_free_inliers: int = 20  # a free fit with fewer inliers says nothing
     weak_cut_ratio: float = 0.02  # split when the thinnest cut < this x the smaller side's co-visibility
     min_block: int = 2  # smaller sides below this many cameras are left to the pair test
+    num_threads: int = -1  # threads of the free fits (-1: every core); SfM passes its own share of the cores
 
 
 @dataclass
@@ -135,20 +136,13 @@ PAIR_COLUMNS = ["frame_a", "frame_b", "free_inliers", "model_inliers", "rotation
                 "translation_error_deg", "agrees"]
 
 
-MAX_FIT_THREADS = 4  # a worker is one of several on its machine: a few threads use its cores, more only contend
-
-
-def _usable_cores() -> int:
-    """Cores this process may run on (its CPU affinity where the OS says, else the machine's count)."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-
-
 def pair_table(rec: pycolmap.Reconstruction, names: Sequence[str], features: Sequence[Features],
                matches: Mapping[tuple[int, int], np.ndarray], config: SanityConfig) -> pd.DataFrame:
     """:func:`pair_agreement` of the registered frame pairs :func:`_checked_pairs` picks, one row each.
 
-    The free fits run on a thread pool (OpenCV releases the GIL; USAC sets its random state per call, so the rows
-    do not depend on the number of threads: checked identical to the serial loop on demo and real models)."""
+    The free fits run on ``config.num_threads`` threads (-1: every core; OpenCV releases the GIL, and USAC sets its
+    random state per call, so the rows do not depend on the number of threads: checked identical to the serial
+    loop on demo and real models)."""
     images = _registered(rec)
     jobs = [(i, j) for i, j in _checked_pairs(matches, config) if names[i] in images and names[j] in images]
 
@@ -158,7 +152,8 @@ def pair_table(rec: pycolmap.Reconstruction, names: Sequence[str], features: Seq
         return pair_agreement(rec, images[names[i]], images[names[j]], features[i].keypoints[m[:, 0]],
                               features[j].keypoints[m[:, 1]], config)
 
-    with ThreadPoolExecutor(max_workers=max(1, min(len(jobs), _usable_cores(), MAX_FIT_THREADS))) as pool:
+    threads = (os.cpu_count() or 1) if config.num_threads < 1 else config.num_threads
+    with ThreadPoolExecutor(max_workers=max(1, min(len(jobs), threads))) as pool:
         found_all = list(pool.map(fit, jobs))
     rows = []
     for (i, j), found in zip(jobs, found_all, strict=True):
@@ -198,7 +193,8 @@ def inconsistent_cameras(pairs: pd.DataFrame, config: SanityConfig) -> dict[str,
 def covisibility_graph(rec: pycolmap.Reconstruction, exclude: set[str] = frozenset()) -> nx.Graph:
     """Registered cameras (by name) linked by the number of 3D points they both observe."""
     names = {im.image_id: im.name for im in rec.images.values() if im.has_pose and im.name not in exclude}
-    column = {image_id: k for k, image_id in enumerate(sorted(names))}
+    ids = sorted(names)  # column k of the observation matrix is camera ids[k]
+    column = {image_id: k for k, image_id in enumerate(ids)}
     rows, cols = [], []
     for row, point in enumerate(rec.points3D.values()):
         seen = {column[el.image_id] for el in point.track.elements if el.image_id in column}
@@ -207,10 +203,9 @@ def covisibility_graph(rec: pycolmap.Reconstruction, exclude: set[str] = frozens
     # observations (points x cameras, 0/1); its Gram matrix counts the points each two cameras share
     seen_by = sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(max(rec.num_points3D(), 1), len(column)))
     shared = sparse.triu(seen_by.T @ seen_by, k=1).tocoo()
-    by_column = {k: names[image_id] for image_id, k in column.items()}
     graph = nx.Graph()
     graph.add_nodes_from(names.values())
-    graph.add_weighted_edges_from((by_column[a], by_column[b], int(w)) for a, b, w in
+    graph.add_weighted_edges_from((names[ids[a]], names[ids[b]], int(w)) for a, b, w in
                                   zip(shared.row, shared.col, shared.data, strict=True))
     return graph
 

@@ -29,7 +29,7 @@ from pipeline.common.artifacts import write_json, write_parquet, write_png
 from pipeline.common.pictures import draw_top_view
 from pipeline.common.scratch import scratch_dir
 from pipeline.reconstruction.local_features import Features
-from pipeline.reconstruction.sanity import apply_check, check_model
+from pipeline.reconstruction.sanity import SanityConfig, apply_check, check_model
 
 pycolmap.logging.minloglevel = 2  # COLMAP's INFO lines would drown the pipeline's own progress
 
@@ -250,7 +250,9 @@ def reconstruct_video(video: str, names: Sequence[str], features: Sequence[Featu
 def _sane(model: SfmModel, features: Sequence[Features], matches: Mapping[tuple[int, int], np.ndarray],
           config: SfmConfig, say: Callable[[str], None]) -> SfmModel:
     """Run the model sanity check, de-register what it rejects, and record its figures in the stats."""
-    check = check_model(model.reconstruction, model.frame_names, features, matches)
+    # the check's threads are the partition's share of the cores, as COLMAP's (resources.models.sfm_threads)
+    check = check_model(model.reconstruction, model.frame_names, features, matches,
+                        SanityConfig(num_threads=config.num_threads))
     apply_check(model.reconstruction, check)
     removed = {**check.suspects, **{name: f"split off: its block shares only {check.weakest_cut_ratio:.1%} of "
                                           "its co-visibility with the rest of the model" for name in check.split_off}}
