@@ -27,6 +27,7 @@ from dagster import (
 
 from pipeline.alignment.alignment_graph import AlignmentEdge, AlignmentGraphArtifact, build_alignment_graph
 from pipeline.alignment.global_descriptors import GlobalDescriptors, describe_images
+from pipeline.alignment.joint_refinement import RefinementReport, graph_tracks, refine_merged
 from pipeline.alignment.matches_3d import Matches3D, VideoView
 from pipeline.alignment.merged_model import MergedModel, merge_models, sim3_table, top_view_by_video
 from pipeline.alignment.second_chance import pair_matches_3d
@@ -220,17 +221,29 @@ def build_car_alignment_assets() -> list[AssetsDefinition]:
         yield from check_results(ALIGNMENT_GRAPH, graph_gates(graph))
 
     @asset(name=MERGED_MODEL, code_version=VERSIONS[MERGED_MODEL], **common,
-           ins={"alignment_graph": AssetIn(key=AssetKey(ALIGNMENT_GRAPH)), "sfm_model": _car_in(SFM_MODEL)},
-           description="All connected videos' cameras and points in the reference frame (COLMAP + PLY).")
+           ins={"alignment_graph": AssetIn(key=AssetKey(ALIGNMENT_GRAPH)), "sfm_model": _car_in(SFM_MODEL),
+                "matches_3d": _car_in(MATCHES_3D), "similarity_edge": _car_in(SIMILARITY_EDGE)},
+           description="All connected videos' cameras and points in the reference frame (COLMAP + PLY), "
+                       "bundle-adjusted once with the edges' confirmed matches as cross-video tracks.")
     def merged_model(context: AssetExecutionContext, alignment_graph: AlignmentGraphArtifact,
-                     sfm_model: dict[str, SfmModel]) -> Output[MergedModel]:
+                     sfm_model: dict[str, SfmModel], matches_3d: dict[str, Matches3D],
+                     similarity_edge: dict[str, SimilarityEdge], alignment: AlignmentSettings) -> Output[MergedModel]:
         car_key = context.partition_key
         graph = alignment_graph.graph
-        rec = merge_models({k: m.reconstruction for k, m in sfm_model.items()}, graph.to_reference)
+        models = {k: m.reconstruction for k, m in sfm_model.items()}
+        if alignment.refine_merged:
+            tracks = graph_tracks([(e.source, e.target) for e in graph.edges], matches_3d, similarity_edge, models)
+            rec, report = refine_merged(models, graph.to_reference, graph.reference or "", tracks)
+        else:
+            rec, report = merge_models(models, graph.to_reference), RefinementReport(reason="off (--no-refine-merged)")
+        context.log.info(f"{car_key}: merged model refinement: {report.reason or 'done'}, {report.cross_tracks} "
+                         f"cross-video tracks, reprojection {report.reprojection_before_px:.2f} -> "
+                         f"{report.reprojection_after_px:.2f} px")
         table = sim3_table(graph.reference or "", graph.to_reference, graph.paths)
         return Output(MergedModel(car_key, rec, table), metadata={
             "reference": graph.reference or "(none)", "videos": len(graph.to_reference),
-            "images": rec.num_images(), "points3D": rec.num_points3D(),
+            "images": rec.num_images(), "points3D": rec.num_points3D(), "refine_merged": alignment.refine_merged,
+            **report.to_metadata(),
             "top_view": MetadataValue.md(png_markdown(top_view_by_video(rec), "merged top view"))})
 
     return [alignment_graph, merged_model]

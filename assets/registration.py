@@ -35,6 +35,7 @@ from pipeline.common.store import (
     GROUNDING_DATA,
     LOCAL_FEATURES,
     MATCHES_3D,
+    MERGED_MODEL,
     NARRATION,
     SFM_MODEL,
     SIMILARITY_EDGE,
@@ -423,6 +424,27 @@ def _newest_by_car(*latest: dict[str, int]) -> dict[str, int]:
             car = split_partition(partition)[0]
             newest[car] = max(newest.get(car, 0), storage_id)
     return newest
+
+
+CODE_VERSION_TAG = "dagster/code_version"  # Dagster's tag of the asset's code version on a materialisation
+
+
+def stale_merged_models(instance: DagsterInstance, cars: Iterable[str], refine_merged: bool) -> list[str]:
+    """The cars whose latest merged model was made by another code version of the asset or with the other
+    ``refine_merged`` setting (one made before the setting existed counts as unrefined): their inputs did not
+    change, so the storage ids alone would call them current. Cars without a merged model are not listed."""
+    stale = []
+    for car in cars:
+        records = instance.fetch_materializations(
+            AssetRecordsFilter(asset_key=AssetKey(MERGED_MODEL), asset_partitions=[car]), limit=1).records
+        materialization = records[0].asset_materialization if records else None
+        if materialization is None:
+            continue
+        refined = materialization.metadata.get("refine_merged")
+        if ((materialization.tags or {}).get(CODE_VERSION_TAG) != VERSIONS[MERGED_MODEL]
+                or bool(refined.value if refined is not None else False) != refine_merged):
+            stale.append(car)
+    return stale
 
 
 def plan_fan_in(instance: DagsterInstance, cars: Iterable[str]) -> list[FanInRun]:

@@ -23,7 +23,7 @@ VERSIONS: dict[str, str] = {
     names.SIMILARITY_EDGE: "3",  # 3: edge verification
     names.SFM_REPORT: "1",
     names.ALIGNMENT_GRAPH: "2",
-    names.MERGED_MODEL: "1",
+    names.MERGED_MODEL: "2",  # 2: bundle-adjusted with cross-video tracks (pipeline.alignment.joint_refinement)
     names.GROUNDING_DATA: "1",
     names.PHRASE_LOCATIONS: "1",
     names.GROUNDING_MODEL: "1",

@@ -58,6 +58,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SINGLE = ("fountain_p11", "temple_sparse_ring", "fox_phone")
 SPLITS = ("fountain_split", "fox_overlap", "fox_disjoint")
 FOX_SPLITS = {"fox_overlap": "0-37,30-66", "fox_disjoint": "0-25,41-66"}
+SPLIT_SEQUENCE = {"fountain_split": "fountain_p11", "fox_overlap": "fox_phone", "fox_disjoint": "fox_phone"}
 NUM_FRAMES = 1000  # above every sequence's frame count: the pipeline then keeps every frame
 EVAL_CM_PER_UNIT = 100.0  # eval reports cm, reading units other than m/cm/mm as metres
 OUTLIER_FACTOR = 10.0
@@ -194,6 +195,23 @@ def score_split(est: dict[str, Poses], videos: list[Video], reference: str, unit
     row.update(median_err=float(np.median(err)), max_err=float(np.max(err)),
                per_camera=dict(zip(names, err, strict=True)))
     return row
+
+
+def score_split_joint(est: dict[str, Poses], videos: list[Video], reference: str, units: Units) -> dict[str, object]:
+    """The other video's cameras after one robust Sim(3) fit on *both* videos' cameras (as ``score_single``).
+
+    Fitted on the reference alone (``score_split``), a tenth of a degree of the reference part's own rotation
+    error becomes centimetres at the other part's cameras, metres away; fitted on all cameras, what is left is
+    how well the two parts agree with each other, which is what the edge (ours) or the joint model (colmap)
+    is responsible for, on the scale of the per-sequence errors."""
+    other = next(v for v in videos if v.name != reference)
+    est_all = {f"{v}/{n}": pose for v, poses in est.items() for n, pose in poses.items()}
+    gt_all = {f"{v.name}/{n}": pose for v in videos for n, pose in v.gt.items()}
+    row = score_single(est_all, gt_all, units)
+    per = {n.split("/", 1)[1]: e for n, e in row["per_camera"].items()  # type: ignore[union-attr]
+           if n.startswith(f"{other.name}/")}
+    return {"median_err": float(np.median(list(per.values()))) if per else nan(),
+            "max_err": float(np.max(list(per.values()))) if per else nan(), "all_median_err": row["median_err"]}
 
 
 def outliers(row: dict[str, object]) -> dict[str, float]:
@@ -354,6 +372,7 @@ def score_ours_split(res: Result, videos: list[Video], store: Path, align: dict[
     rec = ours_model(store, res.name, "merged_model")
     merged = reconstruction_poses(rec, lambda n: tuple(n.split("/", 1))) if rec is not None else {}  # type: ignore[arg-type,return-value]
     res.ours["merged"] = score_split(merged, videos, reference, res.units)
+    res.ours["merged_joint_fit"] = score_split_joint(merged, videos, reference, res.units)
     return reference
 
 
@@ -374,6 +393,7 @@ def bench_sequence(name: str, data: Path, store: Path, sides: list[str],
         res.colmap.update(info)
         if res.split:
             res.colmap.update(score_split(poses, videos, reference, res.units))
+            res.colmap["joint_fit"] = score_split_joint(poses, videos, reference, res.units)
         else:
             res.colmap.update(score_single(poses.get(videos[0].name, {}), videos[0].gt, res.units))
         log(f"colmap: {name} done in {info['wall_s']:.0f} s")
@@ -425,6 +445,26 @@ def split_table(results: list[Result]) -> str:
     return table(header, rows)
 
 
+def joint_fit_table(results: list[Result]) -> str:
+    """Splits with one Sim(3) fitted on both parts' cameras (``score_split_joint``), against the joint pycolmap
+    model scored the same way and against pycolmap's per-sequence error on the whole sequence."""
+    per_sequence = {r.name: r.colmap.get("median_err") for r in results if not r.split}
+    header = ["split", "unit", "ours B med", "ours B max", "ours all med", "colmap B med", "colmap all med",
+              "ratio (joint)", "colmap per-sequence med", "ratio (per-sequence)"]
+    rows = []
+    for r in results:
+        if not r.split:
+            continue
+        ours: dict[str, object] = r.ours.get("merged_joint_fit", {})  # type: ignore[assignment]
+        colmap: dict[str, object] = r.colmap.get("joint_fit", {})  # type: ignore[assignment]
+        sequence = per_sequence.get(SPLIT_SEQUENCE[r.name])
+        rows.append([r.name, r.units.label, ours.get("median_err"), ours.get("max_err"), ours.get("all_median_err"),
+                     colmap.get("median_err"), colmap.get("all_median_err"),
+                     ratio(ours.get("median_err"), colmap.get("median_err")), sequence,
+                     ratio(ours.get("median_err"), sequence)])
+    return table(header, rows)
+
+
 def outlier_lines(results: list[Result]) -> list[str]:
     lines = []
     for r in results:
@@ -446,7 +486,9 @@ def report(results: list[Result], flags: list[str], wall: float, fox_stride: int
              f"incremental; fox stride {fox_stride}; units: cm (metres GT) or % of camera-path extent (fox); "
              "ratio = ours/colmap median centre error; "
              "ours rm = cameras the model sanity check de-registered (eval sfm)",
-             "", single_table(results), "", split_table(results), "", "outliers (centre error > 10x median):",
+             "", single_table(results), "", split_table(results), "",
+             "splits, one Sim(3) fitted on both parts' cameras (B = the scored part; per-sequence = pycolmap on the "
+             "whole sequence, when it ran):", joint_fit_table(results), "", "outliers (centre error > 10x median):",
              *outlier_lines(results), "",
              f"wall: ours {side_wall(results, 'ours'):.0f} s, colmap {side_wall(results, 'colmap'):.0f} s, "
              f"total {wall:.0f} s (data root, evals included)"]

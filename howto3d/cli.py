@@ -35,7 +35,7 @@ _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "match
                   "num_frames": "num_frames", "sampling": "sampling", "seed": "seed",
                   "global_descriptor": "global_descriptor", "dense_flow": "dense_flow", "match_mode": "match_mode",
                   "num_frame_pairs": "num_frame_pairs", "second_chance": "second_chance",
-                  "triangulate_untracked": "triangulate_untracked",
+                  "triangulate_untracked": "triangulate_untracked", "refine_merged": "refine_merged",
                   "pair_budget": "pair_budget",
                   "supervision": "grounding_backends",
                   "grounding_epochs": "grounding_epochs", "freeze_encoder": "freeze_encoder", "workers": "workers",
@@ -323,6 +323,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a matched keypoint without a 3D track in its model is triangulated in the nearest frames of "
                         "its own video, so more 2D matches lift to 3D "
                         f"(default {'on' if d.triangulate_untracked else 'off'})")
+    p.add_argument("--refine-merged", action=argparse.BooleanOptionalAction, default=None,
+                   help="bundle-adjust each car's merged model once with the accepted edges' confirmed matches as "
+                        "cross-video tracks; off: the videos' models placed by their Sim(3)s only (the paper's) "
+                        f"(default {'on' if d.refine_merged else 'off'})")
     p.add_argument("--pair-budget", type=int, metavar="K",
                    help="video pairs aligned per car: 0 aligns every pair (the paper's), K each video with its K "
                         "most similar videos, so adding a video aligns about 2K pairs, not n "

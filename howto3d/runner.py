@@ -29,6 +29,7 @@ from assets.registration import (
     latest_ids,
     plan_pairs,
     plan_registration,
+    stale_merged_models,
     stored_descriptors,
 )
 from howto3d.progress import Printer, RunOutcome, progress_logger, run_outcome
@@ -187,6 +188,11 @@ def _plan_and_run(config: Settings, videos: list[VideoSource], cars: list[str], 
     changed = force or bool(outcomes)
     with_data = latest_ids(instance, GROUNDING_DATA)  # one query for the catalogue, not one per car
     todo_cars = [c for c in cars if changed or c not in with_data]
+    stale = [] if changed else stale_merged_models(instance, [c for c in cars if c not in todo_cars],
+                                                   config.refine_merged)
+    if stale:
+        out(f"[car] {len(stale)} car model(s) with a merged model of another code version or refinement setting")
+    todo_cars += stale
     if "cars" in stages and todo_cars:
         out("[grounding] phrase_mil: localising narrated phrases across all videos")
         outcomes.append(engine.one(PHRASE_JOB, "phrase_mil", stage="grounding"))

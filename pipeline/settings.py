@@ -57,6 +57,7 @@ ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     names.GLOBAL_DESCRIPTORS: ("global_descriptor",),
     # the backend of its own, or none where it equals the SfM features (resources.models.alignment_features_tag)
     names.ALIGNMENT_FEATURES: ("alignment_features", "features", "max_keypoints"),
+    names.MERGED_MODEL: ("refine_merged",),
     names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs", "second_chance", "alignment_features",
                       "triangulate_untracked"),
     names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder", "grounding_holdout",
@@ -94,6 +95,9 @@ class Settings:
     second_chance: bool = AlignmentConfig.second_chance
     # matched keypoints without a 3D track are triangulated in neighbouring frames of their own video
     triangulate_untracked: bool = AlignmentConfig.triangulate_untracked
+    # the merged model bundle-adjusted once with the accepted edges' confirmed matches as cross-video tracks
+    # (pipeline.alignment.joint_refinement); off: the per-video models placed by their Sim(3)s only (the paper's)
+    refine_merged: bool = True
     # video pairs aligned per car: 0 every pair (the paper's), k each video with its k most similar videos
     # (pipeline.alignment.pair_budget); which pairs exist, never what one pair's artifacts hold
     pair_budget: int = 0

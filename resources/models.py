@@ -157,6 +157,7 @@ class AlignmentSettings(ConfigurableResource):
     min_inliers: int = AlignmentConfig.min_inliers
     second_chance: bool = AlignmentConfig.second_chance
     triangulate_untracked: bool = AlignmentConfig.triangulate_untracked
+    refine_merged: bool = Settings.refine_merged  # the merged model's joint bundle adjustment (per car)
     # cross-video features of their own ('' = the SfM features): one setting names both the extractor
     # (:meth:`extractor`) and the pairs' fingerprints (:meth:`match_tag`), so the two cannot disagree
     features: str = Settings.alignment_features
@@ -291,7 +292,8 @@ def alignment_settings(settings: Settings) -> AlignmentSettings:
     own = own_alignment_features(settings)
     return AlignmentSettings(num_frame_pairs=settings.num_frame_pairs, match_mode=settings.match_mode,
                              second_chance=settings.second_chance, features=own,
-                             triangulate_untracked=settings.triangulate_untracked)
+                             triangulate_untracked=settings.triangulate_untracked,
+                             refine_merged=settings.refine_merged)
 
 
 def alignment_tags(settings: Settings) -> tuple[str, str]:

@@ -24,7 +24,7 @@ def to_pycolmap(sim: Sim3) -> pycolmap.Sim3d:
 
 
 def _add_video(merged: pycolmap.Reconstruction, video: str, rec: pycolmap.Reconstruction, sim: Sim3,
-               ids: dict[str, int]) -> None:
+               ids: dict[str, int], extra_keypoints: Mapping[str, np.ndarray]) -> None:
     rec = pycolmap.Reconstruction(rec)  # transform a copy: the caller's model stays in its own frame
     rec.transform(to_pycolmap(sim))
     camera_ids: dict[int, int] = {}
@@ -39,8 +39,11 @@ def _add_video(merged: pycolmap.Reconstruction, video: str, rec: pycolmap.Recons
             continue
         ids["image"] += 1
         image_ids[image.image_id] = ids["image"]
+        name = f"{video}/{image.name}"
         keypoints = np.array([p.xy for p in image.points2D], float).reshape(-1, 2)
-        new = pycolmap.Image(name=f"{video}/{image.name}", keypoints=keypoints,
+        if name in extra_keypoints:
+            keypoints = np.vstack([keypoints, np.asarray(extra_keypoints[name], float).reshape(-1, 2)])
+        new = pycolmap.Image(name=name, keypoints=keypoints,
                              camera_id=camera_ids[image.camera_id], image_id=ids["image"])
         merged.add_image_with_trivial_frame(new, image.cam_from_world())
     for point in rec.points3D.values():
@@ -52,14 +55,17 @@ def _add_video(merged: pycolmap.Reconstruction, video: str, rec: pycolmap.Recons
             merged.add_point3D(point.xyz, track, point.color)
 
 
-def merge_models(models: Mapping[str, pycolmap.Reconstruction],
-                 to_reference: Mapping[str, Sim3]) -> pycolmap.Reconstruction:
-    """A new reconstruction holding every model of ``to_reference`` mapped into the reference."""
+def merge_models(models: Mapping[str, pycolmap.Reconstruction], to_reference: Mapping[str, Sim3],
+                 extra_keypoints: Mapping[str, np.ndarray] | None = None) -> pycolmap.Reconstruction:
+    """A new reconstruction holding every model of ``to_reference`` mapped into the reference.
+
+    ``extra_keypoints``: merged image name (``video/frame``) -> ``(K, 2)`` keypoints appended after the image's
+    own (for tracks added later, :mod:`pipeline.alignment.joint_refinement`)."""
     merged = pycolmap.Reconstruction()
     ids = {"camera": 0, "image": 0}
     for video in sorted(to_reference):
         if video in models:
-            _add_video(merged, video, models[video], to_reference[video], ids)
+            _add_video(merged, video, models[video], to_reference[video], ids, extra_keypoints or {})
     merged.update_point_3d_errors()
     return merged
 

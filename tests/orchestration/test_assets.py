@@ -232,6 +232,7 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
     # Nothing changed: a third run does no work at all (no re-training either).
     outcomes = run_pipeline(config, out=lambda _s: None)
     assert outcomes == []
+    _check_merged_refinement_setting(config, instance, car)
     # A new similarity-fit rule (its version bumped) re-fits the edge from the stored 3D matches, nothing upstream.
     monkeypatch.setitem(VERSIONS, SIMILARITY_EDGE, "test")
     outcomes = run_pipeline(config, out=lambda _s: None, stages=("pairs",))
@@ -280,6 +281,32 @@ SETTING_CHANGES = [
     ("ba_schedule", "colmap", {"sfm_model", "training_points"}, False),
     ("workers", 1, set(), False), ("grounding_epochs", 1, set(), False),
 ]
+
+
+def _merged_metadata(instance: DagsterInstance, car: str) -> dict[str, object]:
+    from dagster import AssetRecordsFilter
+
+    (record,) = instance.fetch_materializations(
+        AssetRecordsFilter(asset_key=AssetKey("merged_model"), asset_partitions=[car]), limit=1).records
+    return {k: v.value for k, v in record.asset_materialization.metadata.items()}
+
+
+def _check_merged_refinement_setting(config: Settings, instance: DagsterInstance, car: str) -> None:
+    """The merged model is refined by default; turning that off re-derives the car's assets though no input
+    changed (the storage ids alone would call them current), once; turning it on again does the same."""
+    refined = _merged_metadata(instance, car)
+    assert refined["refine_merged"] is True, refined
+    if refined["videos"] > 1:  # connected: the edge's matches became tracks
+        assert refined["refinement_reason"] == "" and refined["refinement_cross_tracks"] > 0, refined
+    else:  # tiny's 8-frame pair is not always aligned (tests/alignment/test_joint_refinement.py covers the rest)
+        assert refined["refinement_reason"] == "no accepted edge between connected videos", refined
+    plain = dataclasses.replace(config, refine_merged=False)
+    for settings, expected in ((plain, False), (config, True)):
+        outcomes = run_pipeline(settings, out=lambda _s: None, stages=("cars",))
+        assert [o.label for o in outcomes] == ["phrase_mil", car] and all(o.success for o in outcomes)
+        assert _merged_metadata(instance, car)["refine_merged"] is expected
+        assert run_pipeline(settings, out=lambda _s: None, stages=("cars",)) == []
+    assert _merged_metadata(instance, car)["refinement_cross_tracks"] == refined["refinement_cross_tracks"]
 
 
 def _check_setting_changes(config: Settings, instance: DagsterInstance, videos: list, pair: str) -> None:
