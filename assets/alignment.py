@@ -231,6 +231,7 @@ def build_car_alignment_assets() -> list[AssetsDefinition]:
         car_key = context.partition_key
         graph = alignment_graph.graph
         models = {k: m.reconstruction for k, m in sfm_model.items()}
+        t0 = time.perf_counter()
         if alignment.refine_merged:
             tracks = graph_tracks([(e.source, e.target) for e in graph.edges], matches_3d, similarity_edge, models)
             rec, report = refine_merged(models, graph.to_reference, graph.reference or "", tracks)
@@ -243,7 +244,7 @@ def build_car_alignment_assets() -> list[AssetsDefinition]:
         return Output(MergedModel(car_key, rec, table), metadata={
             "reference": graph.reference or "(none)", "videos": len(graph.to_reference),
             "images": rec.num_images(), "points3D": rec.num_points3D(), "refine_merged": alignment.refine_merged,
-            **report.to_metadata(),
+            **report.to_metadata(), "seconds": time.perf_counter() - t0,
             "top_view": MetadataValue.md(png_markdown(top_view_by_video(rec), "merged top view"))})
 
     return [alignment_graph, merged_model]

@@ -96,8 +96,9 @@ def refine_merged(models: Mapping[str, pycolmap.Reconstruction], to_reference: M
     config = config or RefinementConfig()
     usable = {pair: t for pair, t in tracks.items() if len(t) and pair[0] in to_reference and pair[1] in to_reference}
     if not usable:
-        merged = merge_models(models, to_reference)
-        return merged, RefinementReport(reason="no accepted edge between connected videos")
+        reason = ("fewer than two connected videos" if len(to_reference) < 2
+                  else "no accepted edge between connected videos")
+        return merge_models(models, to_reference), RefinementReport(reason=reason)
     extra = _extra_keypoints(models, usable)
     merged = merge_models(models, to_reference, {name: np.array(xy, float) for name, (_, xy) in extra.items()})
     report = RefinementReport(edges=len(usable))

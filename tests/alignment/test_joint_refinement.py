@@ -127,5 +127,9 @@ def test_a_video_outside_the_graph_is_left_out(videos: tuple) -> None:
     tracks = {("a", "b"): cross_video_tracks(matches, _edge(a, b, matches), a["rec"], b["rec"])}
     assert len(tracks[("a", "b")])
     merged, report = refine_merged({"a": a["rec"], "b": b["rec"]}, {"a": Sim3.identity()}, "a", tracks)
-    assert report.cross_tracks == 0 and "no accepted edge" in report.reason  # b is not connected
+    assert report.cross_tracks == 0 and report.reason == "fewer than two connected videos"  # b is not connected
     assert merged.num_reg_images() == a["rec"].num_reg_images()
+    merged, report = refine_merged({"a": a["rec"], "b": b["rec"]}, {"a": Sim3.identity(), "b": Sim3.identity()},
+                                   "a", {("a", "b"): tracks[("a", "b")].iloc[:0]})
+    assert report.reason == "no accepted edge between connected videos" and report.cross_tracks == 0
+    assert merged.num_reg_images() == a["rec"].num_reg_images() + b["rec"].num_reg_images()

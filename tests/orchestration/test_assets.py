@@ -299,7 +299,7 @@ def _check_merged_refinement_setting(config: Settings, instance: DagsterInstance
     if refined["videos"] > 1:  # connected: the edge's matches became tracks
         assert refined["refinement_reason"] == "" and refined["refinement_cross_tracks"] > 0, refined
     else:  # tiny's 8-frame pair is not always aligned (tests/alignment/test_joint_refinement.py covers the rest)
-        assert refined["refinement_reason"] == "no accepted edge between connected videos", refined
+        assert refined["refinement_reason"] == "fewer than two connected videos", refined
     plain = dataclasses.replace(config, refine_merged=False)
     for settings, expected in ((plain, False), (config, True)):
         outcomes = run_pipeline(settings, out=lambda _s: None, stages=("cars",))
