@@ -27,7 +27,11 @@ truth by a Sim(3) fitted on the reference video's cameras (rotation from the ori
 scale and shift from the centres, as ``eval align`` does) and the other video's cameras are
 scored. Errors are cm for fountain/temple (metres) and % of the camera-path extent (largest
 distance between two true centres of the car model) for fox (arbitrary scale). The figure
-of merit is ratio = ours / colmap median centre error (below 1: ours is better).
+of merit is ratio = ours / colmap median centre error (below 1: ours is better); for a split,
+``ratio`` scores the other video through the graph's Sim(3) (``eval align``), ``ratio (merged)``
+its cameras in the stored merged model (refined by one bundle adjustment unless
+``--no-refine-merged``), and a second table fits one Sim(3) on both videos' cameras
+(``score_split_joint``), which leaves out the reference part's own error as seen metres away.
 """
 
 from __future__ import annotations
@@ -430,7 +434,8 @@ def single_table(results: list[Result]) -> str:
 
 def split_table(results: list[Result]) -> str:
     header = ["split", "unit", "ref", "ours conn", "ours B med (eval align)", "ours B med (merged)", "ours B max",
-              "ours s", "colmap reg", "colmap B reg", "colmap B med", "colmap B max", "colmap s", "ratio"]
+              "ours s", "colmap reg", "colmap B reg", "colmap B med", "colmap B max", "colmap s", "ratio",
+              "ratio (merged)"]
     rows = []
     for r in results:
         if not r.split:
@@ -441,7 +446,8 @@ def split_table(results: list[Result]) -> str:
                      r.ours.get("wall_s"),
                      reg(r.colmap), reg(r.colmap, "scored_registered", "scored_frames"), r.colmap.get("median_err"),
                      r.colmap.get("max_err"), r.colmap.get("wall_s"),
-                     ratio(r.ours.get("eval_median_err"), r.colmap.get("median_err"))])
+                     ratio(r.ours.get("eval_median_err"), r.colmap.get("median_err")),
+                     ratio(merged.get("median_err"), r.colmap.get("median_err"))])
     return table(header, rows)
 
 

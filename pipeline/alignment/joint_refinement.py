@@ -38,7 +38,9 @@ class RefinementConfig:
     inlier_threshold: float = 0.02  # ... and within this fraction of the target's extent under the edge (RANSAC's)
     loss_scale_px: float = 1.0  # Cauchy loss scale of the bundle adjustment
     max_error_px: float = 4.0  # points reprojecting worse than this after the adjustment are removed
-    max_iterations: int = 100
+    # Ceres iterations: from the merged starting point 20 reach what 100 do (demo car, 120 frames: 0.347 against
+    # 0.346 cm median camera error, 8.5 s against 31 s; real splits within 0.01 cm / 0.01 %)
+    max_iterations: int = 20
 
 
 @dataclass
