@@ -1,7 +1,8 @@
 """Cross-video alignment assets (paper sections 3.2-3.5).
 
 global_descriptors [video] -> frame_pairs [video pair] -> matches_3d [pair] ->
-similarity_edge [pair] -> alignment_graph [car] -> merged_model [car].
+similarity_edge [pair] -> alignment_graph [car] -> merged_model [car] (which also reads every pair's matches_3d:
+the cross-video tracks of its one bundle adjustment, pipeline.alignment.joint_refinement).
 
 Pair partitions (``<car>/<a>~<b>``, a < b) read the two videos' artifacts through pair inputs (see
 resources.io_managers.PAIR_INPUT), and per-car partitions their car's videos and pairs: the declared
@@ -68,6 +69,7 @@ from .registration import (
     descriptors_stamp,
     edge_fingerprint,
     match_fingerprint,
+    merged_fingerprint,
 )
 from .versions import VERSIONS
 
@@ -227,7 +229,8 @@ def build_car_alignment_assets() -> list[AssetsDefinition]:
                        "bundle-adjusted once with the edges' confirmed matches as cross-video tracks.")
     def merged_model(context: AssetExecutionContext, alignment_graph: AlignmentGraphArtifact,
                      sfm_model: dict[str, SfmModel], matches_3d: dict[str, Matches3D],
-                     similarity_edge: dict[str, SimilarityEdge], alignment: AlignmentSettings) -> Output[MergedModel]:
+                     similarity_edge: dict[str, SimilarityEdge], alignment: AlignmentSettings,
+                     stamps: StampsResource) -> Output[MergedModel]:
         car_key = context.partition_key
         graph = alignment_graph.graph
         models = {k: m.reconstruction for k, m in sfm_model.items()}
@@ -244,7 +247,7 @@ def build_car_alignment_assets() -> list[AssetsDefinition]:
         return Output(MergedModel(car_key, rec, table), metadata={
             "reference": graph.reference or "(none)", "videos": len(graph.to_reference),
             "images": rec.num_images(), "points3D": rec.num_points3D(), "refine_merged": alignment.refine_merged,
-            **report.to_metadata(), "seconds": time.perf_counter() - t0,
+            **report.to_metadata(), "seconds": time.perf_counter() - t0, FINGERPRINT: merged_fingerprint(stamps.tags),
             "top_view": MetadataValue.md(png_markdown(top_view_by_video(rec), "merged top view"))})
 
     return [alignment_graph, merged_model]

@@ -426,32 +426,29 @@ def _newest_by_car(*latest: dict[str, int]) -> dict[str, int]:
     return newest
 
 
-CODE_VERSION_TAG = "dagster/code_version"  # Dagster's tag of the asset's code version on a materialisation
+def merged_fingerprint(tags: Tags) -> str:
+    """The merged model's stamp: the asset's code version and the settings it depends on (``refine_merged``).
+    Its inputs' changes reach the per-car assets through the storage ids (:func:`plan_fan_in`); this covers
+    what the storage ids cannot see: a new refinement, or the setting changed with nothing else."""
+    return f"c{VERSIONS[MERGED_MODEL]}{tags.get(MERGED_MODEL, '')}"
 
 
-def stale_merged_models(instance: DagsterInstance, cars: Iterable[str], refine_merged: bool) -> list[str]:
-    """The cars whose latest merged model was made by another code version of the asset or with the other
-    ``refine_merged`` setting (one made before the setting existed counts as unrefined): their inputs did not
-    change, so the storage ids alone would call them current. Cars without a merged model are not listed."""
-    stale = []
-    for car in cars:
-        records = instance.fetch_materializations(
-            AssetRecordsFilter(asset_key=AssetKey(MERGED_MODEL), asset_partitions=[car]), limit=1).records
-        materialization = records[0].asset_materialization if records else None
-        if materialization is None:
-            continue
-        refined = materialization.metadata.get("refine_merged")
-        if ((materialization.tags or {}).get(CODE_VERSION_TAG) != VERSIONS[MERGED_MODEL]
-                or bool(refined.value if refined is not None else False) != refine_merged):
-            stale.append(car)
-    return stale
+def stale_merged_models(instance: DagsterInstance, cars: Iterable[str], tags: Tags) -> list[str]:
+    """The cars whose latest merged model carries another stamp than :func:`merged_fingerprint` (one made before
+    the stamp existed carries none); cars without a merged model are not listed. A few queries in all."""
+    recorded = {r.asset_materialization.partition: _stamp(r.asset_materialization)
+                for r in latest_records(instance, AssetKey(MERGED_MODEL))
+                if r.asset_materialization is not None and r.asset_materialization.partition}
+    expected = merged_fingerprint(tags)
+    return [car for car in cars if car in recorded and recorded[car] != expected]
 
 
-def plan_fan_in(instance: DagsterInstance, cars: Iterable[str]) -> list[FanInRun]:
+def plan_fan_in(instance: DagsterInstance, cars: Iterable[str], tags: Tags = NO_TAGS) -> list[FanInRun]:
     """The fan-in runs a sensor should request once the per-video and pair runs are done, in dependency
     order one level at a time: phrase localisation when any video's training points are newer than it;
     then each car whose graph, report or grounding data is older than its newest video, pair or the phrase
-    locations; then the grounding model when any car's grounding data is newer than it. The caller requests
+    locations, or whose merged model carries another stamp (:func:`stale_merged_models`); then the grounding
+    model when any car's grounding data is newer than it. The caller requests
     these only when no video or pair run is pending; the run key holds the newest input's storage id (ids
     grow with time), so an evaluation that sees the same inputs requests nothing new. A few queries for the
     whole catalogue, not per car."""
@@ -463,10 +460,14 @@ def plan_fan_in(instance: DagsterInstance, cars: Iterable[str]) -> list[FanInRun
     newest = _newest_by_car(latest_ids(instance, SFM_MODEL), latest_ids(instance, SIMILARITY_EDGE), points)
     graphs, data = latest_ids(instance, ALIGNMENT_GRAPH), latest_ids(instance, GROUNDING_DATA)
     runs = []
+    stale = set(stale_merged_models(instance, cars, tags))
     for car in sorted(cars):
         inputs = max(newest.get(car, 0), phrase or 0)
         if inputs and any(outputs.get(car, 0) < inputs for outputs in (graphs, data)):
             runs.append(FanInRun(CAR_JOB, car, "videos or pairs changed", f"{car}/car/{inputs}", "car", car))
+        elif car in stale:  # the run key names the stamp: a later change of setting asks again
+            runs.append(FanInRun(CAR_JOB, car, "merged model of another version or refinement setting",
+                                 f"{car}/car/{inputs}/{merged_fingerprint(tags)}", "car", car))
     if runs:
         return runs
     newest_data = max(data.values(), default=0)

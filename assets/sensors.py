@@ -92,7 +92,7 @@ def build_new_video_sensor(data_root: str, jobs: Sequence[JobDefinition], tags: 
             # Per-video and pair work is done (or failed for good): re-derive what fans in over it.
             requests += [RunRequest(run_key=r.run_key, job_name=r.job, partition_key=r.partition_key, tags={
                 "howto3d/video": r.label, "howto3d/reason": r.reason, STAGE_TAG: r.stage})
-                         for r in plan_fan_in(context.instance, cars)]
+                         for r in plan_fan_in(context.instance, cars, tags)]
         if not requests and not plan.new_partitions and not plan.removed_partitions:
             return SkipReason("no new or changed videos, and every per-car and grounding asset is current")
         return SensorResult(

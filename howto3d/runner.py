@@ -188,14 +188,14 @@ def _plan_and_run(config: Settings, videos: list[VideoSource], cars: list[str], 
     changed = force or bool(outcomes)
     with_data = latest_ids(instance, GROUNDING_DATA)  # one query for the catalogue, not one per car
     todo_cars = [c for c in cars if changed or c not in with_data]
-    stale = [] if changed else stale_merged_models(instance, [c for c in cars if c not in todo_cars],
-                                                   config.refine_merged)
+    if "cars" in stages and todo_cars:  # phrase localisation reads the videos' training points, not the cars
+        out("[grounding] phrase_mil: localising narrated phrases across all videos")
+        outcomes.append(engine.one(PHRASE_JOB, "phrase_mil", stage="grounding"))
+    stale = [] if changed or "cars" not in stages else stale_merged_models(
+        instance, [c for c in cars if c not in todo_cars], tags)
     if stale:
         out(f"[car] {len(stale)} car model(s) with a merged model of another code version or refinement setting")
     todo_cars += stale
-    if "cars" in stages and todo_cars:
-        out("[grounding] phrase_mil: localising narrated phrases across all videos")
-        outcomes.append(engine.one(PHRASE_JOB, "phrase_mil", stage="grounding"))
     for car_key in todo_cars if "cars" in stages else []:
         out(f"[car] {car_key}: per-car assets")
         outcomes.append(engine.one(CAR_JOB, car_key, partition_key=car_key))

@@ -322,6 +322,7 @@ def stamp_tags(settings: Settings) -> dict[str, str]:
                                                   names.SFM_MODEL, names.GLOBAL_DESCRIPTORS)}
     tags[names.MATCHES_3D], tags[names.SIMILARITY_EDGE] = alignment_tags(settings)
     tags[names.ALIGNMENT_FEATURES] = alignment_features_tag(settings)
+    tags[names.MERGED_MODEL] = settings.tag(names.MERGED_MODEL)  # refine_merged
     return tags
 
 

@@ -26,16 +26,18 @@ import pandas as pd
 import pycolmap
 from scipy.spatial import cKDTree
 
+from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.matches_3d import Matches3D
 from pipeline.alignment.merged_model import merge_models, to_pycolmap
-from pipeline.alignment.similarity import Sim3, SimilarityEdge, umeyama
+from pipeline.alignment.similarity import Sim3, SimilarityEdge, pose_aware_similarity
 from pipeline.alignment.verification import VerificationConfig, confirmed_matches
+from pipeline.common.geometry import largest_distance
 
 
 @dataclass(frozen=True)
 class RefinementConfig:
     reprojection_px: float = VerificationConfig.reprojection_px  # a match becomes a track when confirmed ...
-    inlier_threshold: float = 0.02  # ... and within this fraction of the target's extent under the edge (RANSAC's)
+    inlier_threshold: float = AlignmentConfig.inlier_threshold  # ... and a RANSAC inlier under the edge (x extent)
     loss_scale_px: float = 1.0  # Cauchy loss scale of the bundle adjustment
     max_error_px: float = 4.0  # points reprojecting worse than this after the adjustment are removed
     # Ceres iterations: from the merged starting point 20 reach what 100 do (demo car, 120 frames: 0.347 against
@@ -50,9 +52,9 @@ class RefinementReport:
     edges: int = 0  # accepted edges whose matches became tracks
     cross_tracks: int = 0
     reprojection_before_px: float = float("nan")  # mean, every observation of the merged model
-    reprojection_after_px: float = float("nan")
+    reprojection_after_px: float = float("nan")  # after, over the points kept (a handful diverge: points_removed)
     points_removed: int = 0
-    camera_shift_rel: float = 0.0  # median camera-centre move, relative to the merged model's extent
+    camera_shift_rel: float = 0.0  # median camera-centre move / largest distance between two cameras
     reason: str = ""  # why it did not run ('' when it did)
 
     def to_metadata(self) -> dict[str, float | int | str]:
@@ -93,42 +95,61 @@ def refine_merged(models: Mapping[str, pycolmap.Reconstruction], to_reference: M
                   tracks: Mapping[tuple[str, str], pd.DataFrame],
                   config: RefinementConfig | None = None) -> tuple[pycolmap.Reconstruction, RefinementReport]:
     """The merged model (:func:`~pipeline.alignment.merged_model.merge_models`) with ``tracks`` (video pair
-    ``(a, b)`` -> :func:`cross_video_tracks` rows) added and one bundle adjustment; unrefined, with the reason,
-    when no pair of connected videos has a track."""
+    ``(a, b)`` -> :func:`cross_video_tracks` rows) added and one bundle adjustment. The plain merged model, with
+    the reason in the report, when no pair of connected videos has a track, when the reference video has fewer
+    than 3 registered cameras to re-anchor on, or when the adjustment fails or ends worse than it started."""
     config = config or RefinementConfig()
     usable = {pair: t for pair, t in tracks.items() if len(t) and pair[0] in to_reference and pair[1] in to_reference}
-    if not usable:
-        reason = ("fewer than two connected videos" if len(to_reference) < 2
-                  else "no accepted edge between connected videos")
+    reason = ("fewer than two connected videos" if len(to_reference) < 2 else
+              "no accepted edge between connected videos" if not usable else
+              "the reference video has fewer than 3 registered cameras" if reference not in models
+              or models[reference].num_reg_images() < 3 else "")
+    if reason:
         return merge_models(models, to_reference), RefinementReport(reason=reason)
-    extra = _extra_keypoints(models, usable)
+    try:
+        return _refine(models, to_reference, reference, usable, config)
+    except (RuntimeError, ValueError) as exc:  # pycolmap / Ceres errors surface as RuntimeError
+        return merge_models(models, to_reference), RefinementReport(reason=f"bundle adjustment failed: {exc}")
+
+
+def _refine(models: Mapping[str, pycolmap.Reconstruction], to_reference: Mapping[str, Sim3], reference: str,
+            tracks: Mapping[tuple[str, str], pd.DataFrame],
+            config: RefinementConfig) -> tuple[pycolmap.Reconstruction, RefinementReport]:
+    extra = _extra_keypoints(models, tracks)
     merged = merge_models(models, to_reference, {name: np.array(xy, float) for name, (_, xy) in extra.items()})
-    report = RefinementReport(edges=len(usable))
+    report = RefinementReport(edges=len(tracks))
     own_ids = set(merged.point3D_ids())
-    report.cross_tracks = _add_cross_tracks(merged, to_reference, usable, extra)
+    report.cross_tracks = _add_cross_tracks(merged, to_reference, tracks, extra)
     _colour_from_neighbours(merged, [pid for pid in merged.point3D_ids() if pid not in own_ids])
     merged.update_point_3d_errors()
     report.reprojection_before_px = float(merged.compute_mean_reprojection_error())
-    before = _centres(merged)
-    _bundle_adjust(merged, config)
+    before = _poses(merged)
+    points = merged.num_points3D()
+    if not _bundle_adjust(merged, config):
+        raise RuntimeError("Ceres found no usable solution")
     report.points_removed = _remove_bad_points(merged, config.max_error_px)
-    _reanchor(merged, before, reference)
     report.reprojection_after_px = float(merged.compute_mean_reprojection_error())
-    report.camera_shift_rel = _median_shift(before, _centres(merged))
+    if not report.reprojection_after_px <= report.reprojection_before_px or report.points_removed > 0.1 * points:
+        raise RuntimeError(f"it diverged: reprojection {report.reprojection_before_px:.2f} -> "
+                           f"{report.reprojection_after_px:.2f} px, {report.points_removed} of {points} points "
+                           f"above {config.max_error_px:g} px")
+    _reanchor(merged, before, reference)
+    report.camera_shift_rel = _median_shift(before, _poses(merged))
     return merged, report
 
 
 def _extra_keypoints(models: Mapping[str, pycolmap.Reconstruction], tracks: Mapping[tuple[str, str], pd.DataFrame]
                      ) -> dict[str, tuple[int, list[tuple[float, float]]]]:
-    """Merged image name (``video/frame``) -> (index of its first appended keypoint, the appended keypoints)."""
+    """Merged image name (``video/frame``) -> (index of its first appended keypoint, the appended keypoints), in
+    the order :func:`_add_cross_tracks` uses them: pair by pair, row by row. Every frame is registered in its
+    model (``cross_video_tracks`` keeps only matches that reproject in both)."""
     extra: dict[str, tuple[int, list[tuple[float, float]]]] = {}
     for (a, b), table in tracks.items():
         for video, side in ((a, "a"), (b, "b")):
             for frame, x, y in zip(table[f"frame_{side}"], table[f"x{side}"], table[f"y{side}"], strict=True):
                 name = f"{video}/{frame}"
                 if name not in extra:
-                    image = models[video].find_image_with_name(str(frame))
-                    extra[name] = (0 if image is None else len(image.points2D), [])
+                    extra[name] = (len(models[video].find_image_with_name(str(frame)).points2D), [])
                 extra[name][1].append((float(x), float(y)))
     return extra
 
@@ -139,7 +160,7 @@ def _add_cross_tracks(merged: pycolmap.Reconstruction, to_reference: Mapping[str
     """One two-view point per track at the midpoint of its two lifted points in the reference frame; the
     keypoints were appended to the images in the order :func:`_extra_keypoints` listed them."""
     image_ids = {image.name: image.image_id for image in merged.images.values()}
-    used = {name: 0 for name in extra}
+    used = dict.fromkeys(extra, 0)
     added = 0
     for (a, b), table in tracks.items():
         mid = (to_reference[a].apply(table[["Xa", "Ya", "Za"]].to_numpy(float))
@@ -151,6 +172,7 @@ def _add_cross_tracks(merged: pycolmap.Reconstruction, to_reference: Mapping[str
                 used[name] += 1
             merged.add_point3D(mid[k], track, np.zeros(3, np.uint8))
             added += 1
+    assert all(used[name] == len(xy) for name, (_, xy) in extra.items()), "appended keypoints left unused"
     return added
 
 
@@ -167,7 +189,9 @@ def _colour_from_neighbours(rec: pycolmap.Reconstruction, point_ids: Sequence[in
         rec.points3D[pid].color = own[int(k)][1].color
 
 
-def _bundle_adjust(rec: pycolmap.Reconstruction, config: RefinementConfig) -> None:
+def _bundle_adjust(rec: pycolmap.Reconstruction, config: RefinementConfig) -> bool:
+    """One bundle adjustment of every registered image (two cameras fix the gauge); whether Ceres' solution is
+    usable."""
     options = pycolmap.BundleAdjustmentOptions()
     options.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
     options.ceres.loss_function_scale = config.loss_scale_px
@@ -177,7 +201,8 @@ def _bundle_adjust(rec: pycolmap.Reconstruction, config: RefinementConfig) -> No
     for image_id in rec.reg_image_ids():
         ba_config.add_image(image_id)
     ba_config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
-    pycolmap.create_default_bundle_adjuster(options, ba_config, rec).solve()
+    summary = pycolmap.create_default_bundle_adjuster(options, ba_config, rec).solve()
+    return bool(summary.is_solution_usable())
 
 
 def _remove_bad_points(rec: pycolmap.Reconstruction, max_error_px: float) -> int:
@@ -189,28 +214,29 @@ def _remove_bad_points(rec: pycolmap.Reconstruction, max_error_px: float) -> int
     return len(bad)
 
 
-def _centres(rec: pycolmap.Reconstruction) -> dict[str, np.ndarray]:
-    return {im.name: np.asarray(im.projection_center()) for im in rec.images.values() if im.has_pose}
+Poses = dict[str, tuple[np.ndarray, np.ndarray]]  # image name -> (R cam_from_world (3, 3), centre (3,))
 
 
-def _reanchor(rec: pycolmap.Reconstruction, before: Mapping[str, np.ndarray], reference: str) -> None:
-    """Map ``rec`` so that the reference video's camera centres return to where they were before (least
-    squares); the bundle adjustment's gauge (two fixed cameras) may sit anywhere in the reference video."""
-    after = _centres(rec)
+def _poses(rec: pycolmap.Reconstruction) -> Poses:
+    return {im.name: (im.cam_from_world().rotation.matrix(), np.asarray(im.projection_center()))
+            for im in rec.images.values() if im.has_pose}
+
+
+def _reanchor(rec: pycolmap.Reconstruction, before: Poses, reference: str) -> None:
+    """Map ``rec`` so that the reference video's cameras return to where they were before the adjustment (the
+    rotation from their orientations, scale and shift from their centres: well posed for a path that is nearly
+    a line); the adjustment's gauge (two fixed cameras) may sit anywhere in the merged model."""
+    after = _poses(rec)
     names = [n for n in before if n.split("/", 1)[0] == reference and n in after]
-    if len(names) < 3:
-        return
-    try:
-        sim = umeyama(np.array([after[n] for n in names]), np.array([before[n] for n in names]))
-    except ValueError:
-        return
+    sim = pose_aware_similarity(np.array([after[n][1] for n in names]), np.array([before[n][1] for n in names]),
+                                [before[n][0].T @ after[n][0] for n in names])
     rec.transform(to_pycolmap(sim))
 
 
-def _median_shift(before: Mapping[str, np.ndarray], after: Mapping[str, np.ndarray]) -> float:
-    names: Sequence[str] = [n for n in before if n in after]
+def _median_shift(before: Poses, after: Poses) -> float:
+    """Median camera-centre move, relative to the largest distance between two cameras before."""
+    names = [n for n in before if n in after]
     if len(names) < 2:
         return 0.0
-    pts = np.array([before[n] for n in names])
-    extent = float(np.linalg.norm(pts.max(0) - pts.min(0))) or 1.0
-    return float(np.median([np.linalg.norm(after[n] - before[n]) for n in names]) / extent)
+    extent = largest_distance(np.array([before[n][1] for n in names])) or 1.0
+    return float(np.median([np.linalg.norm(after[n][1] - before[n][1]) for n in names]) / extent)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -86,6 +86,27 @@ def umeyama(src: np.ndarray, dst: np.ndarray) -> Sim3:
     rot = u @ sign @ vt
     scale = float(np.trace(np.diag(d) @ sign) / var_s)
     return Sim3(scale, rot, mu_d - scale * rot @ mu_s)
+
+
+def mean_rotation(rotations: Sequence[np.ndarray]) -> np.ndarray:
+    """Chordal L2 mean of (3, 3) rotation matrices."""
+    u, _, vt = np.linalg.svd(np.sum(rotations, axis=0))
+    fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    return u @ fix @ vt
+
+
+def pose_aware_similarity(src_centres: np.ndarray, dst_centres: np.ndarray,
+                          relative_rotations: Sequence[np.ndarray]) -> Sim3:
+    """Sim(3) taking camera centres ``src_centres`` (N, 3) onto ``dst_centres`` (N, 3) whose rotation is the chordal
+    mean of ``relative_rotations`` ((N,) of R_dst^T R_src, each the src -> dst rotation for exact poses); only
+    scale and translation come from the centres. Much better conditioned than Umeyama on the centres alone for
+    a camera path that is nearly a line (or a point: a camera panning on a tripod)."""
+    rot = mean_rotation(relative_rotations)
+    rotated = np.asarray(src_centres, float) @ rot.T
+    dst = np.asarray(dst_centres, float)
+    a, b = rotated - rotated.mean(0), dst - dst.mean(0)
+    scale = float(np.sum(a * b) / max(np.sum(a * a), 1e-18))
+    return Sim3(scale, rot, dst.mean(0) - scale * rotated.mean(0))
 
 
 def _is_degenerate(points: np.ndarray, tol: float = 1e-3) -> bool:

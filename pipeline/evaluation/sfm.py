@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 import pycolmap
 
-from pipeline.alignment.similarity import Sim3, ransac_umeyama, umeyama
+from pipeline.alignment.similarity import Sim3, mean_rotation, pose_aware_similarity, ransac_umeyama, umeyama
 from pipeline.common.geometry import rotation_angle_deg
 from pipeline.evaluation.groundtruth import GroundTruth
 
@@ -30,13 +30,6 @@ def registered_poses(rec: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray
     return poses
 
 
-def mean_rotation(rotations: Sequence[np.ndarray]) -> np.ndarray:
-    """Chordal L2 mean of (3, 3) rotation matrices."""
-    u, _, vt = np.linalg.svd(np.sum(rotations, axis=0))
-    fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    return u @ fix @ vt
-
-
 def fit_model_to_truth(est_centres: np.ndarray, true_centres: np.ndarray,
                        relative_rotations: Sequence[np.ndarray] | None = None) -> Sim3:
     """Sim(3) taking the model's camera centres (N, 3) onto the true ones (N, 3).
@@ -51,11 +44,7 @@ def fit_model_to_truth(est_centres: np.ndarray, true_centres: np.ndarray,
         result = ransac_umeyama(est_centres, true_centres, threshold=max(0.05 * spread, 1e-6),
                                 iterations=300, min_inliers=3)
         return result.sim if result.sim is not None else umeyama(est_centres, true_centres)
-    rot = mean_rotation(relative_rotations)
-    rotated = est_centres @ rot.T
-    a, b = rotated - rotated.mean(0), true_centres - true_centres.mean(0)
-    scale = float(np.sum(a * b) / max(np.sum(a * a), 1e-18))
-    return Sim3(scale, rot, true_centres.mean(0) - scale * rotated.mean(0))
+    return pose_aware_similarity(est_centres, true_centres, relative_rotations)
 
 
 def pose_aware_fit(rec: pycolmap.Reconstruction, gt: GroundTruth) -> Sim3 | None:

@@ -45,8 +45,8 @@ def _to_world(video: dict[str, object]) -> Sim3:
 
 
 @pytest.fixture(scope="module")
-def videos() -> tuple[dict[str, object], dict[str, object]]:
-    return _video(1, -40.0), _video(2, -30.0)  # two videos of the same box from shifted arcs
+def videos() -> tuple[dict[str, object], dict[str, object], dict[str, object]]:
+    return _video(1, -40.0), _video(2, -30.0), _video(3, -20.0)  # three videos of one box from shifted arcs
 
 
 def _matches(a: dict, b: dict, frame_pairs: list[tuple[int, int]], shuffle: tuple[int, ...] = ()) -> Matches3D:
@@ -73,17 +73,17 @@ def _edge(a: dict, b: dict, matches: Matches3D):  # type: ignore[no-untyped-def]
     return apply_verification(edge, matches, a["rec"], b["rec"])
 
 
-def _b_error(merged: pycolmap.Reconstruction, a: dict, b: dict) -> float:
-    """Median distance (world units) of B's merged cameras from the truth, the merged model put in the world by
-    the reference A's own fit to the truth."""
+def _b_error(merged: pycolmap.Reconstruction, a: dict, b: dict, key: str = "b") -> float:
+    """Median distance (world units) of video ``key``'s (B's) merged cameras from the truth, the merged model put
+    in the world by the reference A's own fit to the truth."""
     to_world = _to_world(a)
     errors = [np.linalg.norm(to_world.apply(np.asarray(im.projection_center())) - b["truth"][im.name.split("/")[1]])
-              for im in merged.images.values() if im.name.startswith("b/")]
+              for im in merged.images.values() if im.name.startswith(f"{key}/")]
     return float(np.median(errors))
 
 
 def test_refinement_pulls_a_biased_video_back_onto_the_truth(videos: tuple) -> None:
-    a, b = videos
+    a, b, _ = videos
     matches = _matches(a, b, [(2, 1), (5, 4), (8, 7)])
     edge = _edge(a, b, matches)
     assert edge.accepted, edge.reason
@@ -109,7 +109,7 @@ def test_refinement_pulls_a_biased_video_back_onto_the_truth(videos: tuple) -> N
 
 
 def test_wrong_matches_do_not_become_tracks(videos: tuple) -> None:
-    a, b = videos
+    a, b, _ = videos
     matches = _matches(a, b, [(2, 1), (5, 4), (8, 7), (3, 3)], shuffle=(3,))
     edge = _edge(a, b, matches)
     assert edge.accepted, edge.reason
@@ -122,7 +122,7 @@ def test_wrong_matches_do_not_become_tracks(videos: tuple) -> None:
 
 
 def test_a_video_outside_the_graph_is_left_out(videos: tuple) -> None:
-    a, b = videos
+    a, b, _ = videos
     matches = _matches(a, b, [(2, 1), (5, 4), (8, 7)])
     tracks = {("a", "b"): cross_video_tracks(matches, _edge(a, b, matches), a["rec"], b["rec"])}
     assert len(tracks[("a", "b")])
@@ -133,3 +133,34 @@ def test_a_video_outside_the_graph_is_left_out(videos: tuple) -> None:
                                    "a", {("a", "b"): tracks[("a", "b")].iloc[:0]})
     assert report.reason == "no accepted edge between connected videos" and report.cross_tracks == 0
     assert merged.num_reg_images() == a["rec"].num_reg_images() + b["rec"].num_reg_images()
+
+
+def test_three_videos_chained_through_the_middle_one(videos: tuple) -> None:
+    """B's frames take keypoints from two pairs (a~b and b~c): each track must point at its own."""
+    a, b, c = videos
+    ab, bc = _matches(a, b, [(2, 1), (5, 4), (8, 7)]), _matches(b, c, [(2, 1), (5, 4), (8, 7)])
+    tracks = {("a", "b"): cross_video_tracks(ab, _edge(a, b, ab), a["rec"], b["rec"]),
+              ("b", "c"): cross_video_tracks(bc, _edge(b, c, bc), b["rec"], c["rec"])}
+    fit = {key: _to_world(a).inverse().compose(_to_world(v)) for key, v in zip("abc", videos, strict=True)}
+    bias = Sim3(0.98, Rotation.from_euler("x", 1.0, degrees=True).as_matrix(), np.array([0.0, 0.02, 0.0]))
+    to_reference = {"a": Sim3.identity(), "b": bias.compose(fit["b"]), "c": bias.compose(bias.compose(fit["c"]))}
+    models = {"a": a["rec"], "b": b["rec"], "c": c["rec"]}
+    unrefined = merge_models(models, to_reference)
+    merged, report = refine_merged(models, to_reference, "a", tracks)
+    assert report.reason == "" and report.edges == 2 and report.cross_tracks == sum(len(t) for t in tracks.values())
+    for key, video in (("b", b), ("c", c)):
+        before, after = _b_error(unrefined, a, video, key), _b_error(merged, a, video, key)
+        assert after < 0.3 * before, (key, before, after)
+    assert report.reprojection_after_px < 1.0  # 0.3 px keypoint noise: every appended keypoint is in its track
+
+
+def test_a_reference_without_three_cameras_is_not_refined(videos: tuple) -> None:
+    a, b, _ = videos
+    matches = _matches(a, b, [(2, 1), (5, 4), (8, 7)])
+    tracks = {("a", "b"): cross_video_tracks(matches, _edge(a, b, matches), a["rec"], b["rec"])}
+    few = pycolmap.Reconstruction(a["rec"])
+    for image in list(few.images.values())[2:]:
+        few.deregister_frame(image.frame_id)
+    merged, report = refine_merged({"a": few, "b": b["rec"]}, {"a": Sim3.identity(), "b": Sim3.identity()}, "a",
+                                   tracks)
+    assert report.reason == "the reference video has fewer than 3 registered cameras" and report.cross_tracks == 0

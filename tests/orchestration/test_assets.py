@@ -21,7 +21,7 @@ from dagster import (
 
 from assets.definitions import build_definitions
 from assets.partitions import CAR_JOB, CARS, GROUNDING_JOB, PAIRS, STAGE_TAG, VIDEOS, partition_key
-from assets.registration import plan_pairs, plan_registration
+from assets.registration import plan_fan_in, plan_pairs, plan_registration
 from assets.versions import VERSIONS
 from howto3d.runner import run_pipeline, store_instance
 from pipeline.common.data_root import scan_data_root
@@ -293,7 +293,8 @@ def _merged_metadata(instance: DagsterInstance, car: str) -> dict[str, object]:
 
 def _check_merged_refinement_setting(config: Settings, instance: DagsterInstance, car: str) -> None:
     """The merged model is refined by default; turning that off re-derives the car's assets though no input
-    changed (the storage ids alone would call them current), once; turning it on again does the same."""
+    changed (the storage ids alone would call them current), once, and the sensor agrees; turning it on again
+    does the same. Phrase localisation does not re-run: it reads no car asset."""
     refined = _merged_metadata(instance, car)
     assert refined["refine_merged"] is True, refined
     if refined["videos"] > 1:  # connected: the edge's matches became tracks
@@ -303,9 +304,14 @@ def _check_merged_refinement_setting(config: Settings, instance: DagsterInstance
     plain = dataclasses.replace(config, refine_merged=False)
     for settings, expected in ((plain, False), (config, True)):
         outcomes = run_pipeline(settings, out=lambda _s: None, stages=("cars",))
-        assert [o.label for o in outcomes] == ["phrase_mil", car] and all(o.success for o in outcomes)
+        assert [o.label for o in outcomes] == [car] and all(o.success for o in outcomes)
         assert _merged_metadata(instance, car)["refine_merged"] is expected
         assert run_pipeline(settings, out=lambda _s: None, stages=("cars",)) == []
+        assert [r.job for r in plan_fan_in(instance, [car], stamp_tags(settings))] == [GROUNDING_JOB]  # cars current
+        other = plain if expected else config
+        (run,) = plan_fan_in(instance, [car], stamp_tags(other))  # the sensor under the other setting
+        assert (run.job, run.partition_key, run.reason) == (CAR_JOB, car,
+                                                            "merged model of another version or refinement setting")
     assert _merged_metadata(instance, car)["refinement_cross_tracks"] == refined["refinement_cross_tracks"]
 
 
