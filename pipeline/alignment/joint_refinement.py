@@ -8,8 +8,8 @@ reconstruction of the same frames, though every edge reprojected its matches wit
 confirmed (reprojecting within ``reprojection_px`` in both videos, :func:`~pipeline.alignment.verification.
 confirmed_matches`) and that are RANSAC inliers become two-view tracks between the matched frames, and the merged
 model is bundle-adjusted once with a robust (Cauchy) loss: poses, points and each video's intrinsics, as COLMAP's
-own global bundle adjustment. The result is re-anchored on the reference video's camera centres, so the merged
-model stays in the reference frame that ``sim3.parquet`` and the alignment graph name.
+own global bundle adjustment. The result is re-anchored on the reference video's cameras, so the merged model
+stays in the reference frame that ``sim3.parquet`` and the alignment graph name.
 
 The per-video models and the graph's similarities are unchanged: keypoint transfer and the grounding's training
 points use those; the refined merged model is what ``howto3d export`` and ``view`` show and what the grounding's
