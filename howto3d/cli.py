@@ -119,6 +119,9 @@ def cmd_eval_align(args: argparse.Namespace) -> int:
                                     f"no true overlap with another video ({o['shared_points']} co-visible points)"))
         if car["sim3_errors"]:
             print(format_table(pd.DataFrame(car["sim3_errors"]), ".3g"))
+        if car.get("merged_camera_error_cm") is not None:
+            print(f"merged model: {car['merged_cameras']} cameras, median {car['merged_camera_error_cm']:.3g} cm, "
+                  f"p90 {car['merged_camera_error_p90_cm']:.3g} cm from the truth after one Sim(3) of all of them")
         if car.get("edges"):
             print(format_table(pd.DataFrame(car["edges"]), ".3g"))
         for check in car.get("checks", []):

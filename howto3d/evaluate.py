@@ -106,6 +106,9 @@ def evaluate_alignment(data_root: Path | str, store_root: Path | str, car: str |
         result["edges"] = _edge_rows(edges_table({pair_key(*p): e for p, e in edges.items()}))
         result["checks"] = [{"check": g.name, "passed": g.passed, "severity": g.severity,
                              "description": g.description} for g in graph_gates(graph.graph)]
+        merged = store.load_if_present(car_key, MERGED_MODEL)
+        if merged is not None:
+            result.update(align.merged_camera_errors(merged.reconstruction, {k: t.gt for k, t in truths.items()}))
         per_car.append(result)
     return align.summarise(per_car)
 

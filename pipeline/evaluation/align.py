@@ -22,7 +22,7 @@ from pipeline.alignment.keypoint_transfer import triangulate_keypoints
 from pipeline.alignment.similarity import Sim3
 from pipeline.common.geometry import rotation_angle_deg
 from pipeline.evaluation.groundtruth import GroundTruth
-from pipeline.evaluation.sfm import pose_aware_fit, registered_poses
+from pipeline.evaluation.sfm import UNIT_TO_CM, fit_model_to_truth, pose_aware_fit, registered_poses
 from pipeline.grounding.back_projection import model_points
 
 THRESHOLDS_CM = np.arange(1, 31, dtype=float)
@@ -173,6 +173,30 @@ def evaluate_car(car_key: str, videos: int, truths: Mapping[str, VideoTruth], gr
             "connected_of_connectable": len(graph.to_reference) / max(videos - len(no_overlap), 1),
             "pck_direct": pck_curve(errors_direct).tolist(), "pck_graph": pck_curve(errors_graph).tolist(),
             "pairs": len(errors_graph), "sim3_errors": sim_rows, "disconnected": graph.disconnected}
+
+
+def merged_camera_errors(merged: pycolmap.Reconstruction, truths: Mapping[str, GroundTruth]) -> dict[str, object]:
+    """The merged model's cameras (``<video>/<frame>``) against the truth after one robust Sim(3) of all of them
+    (as ``eval sfm`` fits one video): ``merged_camera_error_cm`` (median), ``merged_camera_error_p90_cm``,
+    ``merged_cameras`` and the median per video (``merged_camera_error_by_video_cm``); None where fewer than 3
+    cameras have a truth. Scores what the merged model itself is responsible for: how well the videos' cameras
+    agree in one frame (joint refinement, pipeline.alignment.joint_refinement)."""
+    poses = registered_poses(merged)
+    truth = {f"{video}/{name}": (frame.centre, UNIT_TO_CM.get(gt.units, 100.0))
+             for video, gt in truths.items() for name, frame in gt.frames.items()}
+    names = sorted(n for n in poses if n in truth)
+    if len(names) < 3:
+        return {"merged_camera_error_cm": None, "merged_camera_error_p90_cm": None, "merged_cameras": len(names),
+                "merged_camera_error_by_video_cm": {}}
+    est, true = np.array([poses[n][1] for n in names]), np.array([truth[n][0] for n in names])
+    errors = np.linalg.norm(fit_model_to_truth(est, true).apply(est) - true, axis=1) * np.array(
+        [truth[n][1] for n in names])
+    by_video: dict[str, list[float]] = {}
+    for name, error in zip(names, errors, strict=True):
+        by_video.setdefault(name.split("/", 1)[0], []).append(float(error))
+    return {"merged_camera_error_cm": float(np.median(errors)),
+            "merged_camera_error_p90_cm": float(np.percentile(errors, 90)), "merged_cameras": len(names),
+            "merged_camera_error_by_video_cm": {v: float(np.median(e)) for v, e in sorted(by_video.items())}}
 
 
 def summarise(per_car: Sequence[dict[str, object]]) -> dict[str, object]:
