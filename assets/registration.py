@@ -150,11 +150,15 @@ class RecordedStamps:
     def get(self, name: str, car: str, key: str) -> str | None:
         """The stamp of asset ``name`` at partition ``<car>/<key>``; None when never materialised."""
         if name not in self._by_asset:
-            self._by_asset[name] = {
-                r.asset_materialization.partition: _stamp(r.asset_materialization)
-                for r in latest_records(self.instance, AssetKey(name))
-                if r.asset_materialization is not None and r.asset_materialization.partition}
+            self._by_asset[name] = recorded_stamps(self.instance, name)
         return self._by_asset[name].get(partition_key(car, key))
+
+
+def recorded_stamps(instance: DagsterInstance, name: str) -> dict[str, str | None]:
+    """Partition -> the stamp of the latest materialisation of asset ``name`` (None where it recorded none)."""
+    return {r.asset_materialization.partition: _stamp(r.asset_materialization)
+            for r in latest_records(instance, AssetKey(name))
+            if r.asset_materialization is not None and r.asset_materialization.partition}
 
 
 def _stamp(materialization: AssetMaterialization) -> str | None:
@@ -436,9 +440,7 @@ def merged_fingerprint(tags: Tags) -> str:
 def stale_merged_models(instance: DagsterInstance, cars: Iterable[str], tags: Tags) -> list[str]:
     """The cars whose latest merged model carries another stamp than :func:`merged_fingerprint` (one made before
     the stamp existed carries none); cars without a merged model are not listed. A few queries in all."""
-    recorded = {r.asset_materialization.partition: _stamp(r.asset_materialization)
-                for r in latest_records(instance, AssetKey(MERGED_MODEL))
-                if r.asset_materialization is not None and r.asset_materialization.partition}
+    recorded = recorded_stamps(instance, MERGED_MODEL)
     expected = merged_fingerprint(tags)
     return [car for car in cars if car in recorded and recorded[car] != expected]
 

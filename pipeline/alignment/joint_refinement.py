@@ -31,7 +31,7 @@ from pipeline.alignment.matches_3d import Matches3D
 from pipeline.alignment.merged_model import merge_models, to_pycolmap
 from pipeline.alignment.similarity import Sim3, SimilarityEdge, pose_aware_similarity
 from pipeline.alignment.verification import VerificationConfig, confirmed_matches
-from pipeline.common.geometry import largest_distance
+from pipeline.common.geometry import largest_distance, registered_poses
 
 
 @dataclass(frozen=True)
@@ -123,7 +123,7 @@ def _refine(models: Mapping[str, pycolmap.Reconstruction], to_reference: Mapping
     _colour_from_neighbours(merged, [pid for pid in merged.point3D_ids() if pid not in own_ids])
     merged.update_point_3d_errors()
     report.reprojection_before_px = float(merged.compute_mean_reprojection_error())
-    before = _poses(merged)
+    before = registered_poses(merged)
     points = merged.num_points3D()
     if not _bundle_adjust(merged, config):
         raise RuntimeError("Ceres found no usable solution")
@@ -134,7 +134,7 @@ def _refine(models: Mapping[str, pycolmap.Reconstruction], to_reference: Mapping
                            f"{report.reprojection_after_px:.2f} px, {report.points_removed} of {points} points "
                            f"above {config.max_error_px:g} px")
     _reanchor(merged, before, reference)
-    report.camera_shift_rel = _median_shift(before, _poses(merged))
+    report.camera_shift_rel = _median_shift(before, registered_poses(merged))
     return merged, report
 
 
@@ -217,16 +217,11 @@ def _remove_bad_points(rec: pycolmap.Reconstruction, max_error_px: float) -> int
 Poses = dict[str, tuple[np.ndarray, np.ndarray]]  # image name -> (R cam_from_world (3, 3), centre (3,))
 
 
-def _poses(rec: pycolmap.Reconstruction) -> Poses:
-    return {im.name: (im.cam_from_world().rotation.matrix(), np.asarray(im.projection_center()))
-            for im in rec.images.values() if im.has_pose}
-
-
 def _reanchor(rec: pycolmap.Reconstruction, before: Poses, reference: str) -> None:
     """Map ``rec`` so that the reference video's cameras return to where they were before the adjustment (the
     rotation from their orientations, scale and shift from their centres: well posed for a path that is nearly
     a line); the adjustment's gauge (two fixed cameras) may sit anywhere in the merged model."""
-    after = _poses(rec)
+    after = registered_poses(rec)
     names = [n for n in before if n.split("/", 1)[0] == reference and n in after]
     sim = pose_aware_similarity(np.array([after[n][1] for n in names]), np.array([before[n][1] for n in names]),
                                 [before[n][0].T @ after[n][0] for n in names])

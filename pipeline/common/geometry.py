@@ -1,8 +1,8 @@
 """Small geometric helpers shared by several paper stages (no Dagster, no I/O).
 
 ``l2_normalise`` for descriptor rows, ``rotation_angle_deg`` of a rotation matrix, ``model_extent`` /
-``model_centre`` for a COLMAP model's size and scene position, and ``magsac_fundamental`` for an epipolar
-inlier mask.
+``model_centre`` for a COLMAP model's size and scene position, ``registered_poses`` of its cameras, and
+``magsac_fundamental`` for an epipolar inlier mask.
 """
 
 from __future__ import annotations
@@ -50,6 +50,16 @@ def model_centre(rec: pycolmap.Reconstruction) -> np.ndarray:
     """``(3,)`` median of the model's points: where its scene is (the origin is at a camera)."""
     pts = np.array([p.xyz for p in rec.points3D.values()]).reshape(-1, 3)
     return np.median(pts, axis=0) if len(pts) else np.zeros(3)
+
+
+def registered_poses(rec: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Image name -> (R (3, 3) cam_from_world, centre (3,)) for every registered image."""
+    poses = {}
+    for im in rec.images.values():
+        if im.has_pose:
+            pose = im.cam_from_world()
+            poses[im.name] = (pose.rotation.matrix(), np.asarray(im.projection_center()))
+    return poses
 
 
 def rotation_angle_deg(r: np.ndarray) -> float:

@@ -22,7 +22,7 @@ from pipeline.alignment.keypoint_transfer import triangulate_keypoints
 from pipeline.alignment.similarity import Sim3
 from pipeline.common.geometry import rotation_angle_deg
 from pipeline.evaluation.groundtruth import GroundTruth
-from pipeline.evaluation.sfm import UNIT_TO_CM, fit_model_to_truth, pose_aware_fit, registered_poses
+from pipeline.evaluation.sfm import centre_errors_cm, pose_aware_fit, registered_poses
 from pipeline.grounding.back_projection import model_points
 
 THRESHOLDS_CM = np.arange(1, 31, dtype=float)
@@ -179,18 +179,18 @@ def merged_camera_errors(merged: pycolmap.Reconstruction, truths: Mapping[str, G
     """The merged model's cameras (``<video>/<frame>``) against the truth after one robust Sim(3) of all of them
     (as ``eval sfm`` fits one video): ``merged_camera_error_cm`` (median), ``merged_camera_error_p90_cm``,
     ``merged_cameras`` and the median per video (``merged_camera_error_by_video_cm``); None where fewer than 3
-    cameras have a truth. Scores what the merged model itself is responsible for: how well the videos' cameras
-    agree in one frame (joint refinement, pipeline.alignment.joint_refinement)."""
+    cameras have a truth, or where the videos' truths are in different units (one fit cannot mix them). Scores
+    what the merged model itself is responsible for: how well the videos' cameras agree in one frame (joint
+    refinement, pipeline.alignment.joint_refinement)."""
     poses = registered_poses(merged)
-    truth = {f"{video}/{name}": (frame.centre, UNIT_TO_CM.get(gt.units, 100.0))
-             for video, gt in truths.items() for name, frame in gt.frames.items()}
+    truth = {f"{video}/{name}": frame.centre for video, gt in truths.items() for name, frame in gt.frames.items()}
     names = sorted(n for n in poses if n in truth)
-    if len(names) < 3:
+    units = {gt.units for gt in truths.values()}
+    if len(names) < 3 or len(units) != 1:
         return {"merged_camera_error_cm": None, "merged_camera_error_p90_cm": None, "merged_cameras": len(names),
                 "merged_camera_error_by_video_cm": {}}
-    est, true = np.array([poses[n][1] for n in names]), np.array([truth[n][0] for n in names])
-    errors = np.linalg.norm(fit_model_to_truth(est, true).apply(est) - true, axis=1) * np.array(
-        [truth[n][1] for n in names])
+    errors = centre_errors_cm(np.array([poses[n][1] for n in names]), np.array([truth[n] for n in names]),
+                              units.pop())
     by_video: dict[str, list[float]] = {}
     for name, error in zip(names, errors, strict=True):
         by_video.setdefault(name.split("/", 1)[0], []).append(float(error))

@@ -13,21 +13,11 @@ import numpy as np
 import pycolmap
 
 from pipeline.alignment.similarity import Sim3, mean_rotation, pose_aware_similarity, ransac_umeyama, umeyama
-from pipeline.common.geometry import rotation_angle_deg
+from pipeline.common.geometry import registered_poses, rotation_angle_deg
 from pipeline.evaluation.groundtruth import GroundTruth
 
 UNIT_TO_CM = {"m": 100.0, "cm": 1.0, "mm": 0.1}
 GROSS_FACTOR = 10.0  # a camera this many times the median centre error off is grossly misplaced
-
-
-def registered_poses(rec: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Frame name -> (R (3, 3) cam_from_world, centre (3,)) for every registered image."""
-    poses = {}
-    for im in rec.images.values():
-        if im.has_pose:
-            pose = im.cam_from_world()
-            poses[im.name] = (pose.rotation.matrix(), np.asarray(im.projection_center()))
-    return poses
 
 
 def fit_model_to_truth(est_centres: np.ndarray, true_centres: np.ndarray,
@@ -57,6 +47,13 @@ def pose_aware_fit(rec: pycolmap.Reconstruction, gt: GroundTruth) -> Sim3 | None
                               [gt.frames[n].cam_from_world[:, :3].T @ poses[n][0] for n in names])
 
 
+def centre_errors_cm(est_centres: np.ndarray, true_centres: np.ndarray, units: str) -> np.ndarray:
+    """``(N,)`` distances (cm) of the model's camera centres (N, 3) from the true ones (N, 3, in ``units``) after
+    the robust Sim(3) fit of the first onto the second (:func:`fit_model_to_truth` on the centres)."""
+    sim = fit_model_to_truth(est_centres, true_centres)
+    return np.linalg.norm(sim.apply(est_centres) - true_centres, axis=1) * UNIT_TO_CM.get(units, 100.0)
+
+
 def score_model(video: str, rec: pycolmap.Reconstruction, sampled: Sequence[str], gt: GroundTruth) -> dict[str, object]:
     """One evaluation row for ``video``: registration and pose errors against ``gt``."""
     poses = {n: p for n, p in registered_poses(rec).items() if n in gt.frames}
@@ -77,8 +74,7 @@ def score_model(video: str, rec: pycolmap.Reconstruction, sampled: Sequence[str]
     names = sorted(poses)
     est_c = np.array([poses[n][1] for n in names])
     true_c = np.array([gt.frames[n].centre for n in names])
-    sim = fit_model_to_truth(est_c, true_c)
-    centre_err = np.linalg.norm(sim.apply(est_c) - true_c, axis=1) * UNIT_TO_CM.get(gt.units, 100.0)
+    centre_err = centre_errors_cm(est_c, true_c, gt.units)
     # The aligning rotation comes from the camera orientations, not from the centres: a video's
     # camera path is often nearly a line, which leaves the rotation about it ill-determined.
     relative = [gt.frames[n].cam_from_world[:, :3].T @ poses[n][0] for n in names]  # = R_align if exact

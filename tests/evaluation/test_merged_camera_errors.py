@@ -9,21 +9,14 @@ from scipy.spatial.transform import Rotation
 from pipeline.alignment.similarity import Sim3
 from pipeline.evaluation.align import merged_camera_errors
 from pipeline.evaluation.groundtruth import GroundTruth, GtFrame
-
-
-def _look_at(centre: np.ndarray) -> np.ndarray:
-    """(3, 3) cam_from_world rotation of a camera at ``centre`` looking at the origin (+y down)."""
-    z = -centre / np.linalg.norm(centre)
-    x = np.cross(np.array([0.0, 1.0, 0.0]), z)
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z])
+from synthetic.camera import look_at
 
 
 def _truth(centres: list[np.ndarray]) -> GroundTruth:
-    frames = {}
-    for k, c in enumerate(centres):
-        r = _look_at(c)
-        frames[f"{k:06d}"] = GtFrame(f"{k:06d}", k / 10, 640, 480, np.eye(3), np.hstack([r, (-r @ c)[:, None]]))
+    """Cameras at ``centres`` looking at the origin."""
+    up = np.array([0.0, 1.0, 0.0])
+    frames = {f"{k:06d}": GtFrame(f"{k:06d}", k / 10, 640, 480, np.eye(3), look_at(c, np.zeros(3), up))
+              for k, c in enumerate(centres)}
     return GroundTruth("m", frames, {}, {}, {})
 
 
