@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -193,14 +194,86 @@ def test_sift_resize_keeps_convention() -> None:
 def test_keypoint_grid(extractor: LocalFeatureExtractor, fountain_features: Features) -> None:
     """Where the detector's pixel grid shows, keypoints sit on pixel centres k + 0.5 (COLMAP convention).
 
-    XFeat and DISK return grid positions (768 x 512 is a multiple of 32: XFeat does not resize). ALIKED refines
-    grid maxima by a soft-argmax, so its fractional parts pile up around 0.5 (they would pile up around 0 without
-    the +0.5 shift; uniform gives a mean |frac - 0.5| of 0.25). SIFT (sub-pixel fit) is uniform.
+    XFeat (by default) and DISK return grid positions (768 x 512 is a multiple of 32: XFeat does not resize).
+    ALIKED refines grid maxima by a soft-argmax, so its fractional parts pile up around 0.5 (they would pile up
+    around 0 without the +0.5 shift; uniform gives a mean |frac - 0.5| of 0.25); XFeat's optional parabola
+    (``subpixel``) moves them by up to half a pixel either way. SIFT (sub-pixel fit) is uniform.
     """
     frac = fountain_features.keypoints - np.floor(fountain_features.keypoints)
-    if extractor.name in ("xfeat", "disk"):
+    if extractor.name == "disk":
         np.testing.assert_allclose(frac, 0.5, atol=1e-4)
+    elif extractor.name == "xfeat":
+        np.testing.assert_allclose(frac, 0.5, atol=1e-4)
+        refined = create_extractor("xfeat", subpixel=True).extract(_fountain_image(4))
+        _check_same_maxima(refined, fountain_features, ratio=(1.0, 1.0))
+        refined_frac = refined.keypoints - np.floor(refined.keypoints)
+        assert 0.12 < np.abs(refined_frac - 0.5).mean() < 0.3  # measured 0.19
     elif extractor.name == "aliked":
         assert np.abs(frac - 0.5).mean() < 0.15  # measured 0.09
     else:
         assert np.std(frac) > 0.25  # measured 0.29
+
+
+def _check_same_maxima(refined: Features, grid: Features, ratio: tuple[float, float]) -> None:
+    """The sub-pixel keypoints are XFeat's own maxima (same order and scores), each moved by at most half a pixel
+    of XFeat's 32-multiple grid (``ratio`` = image / grid size per axis), with nearly the same descriptors."""
+    assert len(refined) == len(grid)
+    np.testing.assert_array_equal(refined.scores, grid.scores)
+    shift = np.abs(refined.keypoints - grid.keypoints)
+    assert np.all(shift <= 0.5 * np.array(ratio) + 1e-4)
+    assert np.all(shift.max(axis=0) > 0.45 * np.array(ratio))  # both axes move, each by its own ratio
+    assert np.median(np.sum(refined.descriptors * grid.descriptors, axis=1)) > 0.999
+
+
+def test_xfeat_subpixel_on_a_resized_grid() -> None:
+    """A 421 x 283 crop is resized by XFeat to 416 x 256: offsets are scaled per axis (x 421/416, y 283/256)."""
+    _require("xfeat")
+    crop = _fountain_image(4)[100:383, 200:621]
+    refined = create_extractor("xfeat", subpixel=True).extract(crop)
+    grid = create_extractor("xfeat").extract(crop)
+    assert len(refined) > 500
+    _check_same_maxima(refined, grid, ratio=(421 / 416, 283 / 256))
+
+
+def _texture(width: int, height: int, seed: int) -> np.ndarray:
+    """(H, W, 3) uint8 grey texture: random signed dots blurred at three scales."""
+    rng = np.random.default_rng(seed)
+    image = np.zeros((height, width), np.float32)
+    for sigma, count in [(1.5, 1500), (3.0, 400), (6.0, 100)]:
+        layer = np.zeros((height, width), np.float32)
+        layer[rng.integers(0, height, count), rng.integers(0, width, count)] = rng.uniform(-1, 1, count) * 255 * sigma
+        image += cv2.GaussianBlur(layer, (0, 0), sigma)
+    return np.repeat(np.clip(128 + image, 0, 255).astype(np.uint8)[:, :, None], 3, axis=2)
+
+
+def _homography_match_errors(extractor: LocalFeatureExtractor, image: np.ndarray, homography: np.ndarray) -> np.ndarray:
+    """Pixel distances between mutual-nearest-neighbour matches of ``image`` and its warp and their true positions."""
+    height, width = image.shape[:2]
+    warped = cv2.warpPerspective(image, homography, (width, height), flags=cv2.INTER_CUBIC)
+    first, second = extractor.extract(image), extractor.extract(warped)
+    similarity = first.descriptors @ second.descriptors.T
+    forward, backward = similarity.argmax(1), similarity.argmax(0)
+    mutual = np.flatnonzero(backward[forward] == np.arange(len(forward)))
+    # cv2 maps pixel indices; COLMAP keypoints are index + 0.5
+    truth = cv2.perspectiveTransform((first.keypoints[mutual] - 0.5)[None].astype(np.float64), homography)[0]
+    errors = np.linalg.norm(truth - (second.keypoints[forward[mutual]] - 0.5), axis=1)
+    return errors[errors < 3.0]  # the correct matches
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_xfeat_subpixel_keypoints_are_more_accurate(seed: int) -> None:
+    """Under a known homography (5 deg, 7 % zoom, a fractional shift) the sub-pixel keypoints land closer to where
+    the warp puts them than XFeat's integer maxima: median error 0.64-0.77 px against 0.95-1.05 (measured, seeds
+    0-3), so at least 15 % lower."""
+    _require("xfeat")
+    affine = cv2.getRotationMatrix2D((256, 192), 5.0, 1.07)
+    affine[:, 2] += [3.3, -2.7]
+    homography = np.vstack([affine, [0.0, 0.0, 1.0]])
+    image = _texture(512, 384, seed)
+    medians = {}
+    for subpixel in (False, True):
+        errors = _homography_match_errors(create_extractor("xfeat", 1024, subpixel=subpixel), image, homography)
+        assert len(errors) > 300
+        medians[subpixel] = float(np.median(errors))
+    assert medians[True] < 0.85 * medians[False], medians
+    assert medians[True] < 0.9, medians
