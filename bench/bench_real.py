@@ -53,10 +53,11 @@ import numpy as np
 import pandas as pd
 
 from howto3d.tables import format_table
-from pipeline.common.geometry import largest_distance, rotation_angle_deg
+from pipeline.alignment.similarity import mean_rotation
+from pipeline.common.geometry import largest_distance, registered_poses, rotation_angle_deg
 from pipeline.common.store import UNPARTITIONED, Store
 from pipeline.evaluation.groundtruth import load_ground_truth
-from pipeline.evaluation.sfm import fit_model_to_truth, mean_rotation, registered_poses
+from pipeline.evaluation.sfm import fit_model_to_truth
 
 ROOT = Path(__file__).resolve().parents[1]
 SINGLE = ("fountain_p11", "temple_sparse_ring", "fox_phone")

@@ -72,11 +72,13 @@ def log(msg: str) -> None:
     print(f"[bench_sfm_seeds {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def sweep(data: str, store_root: str, variants: list[str], seeds: list[int], only: list[str] | None,
-          json_path: str | None = None) -> list[dict]:
+def sweep(data: str, store_root: str, variants: dict[str, tuple[str, dict[str, object]]], seeds: list[int],
+          only: list[str] | None, json_path: str | None = None) -> list[dict]:
+    """Rows of every (video, variant, seed); ``variants`` maps each name to :func:`parse_variant`'s result."""
     store, settings, rows = Store(store_root), ReconstructionSettings(), []
-    extractors = {v: create_extractor(b, **{"max_keypoints": Settings.max_keypoints, **o})
-                  for v, (b, o) in ((v, parse_variant(v)) for v in variants)}
+    extractors = {name: create_extractor(backend, **{"max_keypoints": Settings.max_keypoints, **options})
+                  for name, (backend, options) in variants.items()}
+    matchers = {name: create_matcher("mnn", features=backend) for name, (backend, _) in variants.items()}
     for video in scan_data_root(data):
         if video.ground_truth is None or (only and video.label not in only):
             continue
@@ -89,7 +91,7 @@ def sweep(data: str, store_root: str, variants: list[str], seeds: list[int], onl
         truth = load_ground_truth(video.ground_truth)
         for variant, extractor in extractors.items():
             features = [extractor.extract(image) for image in frames.images]
-            pairs = match_pairs(features, create_matcher("mnn", features=extractor.name), wanted)
+            pairs = match_pairs(features, matchers[variant], wanted)
             for seed in seeds:
                 row = {"video": video.label, "variant": variant, "seed": seed, "frames": len(frames.names)}
                 row.update(build_and_score(video.label, frames, features, pairs, settings, seed, truth))
@@ -154,11 +156,10 @@ def main() -> None:
     if len(set(args.variants)) != len(args.variants):
         sys.exit("bench_sfm_seeds: a variant is named twice")
     try:
-        for variant in args.variants:
-            parse_variant(variant)
+        variants = {variant: parse_variant(variant) for variant in args.variants}
     except ValueError as err:
         sys.exit(f"bench_sfm_seeds: {err}")
-    rows = sweep(args.data, args.store, args.variants, args.seeds, args.only, args.json)
+    rows = sweep(args.data, args.store, variants, args.seeds, args.only, args.json)
     if not rows:
         sys.exit("bench_sfm_seeds: no video with ground truth, frames and global descriptors in the store")
     per_video, summary = tables(rows, args.variants)

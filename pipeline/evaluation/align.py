@@ -20,9 +20,9 @@ import pycolmap
 from pipeline.alignment.alignment_graph import AlignmentGraph
 from pipeline.alignment.keypoint_transfer import triangulate_keypoints
 from pipeline.alignment.similarity import Sim3
-from pipeline.common.geometry import rotation_angle_deg
+from pipeline.common.geometry import registered_poses, rotation_angle_deg
 from pipeline.evaluation.groundtruth import GroundTruth
-from pipeline.evaluation.sfm import centre_errors_cm, pose_aware_fit, registered_poses
+from pipeline.evaluation.sfm import centre_errors_cm, pose_aware_fit
 from pipeline.grounding.back_projection import model_points
 
 THRESHOLDS_CM = np.arange(1, 31, dtype=float)

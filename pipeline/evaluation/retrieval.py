@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 
 from pipeline.alignment.similarity import Sim3
+from pipeline.common.geometry import registered_poses
 from pipeline.evaluation.groundtruth import GroundTruth, GtFrame
-from pipeline.evaluation.sfm import fit_model_to_truth, registered_poses
+from pipeline.evaluation.sfm import fit_model_to_truth
 
 
 def _frames_of(gt: GroundTruth | Mapping[str, GtFrame]) -> Mapping[str, GtFrame]:

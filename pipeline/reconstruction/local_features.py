@@ -425,7 +425,7 @@ class XFeatExtractor(_TorchExtractor):
         heatmap = model.get_kpts_heatmap(logits)  # (1, 1, grid_h, grid_w)
         peaks = model.NMS(heatmap, threshold=self.detection_threshold, kernel_size=5)[0]  # (N, 2) x, y
         if peaks.shape[0] == 0:
-            return peaks.float(), torch.zeros((0, 64)), torch.zeros(0)
+            return peaks.float(), torch.zeros((0, self.descriptor_dim)), torch.zeros(0)
         # XFeat's own score and top-k, so that only the positions differ from detectAndCompute's
         scores = _sample(heatmap, peaks, grid_h, grid_w, "nearest") * _sample(reliability, peaks, grid_h, grid_w)
         scores[torch.all(peaks == 0, dim=-1)] = -1  # XFeat drops (0, 0): its padding value
