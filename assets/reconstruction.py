@@ -176,6 +176,7 @@ def build_video_assets() -> list[AssetsDefinition]:
             "points3D": int(s["points3D"]), "mean_reprojection_error_px": float(s["mean_reprojection_error_px"]),
             "mean_track_length": float(s["mean_track_length"]), "seconds": float(s["sfm_seconds"]),
             "discarded_models": len(model.discarded), FINGERPRINT: model_fingerprint(source, stamps.tags),
+            "mapper_attempts": int(s.get("mapper_attempts", 1)),
             "sanity_removed_frames": len(model.removed),
             "sanity_agreeing_pairs": f"{int(s.get('sanity_agreeing_pairs', 0))}/"
                                      f"{int(s.get('sanity_checked_pairs', 0))}",

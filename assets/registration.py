@@ -234,8 +234,12 @@ def descriptors_stamp(video: VideoSource, tags: Tags = NO_TAGS) -> str:
 
 
 def _alignment_features_tag(tags: Tags) -> str:
-    """The ``alignment_features`` step's version and settings tag."""
-    return f"a{VERSIONS[ALIGNMENT_FEATURES]}{tags.get(ALIGNMENT_FEATURES, '')}"
+    """The ``alignment_features`` step's version and settings tag. Cross-video features at other than the default
+    settings may be a local-features preset (``--alignment-features xfeat``), so they carry its version too."""
+    own = tags.get(ALIGNMENT_FEATURES, "")
+    preset = VERSIONS[LOCAL_FEATURES]
+    return f"a{VERSIONS[ALIGNMENT_FEATURES]}{own}" + (f"l{preset}" if own and preset != STAMP_BASELINE[LOCAL_FEATURES]
+                                                      else "")
 
 
 def alignment_features_stamp(video: VideoSource, tags: Tags = NO_TAGS) -> str:

@@ -1,7 +1,7 @@
 """Per-video SfM across COLMAP seeds: local-feature variants rebuilt from a store's frames, scored against truth.
 
     .venv/bin/python bench/bench_sfm_seeds.py --data data/bench_real --store store/bench_real/ours \
-        --variants xfeat xfeat:subpixel=1 --seeds 0 1 2 --json store/sfm_seeds.json
+        --variants xfeat:subpixel=0 xfeat --seeds 0 1 2 --json store/sfm_seeds.json
 
 A per-video model of a few frames moves from one COLMAP seed to the next by as much as a feature change does
 (fountain-P11: 0.47-0.72 cm with the same features), so one run per setting cannot tell two settings apart. For
@@ -73,8 +73,9 @@ def log(msg: str) -> None:
 
 
 def sweep(data: str, store_root: str, variants: dict[str, tuple[str, dict[str, object]]], seeds: list[int],
-          only: list[str] | None, json_path: str | None = None) -> list[dict]:
-    """Rows of every (video, variant, seed); ``variants`` maps each name to :func:`parse_variant`'s result."""
+          only: list[str] | None, json_path: str | None = None, attempts: int | None = None) -> list[dict]:
+    """Rows of every (video, variant, seed); ``variants`` maps each name to :func:`parse_variant`'s result;
+    ``attempts``: verifications and mappings per model (None: the SfM default, ``SfmConfig.mapper_attempts``)."""
     store, settings, rows = Store(store_root), ReconstructionSettings(), []
     extractors = {name: create_extractor(backend, **{"max_keypoints": Settings.max_keypoints, **options})
                   for name, (backend, options) in variants.items()}
@@ -94,7 +95,7 @@ def sweep(data: str, store_root: str, variants: dict[str, tuple[str, dict[str, o
             pairs = match_pairs(features, matchers[variant], wanted)
             for seed in seeds:
                 row = {"video": video.label, "variant": variant, "seed": seed, "frames": len(frames.names)}
-                row.update(build_and_score(video.label, frames, features, pairs, settings, seed, truth))
+                row.update(build_and_score(video.label, frames, features, pairs, settings, seed, truth, attempts))
                 rows.append(row)
                 log(f"{video.label} {variant} seed {seed}: {row['registered']}/{len(frames.names)}, "
                     f"{row['median_centre_error_cm']:.3g}")
@@ -104,26 +105,30 @@ def sweep(data: str, store_root: str, variants: dict[str, tuple[str, dict[str, o
 
 
 def build_and_score(label: str, frames: FrameSet, features: list, pairs: dict, settings: ReconstructionSettings,
-                    seed: int, truth: GroundTruth) -> dict[str, object]:
+                    seed: int, truth: GroundTruth, attempts: int | None = None) -> dict[str, object]:
     """One model with COLMAP seed ``seed``, scored; a video COLMAP cannot reconstruct scores 0 registered."""
     t0 = time.perf_counter()
     config = dataclasses.replace(settings.sfm_config(), random_seed=seed)
+    if attempts is not None:
+        config = dataclasses.replace(config, mapper_attempts=attempts)
     try:
         model = reconstruct_video(label, frames.names, features, pairs, frames.by_name(), config)
     except ReconstructionError as err:
         log(f"{label} seed {seed}: {err}")
         return {"registered": 0, "removed": 0, "median_centre_error_cm": float("nan"),
-                "max_centre_error_cm": float("nan"), "seconds": time.perf_counter() - t0}
+                "max_centre_error_cm": float("nan"), "attempts": config.mapper_attempts,
+                "seconds": time.perf_counter() - t0}
     score = score_model(label, model.reconstruction, model.frame_names, truth)
     return {"registered": score["registered"], "removed": len(model.removed),
             "median_centre_error_cm": score["median_centre_error_cm"],
             "max_centre_error_cm": score.get("max_centre_error_cm", float("nan")),
-            "seconds": time.perf_counter() - t0}
+            "attempts": int(model.stats.get("mapper_attempts", 1)), "seconds": time.perf_counter() - t0}
 
 
 def tables(rows: list[dict], variants: list[str]) -> tuple[pd.DataFrame, pd.DataFrame]:
     df = pd.DataFrame(rows)
-    df["cell"] = [f"{r.registered}/{r.frames} rm {r.removed}, {r.median_centre_error_cm:.3g}" for r in df.itertuples()]
+    df["cell"] = [f"{r.registered}/{r.frames} rm {r.removed}, {r.median_centre_error_cm:.3g}"
+                  + (f" ({r.attempts} tries)" if r.attempts > 1 else "") for r in df.itertuples()]
     per_video = df.pivot_table(index=["video", "variant"], columns="seed", values="cell", aggfunc="first")
     per_video.columns = [f"seed {s}" for s in per_video.columns]
     medians = df.groupby(["video", "variant"]).median_centre_error_cm.median()
@@ -146,10 +151,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True, help="the data root the store was built from (ground truth)")
     ap.add_argument("--store", required=True, help="a store with the videos' frames and global descriptors")
-    ap.add_argument("--variants", nargs="+", default=["xfeat", "xfeat:subpixel=1"])
+    ap.add_argument("--variants", nargs="+", default=["xfeat:subpixel=0", "xfeat"],
+                    help="BACKEND[:KEY=VALUE,...]; the first is the baseline of the summary's ratios (default: "
+                         "XFeat's integer keypoints, then the default sub-pixel ones)")
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--only", nargs="+", help="video labels (car/video) to include")
     ap.add_argument("--json", help="also write the rows to this file")
+    ap.add_argument("--attempts", type=int, metavar="N",
+                    help="verifications and mappings per model before it counts as failed (default: the SfM "
+                         "default, 3; 1 shows how often a single one fails)")
     args = ap.parse_args()
     if not Path(args.store).is_dir():
         sys.exit(f"bench_sfm_seeds: no store at {args.store} (run howto3d run on the data root first)")
@@ -159,7 +169,7 @@ def main() -> None:
         variants = {variant: parse_variant(variant) for variant in args.variants}
     except ValueError as err:
         sys.exit(f"bench_sfm_seeds: {err}")
-    rows = sweep(args.data, args.store, variants, args.seeds, args.only, args.json)
+    rows = sweep(args.data, args.store, variants, args.seeds, args.only, args.json, args.attempts)
     if not rows:
         sys.exit("bench_sfm_seeds: no video with ground truth, frames and global descriptors in the store")
     per_video, summary = tables(rows, args.variants)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +63,11 @@ class SfmConfig:
     ba_schedule: str = "video"  # incremental mapper's bundle adjustments: video (BA_SCHEDULES) or colmap's defaults
     sanity_check: bool = True  # de-register cameras the model sanity check rejects (pipeline.reconstruction.sanity)
     scratch_root: str | None = None  # where the COLMAP database and models are built (None: the system temp folder)
+    # A short video whose parts are weakly linked can give a wrong initial pair at one seed and a right model at the
+    # next (the RANSAC of verification and the mapper's initial-pair trials both vary; docs/benchmarks.md, "A failed
+    # mapping retried at other seeds"): a video that gives no usable model is verified and mapped again at the next
+    # seeds, up to this many times in all
+    mapper_attempts: int = 3
 
 
 @dataclass
@@ -218,9 +223,10 @@ def reconstruct_video(video: str, names: Sequence[str], features: Sequence[Featu
     """Reconstruct one video from its frames' features and pairwise matches.
 
     ``names`` (N,) are the frames' source names, ``features[i]`` their keypoints in COLMAP
-    pixel convention and ``matches[(i, j)]`` (M, 2) keypoint index pairs. Raises
-    :class:`ReconstructionError` naming ``video`` when no model is built or the largest one
-    registers too few frames.
+    pixel convention and ``matches[(i, j)]`` (M, 2) keypoint index pairs. A video that gives no usable
+    model is verified and mapped again at the next seeds (``config.mapper_attempts`` in all; the attempts
+    taken are ``stats["mapper_attempts"]``). Raises :class:`ReconstructionError` naming ``video`` when no
+    attempt builds a model whose largest part registers enough frames, before and after the sanity check.
     """
     config = config or SfmConfig()
     say = progress or (lambda _msg: None)
@@ -232,6 +238,28 @@ def reconstruct_video(video: str, names: Sequence[str], features: Sequence[Featu
             f"(median {int(np.median(counts)) if counts else 0} keypoints per frame: featureless or unrelated frames)"
         )
     t0 = time.perf_counter()
+    attempts = max(1, config.mapper_attempts)
+    failure = None
+    for attempt in range(attempts):
+        seeded = replace(config, random_seed=config.random_seed + attempt)
+        try:
+            model = _reconstruct_once(video, names, features, matches, images, seeded, usable, say)
+        except ReconstructionError as error:
+            failure = error
+            if attempt + 1 < attempts:
+                say(f"{error}; verifying and mapping again at seed {seeded.random_seed + 1}")
+            continue
+        model.stats["mapper_attempts"] = attempt + 1
+        model.stats["sfm_seconds"] = time.perf_counter() - t0
+        return model
+    raise ReconstructionError(f"{failure}" + (f" (tried at {attempts} seeds)" if attempts > 1 else "")) from None
+
+
+def _reconstruct_once(video: str, names: Sequence[str], features: Sequence[Features],
+                      matches: Mapping[tuple[int, int], np.ndarray], images: Mapping[str, np.ndarray] | None,
+                      config: SfmConfig, usable: int, say: Callable[[str], None]) -> SfmModel:
+    """Verification and mapping at ``config.random_seed``: the largest model, sanity-checked."""
+    t0 = time.perf_counter()
     with scratch_dir("howto3d-sfm", config.scratch_root) as tmp:
         tmp_path = Path(tmp)
         db_path = tmp_path / "database.db"
@@ -241,10 +269,7 @@ def reconstruct_video(video: str, names: Sequence[str], features: Sequence[Featu
         (tmp_path / "images").mkdir()
         models = run_mapper(db_path, tmp_path / "images", tmp_path / "sparse", config, len(names))
     model = _keep_largest(video, list(models.values()), names, images, config, time.perf_counter() - t0)
-    if config.sanity_check:
-        model = _sane(model, features, matches, config, say)
-    model.stats["sfm_seconds"] = time.perf_counter() - t0
-    return model
+    return _sane(model, features, matches, config, say) if config.sanity_check else model
 
 
 def _sane(model: SfmModel, features: Sequence[Features], matches: Mapping[tuple[int, int], np.ndarray],

@@ -194,20 +194,20 @@ def test_sift_resize_keeps_convention() -> None:
 def test_keypoint_grid(extractor: LocalFeatureExtractor, fountain_features: Features) -> None:
     """Where the detector's pixel grid shows, keypoints sit on pixel centres k + 0.5 (COLMAP convention).
 
-    XFeat (by default) and DISK return grid positions (768 x 512 is a multiple of 32: XFeat does not resize).
-    ALIKED refines grid maxima by a soft-argmax, so its fractional parts pile up around 0.5 (they would pile up
-    around 0 without the +0.5 shift; uniform gives a mean |frac - 0.5| of 0.25); XFeat's optional parabola
-    (``subpixel``) moves them by up to half a pixel either way. SIFT (sub-pixel fit) is uniform.
+    DISK and XFeat's own detection (``subpixel=False``) return grid positions (768 x 512 is a multiple of 32:
+    XFeat does not resize). ALIKED refines grid maxima by a soft-argmax, so its fractional parts pile up around 0.5
+    (they would pile up around 0 without the +0.5 shift; uniform gives a mean |frac - 0.5| of 0.25); the xfeat
+    preset's parabola (``subpixel``, the default) moves XFeat's maxima by up to half a pixel either way. SIFT
+    (sub-pixel fit) is uniform.
     """
     frac = fountain_features.keypoints - np.floor(fountain_features.keypoints)
     if extractor.name == "disk":
         np.testing.assert_allclose(frac, 0.5, atol=1e-4)
     elif extractor.name == "xfeat":
-        np.testing.assert_allclose(frac, 0.5, atol=1e-4)
-        refined = create_extractor("xfeat", subpixel=True).extract(_fountain_image(4))
-        _check_same_maxima(refined, fountain_features, ratio=(1.0, 1.0))
-        refined_frac = refined.keypoints - np.floor(refined.keypoints)
-        assert 0.12 < np.abs(refined_frac - 0.5).mean() < 0.3  # measured 0.19
+        grid = create_extractor("xfeat", subpixel=False).extract(_fountain_image(4))
+        np.testing.assert_allclose(grid.keypoints - np.floor(grid.keypoints), 0.5, atol=1e-4)
+        _check_same_maxima(fountain_features, grid, ratio=(1.0, 1.0))
+        assert 0.12 < np.abs(frac - 0.5).mean() < 0.3  # measured 0.19
     elif extractor.name == "aliked":
         assert np.abs(frac - 0.5).mean() < 0.15  # measured 0.09
     else:
@@ -229,8 +229,8 @@ def test_xfeat_subpixel_on_a_resized_grid() -> None:
     """A 421 x 283 crop is resized by XFeat to 416 x 256: offsets are scaled per axis (x 421/416, y 283/256)."""
     _require("xfeat")
     crop = _fountain_image(4)[100:383, 200:621]
-    refined = create_extractor("xfeat", subpixel=True).extract(crop)
-    grid = create_extractor("xfeat").extract(crop)
+    refined = create_extractor("xfeat").extract(crop)
+    grid = create_extractor("xfeat", subpixel=False).extract(crop)
     assert len(refined) > 500
     _check_same_maxima(refined, grid, ratio=(421 / 416, 283 / 256))
 
