@@ -32,7 +32,7 @@ _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "match
                   "alignment_features": "alignment_features",
                   "video_pairing": "video_pairing", "pair_window": "pair_window", "pair_retrieval": "pair_retrieval",
                   "mapper": "mapper", "ba_schedule": "ba_schedule",
-                  "num_frames": "num_frames", "sampling": "sampling", "seed": "seed",
+                  "num_frames": "num_frames", "sampling": "sampling", "seed": "seed", "max_long_side": "max_long_side",
                   "global_descriptor": "global_descriptor", "dense_flow": "dense_flow", "match_mode": "match_mode",
                   "num_frame_pairs": "num_frame_pairs", "second_chance": "second_chance",
                   "triangulate_untracked": "triangulate_untracked", "refine_merged": "refine_merged",
@@ -313,6 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
                         f"defaults) (default {d.ba_schedule})")
     p.add_argument("--num-frames", type=int, help=f"frames sampled per video (default {d.num_frames})")
     p.add_argument("--sampling", choices=list(SAMPLING_STRATEGIES), help=f"default {d.sampling}")
+    p.add_argument("--max-long-side", type=int, metavar="PX",
+                   help=f"stored frames are shrunk to this long side, features are extracted at it (default "
+                        f"{d.max_long_side})")
     p.add_argument("--seed", type=int, help=f"default {d.seed}")
     p.add_argument("--global-descriptor", help=f"frame retrieval descriptor D (default {d.global_descriptor})")
     p.add_argument("--dense-flow", help=f"dense flow G: pixelmap, xfeat_star, homography, none ({d.dense_flow})")

@@ -193,3 +193,18 @@ def test_scale_out_settings_are_checked_and_a_scheduler_implies_dask(tmp_path: P
     assert (config.executor, config.dask_scheduler, config.dagster_storage) == \
         ("dask", "tcp://10.0.0.5:8786", "postgres")
     assert config.changes(Settings(data_root="d", store_root=str(tmp_path))) == []  # no artifact depends on them
+
+
+def test_max_long_side_flag_sets_the_frames_size(tmp_path: Path) -> None:
+    from howto3d.cli import _config, build_parser
+
+    default, wanted = Settings.max_long_side, Settings.max_long_side + 512
+    args = build_parser().parse_args(["run", "--data", "d", "--store", str(tmp_path), "--max-long-side", str(wanted)])
+    config = _config(args)
+    assert config.max_long_side == wanted
+    assert build_resources(config)["settings"].sampling_config().max_long_side == wanted
+    defaults = Settings(data_root="d", store_root=str(tmp_path))
+    assert config.changes(defaults) == [f"max_long_side: {default} -> {wanted}"]
+    assert config.tag(FRAMES) and not defaults.tag(FRAMES)
+    with pytest.raises(ValueError, match="max_long_side"):
+        _config(build_parser().parse_args(["run", "--data", "d", "--store", str(tmp_path), "--max-long-side", "0"]))
