@@ -238,8 +238,8 @@ def _alignment_features_tag(tags: Tags) -> str:
     settings may be a local-features preset (``--alignment-features xfeat``), so they carry its version too."""
     own = tags.get(ALIGNMENT_FEATURES, "")
     preset = VERSIONS[LOCAL_FEATURES]
-    return f"a{VERSIONS[ALIGNMENT_FEATURES]}{own}" + (f"l{preset}" if own and preset != STAMP_BASELINE[LOCAL_FEATURES]
-                                                      else "")
+    suffix = f"l{preset}" if own and preset != STAMP_BASELINE[LOCAL_FEATURES] else ""
+    return f"a{VERSIONS[ALIGNMENT_FEATURES]}{own}{suffix}"
 
 
 def alignment_features_stamp(video: VideoSource, tags: Tags = NO_TAGS) -> str:

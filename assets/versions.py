@@ -13,7 +13,9 @@ from pipeline.common import store as names
 VERSIONS: dict[str, str] = {
     names.FRAMES: "2",  # 2: PyAV decoding (presentation times, display rotation, seeking)
     names.NARRATION: "2",
-    names.LOCAL_FEATURES: "2",  # 2: XFeat keypoints refined to sub-pixel
+    # 2: XFeat keypoints refined to sub-pixel. The default cross-video SIFT (alignment_features) does not carry
+    # this version: a change that reaches the SIFT preset must bump ALIGNMENT_FEATURES too
+    names.LOCAL_FEATURES: "2",
     names.FEATURE_MATCHES: "2",  # 2: sequential + retrieval pairs
     names.SFM_MODEL: "3",  # 2: the model sanity check; 3: the bundle-adjustment schedule for video
     names.GLOBAL_DESCRIPTORS: "1",

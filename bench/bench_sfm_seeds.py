@@ -35,7 +35,7 @@ from pipeline.evaluation.sfm import score_model
 from pipeline.reconstruction.frames import FrameSet
 from pipeline.reconstruction.local_features import create_extractor
 from pipeline.reconstruction.matching import create_matcher, match_pairs
-from pipeline.reconstruction.sfm import ReconstructionError, reconstruct_video
+from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, reconstruct_video
 from pipeline.settings import Settings
 from resources.models import ReconstructionSettings
 
@@ -159,10 +159,12 @@ def main() -> None:
     ap.add_argument("--json", help="also write the rows to this file")
     ap.add_argument("--attempts", type=int, metavar="N",
                     help="verifications and mappings per model before it counts as failed (default: the SfM "
-                         "default, 3; 1 shows how often a single one fails)")
+                         f"default, {SfmConfig.mapper_attempts}; 1 shows how often a single one fails)")
     args = ap.parse_args()
     if not Path(args.store).is_dir():
         sys.exit(f"bench_sfm_seeds: no store at {args.store} (run howto3d run on the data root first)")
+    if args.attempts is not None and args.attempts < 1:
+        sys.exit("bench_sfm_seeds: --attempts must be at least 1")
     if len(set(args.variants)) != len(args.variants):
         sys.exit("bench_sfm_seeds: a variant is named twice")
     try:

@@ -148,9 +148,10 @@ class Settings:
         _at_least("pair_retrieval", self.pair_retrieval, 0)
         _at_least("pair_budget", self.pair_budget, 0)
         _at_least("grounding_warm_start", self.grounding_warm_start, 0)
-        for name in ("max_keypoints", "max_long_side", "num_frame_pairs", "pair_window", "grounding_epochs", "workers",
+        for name in ("max_keypoints", "num_frame_pairs", "pair_window", "grounding_epochs", "workers",
                      "max_concurrent_runs"):
             _at_least(name, getattr(self, name), 1)
+        _at_least("max_long_side", self.max_long_side, 32)  # XFeat's grid; every detector needs a few cells
 
     def tag(self, asset: str) -> str:
         """What ``asset`` depends on among these settings: '' at the defaults (stores made before settings

@@ -239,7 +239,7 @@ def reconstruct_video(video: str, names: Sequence[str], features: Sequence[Featu
         )
     t0 = time.perf_counter()
     attempts = max(1, config.mapper_attempts)
-    failure = None
+    failure: ReconstructionError | None = None
     for attempt in range(attempts):
         seeded = replace(config, random_seed=config.random_seed + attempt)
         try:
@@ -252,7 +252,11 @@ def reconstruct_video(video: str, names: Sequence[str], features: Sequence[Featu
         model.stats["mapper_attempts"] = attempt + 1
         model.stats["sfm_seconds"] = time.perf_counter() - t0
         return model
-    raise ReconstructionError(f"{failure}" + (f" (tried at {attempts} seeds)" if attempts > 1 else "")) from None
+    assert failure is not None  # every attempt that did not return failed
+    if attempts > 1:
+        seeds = f"{config.random_seed}-{config.random_seed + attempts - 1}"
+        failure = ReconstructionError(f"{failure} (the last of {attempts} attempts, COLMAP seeds {seeds})")
+    raise failure
 
 
 def _reconstruct_once(video: str, names: Sequence[str], features: Sequence[Features],

@@ -137,7 +137,8 @@ def _gross_fraction(matches: CrossMatches, F: np.ndarray, px: float = 10.0) -> f
 
 # fountain 0-4 (wide baseline), 768x512, XFeat 4096 keypoints, pixelmap field (quality low), t = 8 px.
 # Measured (fraction within 2 px Sampson of the GT epipolar geometry / fraction beyond 10 px):
-# local 1469 matches, 0.664 / 0.135; combined 872, 0.904 / 0.001; flow 2144 targets, 0.901 / 0.012.
+# local 1469 matches, 0.664 / 0.135; combined 872, 0.904 / 0.001; flow 2144 targets, 0.901 / 0.012 (XFeat's integer
+# keypoints); the default sub-pixel ones: local 1466, 0.666 / 0.134; combined 872, 0.901 / 0.001; flow 2145, 0.901.
 # The combined matches outside 2 px are nearly all within 4 px (0.989): keypoint localisation, not outliers.
 LOCAL_BOUNDS = (1150, 0.55, 0.76)  # min matches, min and max inlier fraction
 COMBINED_BOUNDS = (650, 0.85)  # min matches, min inlier fraction

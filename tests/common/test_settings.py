@@ -142,6 +142,18 @@ def test_every_artifact_setting_changes_the_stamp_of_what_depends_on_it() -> Non
     assert same == stamp_tags(replace(DEFAULTS, alignment_features=""))
 
 
+def test_cross_video_features_at_other_settings_carry_the_local_features_version() -> None:
+    """The default cross-video SIFT keeps its stamp across a local_features bump; other settings (which may be a
+    local-features preset, e.g. xfeat) carry that version, so those features are re-extracted when it moves."""
+    from assets.registration import _alignment_features_tag
+    from assets.versions import VERSIONS
+
+    assert _alignment_features_tag(stamp_tags(DEFAULTS)) == f"a{VERSIONS[ALIGNMENT_FEATURES]}"
+    tags = stamp_tags(replace(DEFAULTS, alignment_features="xfeat", features="sift"))
+    assert tags[ALIGNMENT_FEATURES] and _alignment_features_tag(tags) == (
+        f"a{VERSIONS[ALIGNMENT_FEATURES]}{tags[ALIGNMENT_FEATURES]}l{VERSIONS[LOCAL_FEATURES]}")
+
+
 def test_one_resource_names_the_cross_video_features_for_the_extractor_and_the_fingerprint() -> None:
     """A UI launch that overrides the pairs' features changes what extracts them and their stamp together."""
     resources = build_resources(Settings("data", "store"))

@@ -1,18 +1,23 @@
-"""Per-video SfM: a video whose mapping yields no model is verified and mapped again at the next COLMAP seeds, and
-a video that fails at every seed fails with one error naming it.
+"""Per-video SfM: a video whose mapping yields no usable model is verified and mapped again at the next COLMAP
+seeds, and a video that fails at every seed fails with one error naming it.
 
-COLMAP's own failure on a knife-edge video is intermittent (multi-threaded registration), so the first
-attempts' failure is planted by wrapping the mapper; every model kept is COLMAP's, checked against the truth."""
+COLMAP's own failure on a knife-edge video depends on the seed and the threads (docs/benchmarks.md, "A failed
+mapping retried at other seeds"), so the first attempts' failure is planted by wrapping the mapper or the sanity
+check; every model kept is COLMAP's, checked against the truth."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import numpy as np
+import pycolmap
 import pytest
 from conftest import synthetic_arc_video
 
 from pipeline.alignment.similarity import umeyama
 from pipeline.reconstruction import sfm
-from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, reconstruct_video
+from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, SfmModel, reconstruct_video
 
 
 def _arc_centres(n: int) -> np.ndarray:
@@ -21,47 +26,78 @@ def _arc_centres(n: int) -> np.ndarray:
     return np.stack([5 * np.sin(angles), np.full(n, -0.5), -5 * np.cos(angles)], 1)
 
 
-def _failing_first(monkeypatch: pytest.MonkeyPatch, failures: int) -> list[int]:
-    """Make the first ``failures`` mappings build no model; returns the seeds the mapper was called with."""
-    seeds: list[int] = []
-    real = sfm.run_mapper
+def _seeds_used(monkeypatch: pytest.MonkeyPatch, mapper_failures: int = 0) -> dict[str, list[int]]:
+    """Record the seeds verification and mapping ran with; the first ``mapper_failures`` mappings build no model."""
+    seeds: dict[str, list[int]] = {"verification": [], "mapping": []}
+    real_mapper, real_options = sfm.run_mapper, sfm._verification_options
 
-    def mapper(db_path, image_dir, out_dir, config, num_frames):  # type: ignore[no-untyped-def]
-        seeds.append(config.random_seed)
-        return {} if len(seeds) <= failures else real(db_path, image_dir, out_dir, config, num_frames)
+    def mapper(db_path: Path, image_dir: Path, out_dir: Path, config: SfmConfig,
+               num_frames: int) -> dict[int, pycolmap.Reconstruction]:
+        seeds["mapping"].append(config.random_seed)
+        failed = len(seeds["mapping"]) <= mapper_failures
+        return {} if failed else real_mapper(db_path, image_dir, out_dir, config, num_frames)
+
+    def options(config: SfmConfig) -> Any:
+        opts = real_options(config)
+        seeds["verification"].append(opts.ransac.random_seed)
+        return opts
 
     monkeypatch.setattr(sfm, "run_mapper", mapper)
+    monkeypatch.setattr(sfm, "_verification_options", options)
     return seeds
 
 
-def test_failed_mapping_is_retried_at_the_next_seed(monkeypatch: pytest.MonkeyPatch) -> None:
-    names, feats, matches, _ = synthetic_arc_video()
-    seeds = _failing_first(monkeypatch, failures=1)
-    said: list[str] = []
-    model = reconstruct_video("test/arc", names, feats, matches, config=SfmConfig(num_threads=1, random_seed=5),
-                              progress=said.append)
-    assert seeds == [5, 6]
-    assert model.stats["mapper_attempts"] == 2
+def _assert_true_arc(model: SfmModel, names: list[str]) -> None:
+    """Every frame registered, the camera centres on the true arc (a similarity, within 1 % of its radius)."""
     assert model.reconstruction.num_reg_images() == len(names)
-    assert any("could not initialise" in m and "verifying and mapping again at seed 6" in m for m in said), said
-    # the retried model is a real one: its camera centres fit the true arc by a similarity within 1 % of its radius
     by_name = {im.name: im.projection_center() for im in model.reconstruction.images.values()}
     centres = np.array([by_name[n] for n in names])
     sim = umeyama(centres, _arc_centres(len(names)))
     assert np.linalg.norm(sim.apply(centres) - _arc_centres(len(names)), axis=1).max() < 0.05
 
 
-def test_a_video_failing_at_every_seed_names_it(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_failed_mapping_is_verified_and_mapped_again_at_the_next_seed(monkeypatch: pytest.MonkeyPatch) -> None:
     names, feats, matches, _ = synthetic_arc_video()
-    seeds = _failing_first(monkeypatch, failures=99)
-    with pytest.raises(ReconstructionError, match=r"^test/arc: COLMAP could not initialise.*\(tried at 3 seeds\)$"):
-        reconstruct_video("test/arc", names, feats, matches, config=SfmConfig(num_threads=1))
-    assert seeds == [0, 1, 2]
+    seeds = _seeds_used(monkeypatch, mapper_failures=1)
+    said: list[str] = []
+    model = reconstruct_video("test/arc", names, feats, matches, config=SfmConfig(num_threads=1, random_seed=5),
+                              progress=said.append)
+    assert seeds == {"verification": [5, 6], "mapping": [5, 6]}  # a fresh verification, not the first database
+    assert model.stats["mapper_attempts"] == 2
+    assert any("could not initialise" in m and "verifying and mapping again at seed 6" in m for m in said), said
+    _assert_true_arc(model, names)
+
+
+def test_a_model_the_sanity_check_rejects_is_tried_again(monkeypatch: pytest.MonkeyPatch) -> None:
+    names, feats, matches, _ = synthetic_arc_video()
+    seeds = _seeds_used(monkeypatch)
+    real_sane, calls = sfm._sane, []
+
+    def sane(model: SfmModel, *args: Any) -> SfmModel:
+        calls.append(model.stats["registered"])
+        if len(calls) == 1:
+            raise ReconstructionError("test/arc: after the sanity check only 1/10 frames remain registered")
+        return real_sane(model, *args)
+
+    monkeypatch.setattr(sfm, "_sane", sane)
+    model = reconstruct_video("test/arc", names, feats, matches, config=SfmConfig(num_threads=1))
+    assert calls == [10, 10] and seeds["mapping"] == [0, 1] and model.stats["mapper_attempts"] == 2
+    _assert_true_arc(model, names)
+
+
+def test_a_video_failing_at_every_seed_names_it_and_the_seeds(monkeypatch: pytest.MonkeyPatch) -> None:
+    names, feats, matches, _ = synthetic_arc_video()
+    seeds = _seeds_used(monkeypatch, mapper_failures=99)
+    with pytest.raises(ReconstructionError, match=r"^test/arc: COLMAP could not initialise a model from 10 frames "
+                                                  r"\(.*\) \(the last of 3 attempts, COLMAP seeds 2-4\)$"):
+        reconstruct_video("test/arc", names, feats, matches, config=SfmConfig(num_threads=1, random_seed=2))
+    assert seeds == {"verification": [2, 3, 4], "mapping": [2, 3, 4]}
 
 
 def test_one_attempt_is_not_retried(monkeypatch: pytest.MonkeyPatch) -> None:
     names, feats, matches, _ = synthetic_arc_video()
-    seeds = _failing_first(monkeypatch, failures=1)
-    with pytest.raises(ReconstructionError, match=r"could not initialise a model from 10 frames \(too little"):
+    seeds = _seeds_used(monkeypatch, mapper_failures=1)
+    with pytest.raises(ReconstructionError, match=r"could not initialise a model from 10 frames \(too little "
+                                                  r"parallax or too few verified matches\)$"):
         reconstruct_video("test/arc", names, feats, matches, config=SfmConfig(num_threads=1, mapper_attempts=1))
-    assert seeds == [0]
+    assert seeds["mapping"] == [0]
