@@ -85,19 +85,16 @@ def test_a_model_the_sanity_check_rejects_is_tried_again(monkeypatch: pytest.Mon
     _assert_true_arc(model, names)
 
 
-def test_a_video_failing_at_every_seed_names_it_and_the_seeds(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(("attempts", "suffix", "seeds"), [
+    (3, r" \(the last of 3 attempts, COLMAP seeds 2-4\)", [2, 3, 4]),  # every attempt fails: one error, its seeds
+    (1, "", [2]),  # one attempt: COLMAP's own reason only, no retry
+])
+def test_a_video_failing_at_every_attempt_names_it_and_the_seeds(monkeypatch: pytest.MonkeyPatch, attempts: int,
+                                                                   suffix: str, seeds: list[int]) -> None:
     names, feats, matches, _ = synthetic_arc_video()
-    seeds = _seeds_used(monkeypatch, mapper_failures=99)
-    with pytest.raises(ReconstructionError, match=r"^test/arc: COLMAP could not initialise a model from 10 frames "
-                                                  r"\(.*\) \(the last of 3 attempts, COLMAP seeds 2-4\)$"):
-        reconstruct_video("test/arc", names, feats, matches, config=SfmConfig(num_threads=1, random_seed=2))
-    assert seeds == {"verification": [2, 3, 4], "mapping": [2, 3, 4]}
-
-
-def test_one_attempt_is_not_retried(monkeypatch: pytest.MonkeyPatch) -> None:
-    names, feats, matches, _ = synthetic_arc_video()
-    seeds = _seeds_used(monkeypatch, mapper_failures=1)
-    with pytest.raises(ReconstructionError, match=r"could not initialise a model from 10 frames \(too little "
-                                                  r"parallax or too few verified matches\)$"):
-        reconstruct_video("test/arc", names, feats, matches, config=SfmConfig(num_threads=1, mapper_attempts=1))
-    assert seeds["mapping"] == [0]
+    used = _seeds_used(monkeypatch, mapper_failures=99)
+    reason = r"^test/arc: COLMAP could not initialise a model from 10 frames \(too little parallax or too few verified"
+    with pytest.raises(ReconstructionError, match=reason + r" matches\)" + suffix + "$"):
+        reconstruct_video("test/arc", names, feats, matches,
+                          config=SfmConfig(num_threads=1, random_seed=2, mapper_attempts=attempts))
+    assert used == {"verification": seeds, "mapping": seeds}
