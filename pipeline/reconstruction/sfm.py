@@ -272,7 +272,7 @@ def _reconstruct_once(video: str, names: Sequence[str], features: Sequence[Featu
         say(f"{video}: verified {usable} pairs in {time.perf_counter() - t0:.1f} s, mapping")
         (tmp_path / "images").mkdir()
         models = run_mapper(db_path, tmp_path / "images", tmp_path / "sparse", config, len(names))
-    model = _keep_largest(video, list(models.values()), names, images, config, time.perf_counter() - t0)
+    model = _keep_largest(video, list(models.values()), names, images, config)
     return _sane(model, features, matches, config, say) if config.sanity_check else model
 
 
@@ -297,14 +297,13 @@ def _sane(model: SfmModel, features: Sequence[Features], matches: Mapping[tuple[
 
 
 def _keep_largest(video: str, models: list[pycolmap.Reconstruction], names: Sequence[str],
-                  images: Mapping[str, np.ndarray] | None, config: SfmConfig, seconds: float) -> SfmModel:
+                  images: Mapping[str, np.ndarray] | None, config: SfmConfig) -> SfmModel:
     if not models:
         raise ReconstructionError(f"{video}: COLMAP could not initialise a model from {len(names)} frames "
                                   "(too little parallax or too few verified matches)")
     models.sort(key=lambda r: (r.num_reg_images(), r.num_points3D()), reverse=True)
     best = models[0]
-    stats = model_stats(best, len(names))
-    stats["sfm_seconds"] = seconds
+    stats = model_stats(best, len(names))  # reconstruct_video adds the attempts and sfm_seconds
     if stats["registered_fraction"] < config.min_registered_fraction:
         raise ReconstructionError(
             f"{video}: largest model registers only {best.num_reg_images()}/{len(names)} frames "
