@@ -16,6 +16,7 @@ from pipeline.reconstruction.local_features import (
     create_extractor,
     package_file,
 )
+from pipeline.reconstruction.matching import mutual_nearest_neighbours
 from tests.conftest import fountain_image
 
 FOUNTAIN = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real" / "fountain-P11"
@@ -251,12 +252,10 @@ def _homography_match_errors(extractor: LocalFeatureExtractor, image: np.ndarray
     height, width = image.shape[:2]
     warped = cv2.warpPerspective(image, homography, (width, height), flags=cv2.INTER_CUBIC)
     first, second = extractor.extract(image), extractor.extract(warped)
-    similarity = first.descriptors @ second.descriptors.T
-    forward, backward = similarity.argmax(1), similarity.argmax(0)
-    mutual = np.flatnonzero(backward[forward] == np.arange(len(forward)))
+    pairs = mutual_nearest_neighbours(first.descriptors, second.descriptors)
     # cv2 maps pixel indices; COLMAP keypoints are index + 0.5
-    truth = cv2.perspectiveTransform((first.keypoints[mutual] - 0.5)[None].astype(np.float64), homography)[0]
-    errors = np.linalg.norm(truth - (second.keypoints[forward[mutual]] - 0.5), axis=1)
+    truth = cv2.perspectiveTransform((first.keypoints[pairs[:, 0]] - 0.5)[None].astype(np.float64), homography)[0]
+    errors = np.linalg.norm(truth - (second.keypoints[pairs[:, 1]] - 0.5), axis=1)
     return errors[errors < 3.0]  # the correct matches
 
 
