@@ -177,6 +177,10 @@ def build_video_assets() -> list[AssetsDefinition]:
             "mean_track_length": float(s["mean_track_length"]), "seconds": float(s["sfm_seconds"]),
             "discarded_models": len(model.discarded), FINGERPRINT: model_fingerprint(source, stamps.tags),
             "mapper_attempts": int(s.get("mapper_attempts", 1)),
+            "final_ba_applied": bool(s.get("final_ba_applied", 0)),
+            "final_ba_reprojection_px": f"{float(s.get('final_ba_reprojection_before_px', float('nan'))):.2f} -> "
+                                        f"{float(s['mean_reprojection_error_px']):.2f}",
+            "final_ba_filtered_observations": int(s.get("final_ba_filtered_observations", 0)),
             "sanity_removed_frames": len(model.removed),
             "sanity_agreeing_pairs": f"{int(s.get('sanity_agreeing_pairs', 0))}/"
                                      f"{int(s.get('sanity_checked_pairs', 0))}",

@@ -10,7 +10,9 @@ made), each variant extracts its features from the stored frames, matches them w
 in-video pairs of the default settings, and each seed builds a model with the default SfM options
 (``reconstruct_video``: verification, mapping, the sanity check); ``eval sfm``'s scorer gives the errors. The
 defaults are used whatever settings built the store (only its frames and descriptors are read).
-A variant is ``BACKEND[:KEY=VALUE,...]`` with keys of the backend's preset (``LOCAL_FEATURE_PRESETS``).
+A variant is ``BACKEND[:KEY=VALUE,...]`` with keys of the backend's preset (``LOCAL_FEATURE_PRESETS``), and
+``match.KEY=VALUE`` for keys of the mnn matcher's preset (``MATCHER_PRESETS``, e.g. ``sift:match.ratio=0.8``) and
+``sfm.KEY=VALUE`` for fields of ``SfmConfig`` (e.g. ``xfeat:sfm.final_ba_loss_px=0``).
 
 Prints one row per video and variant (registered / removed and the median centre error per seed, their median)
 and a summary: per variant, the median over videos of its median error relative to the first variant's.
@@ -68,6 +70,15 @@ def parse_variant(text: str) -> tuple[str, dict[str, object]]:
     return backend, parsed
 
 
+def split_options(options: dict[str, object]) -> tuple[dict[str, object], dict[str, object], dict[str, object]]:
+    """A variant's options as (extractor, matcher, SfmConfig options): ``match.KEY`` goes to the matcher,
+    ``sfm.KEY`` to the SfM configuration, the rest to the extractor."""
+    def prefixed(prefix: str) -> dict[str, object]:
+        return {key.removeprefix(prefix): value for key, value in options.items() if key.startswith(prefix)}
+    extractor = {key: value for key, value in options.items() if not key.startswith(("match.", "sfm."))}
+    return extractor, prefixed("match."), prefixed("sfm.")
+
+
 def log(msg: str) -> None:
     print(f"[bench_sfm_seeds {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
@@ -77,9 +88,11 @@ def sweep(data: str, store_root: str, variants: dict[str, tuple[str, dict[str, o
     """Rows of every (video, variant, seed); ``variants`` maps each name to :func:`parse_variant`'s result;
     ``attempts``: verifications and mappings per model (None: the SfM default, ``SfmConfig.mapper_attempts``)."""
     store, settings, rows = Store(store_root), ReconstructionSettings(), []
-    extractors = {name: create_extractor(backend, **{"max_keypoints": Settings.max_keypoints, **options})
+    extractors = {name: create_extractor(backend, **{"max_keypoints": Settings.max_keypoints,
+                                                     **split_options(options)[0]})
                   for name, (backend, options) in variants.items()}
-    matchers = {name: create_matcher("mnn", features=backend) for name, (backend, _) in variants.items()}
+    matchers = {name: create_matcher("mnn", features=backend, **split_options(options)[1])
+                for name, (backend, options) in variants.items()}
     for video in scan_data_root(data):
         if video.ground_truth is None or (only and video.label not in only):
             continue
@@ -95,7 +108,8 @@ def sweep(data: str, store_root: str, variants: dict[str, tuple[str, dict[str, o
             pairs = match_pairs(features, matchers[variant], wanted)
             for seed in seeds:
                 row = {"video": video.label, "variant": variant, "seed": seed, "frames": len(frames.names)}
-                row.update(build_and_score(video.label, frames, features, pairs, settings, seed, truth, attempts))
+                row.update(build_and_score(video.label, frames, features, pairs, settings, seed, truth, attempts,
+                                           split_options(variants[variant][1])[2]))
                 rows.append(row)
                 log(f"{video.label} {variant} seed {seed}: {row['registered']}/{len(frames.names)}, "
                     f"{row['median_centre_error_cm']:.3g}")
@@ -105,10 +119,12 @@ def sweep(data: str, store_root: str, variants: dict[str, tuple[str, dict[str, o
 
 
 def build_and_score(label: str, frames: FrameSet, features: list, pairs: dict, settings: ReconstructionSettings,
-                    seed: int, truth: GroundTruth, attempts: int | None = None) -> dict[str, object]:
-    """One model with COLMAP seed ``seed``, scored; a video COLMAP cannot reconstruct scores 0 registered."""
+                    seed: int, truth: GroundTruth, attempts: int | None = None,
+                    sfm_options: dict[str, object] | None = None) -> dict[str, object]:
+    """One model with COLMAP seed ``seed`` (and ``sfm_options``, fields of SfmConfig), scored; a video COLMAP cannot
+    reconstruct scores 0 registered."""
     t0 = time.perf_counter()
-    config = dataclasses.replace(settings.sfm_config(), random_seed=seed)
+    config = dataclasses.replace(settings.sfm_config(), random_seed=seed, **(sfm_options or {}))
     if attempts is not None:
         config = dataclasses.replace(config, mapper_attempts=attempts)
     try:

@@ -32,6 +32,7 @@ from pipeline.alignment.merged_model import merge_models, to_pycolmap
 from pipeline.alignment.similarity import Sim3, SimilarityEdge, pose_aware_similarity
 from pipeline.alignment.verification import VerificationConfig, confirmed_matches
 from pipeline.common.geometry import largest_distance, registered_poses
+from pipeline.reconstruction.sfm import robust_bundle_adjustment
 
 
 @dataclass(frozen=True)
@@ -125,7 +126,7 @@ def _refine(models: Mapping[str, pycolmap.Reconstruction], to_reference: Mapping
     report.reprojection_before_px = float(merged.compute_mean_reprojection_error())
     before = registered_poses(merged)
     points = merged.num_points3D()
-    if not _bundle_adjust(merged, config):
+    if not robust_bundle_adjustment(merged, config.loss_scale_px, config.max_iterations):
         raise RuntimeError("Ceres found no usable solution")
     report.points_removed = _remove_bad_points(merged, config.max_error_px)
     report.reprojection_after_px = float(merged.compute_mean_reprojection_error())
@@ -187,22 +188,6 @@ def _colour_from_neighbours(rec: pycolmap.Reconstruction, point_ids: Sequence[in
     _, nearest = tree.query(np.array([rec.points3D[pid].xyz for pid in ids]))
     for pid, k in zip(ids, nearest, strict=True):
         rec.points3D[pid].color = own[int(k)][1].color
-
-
-def _bundle_adjust(rec: pycolmap.Reconstruction, config: RefinementConfig) -> bool:
-    """One bundle adjustment of every registered image (two cameras fix the gauge); whether Ceres' solution is
-    usable."""
-    options = pycolmap.BundleAdjustmentOptions()
-    options.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
-    options.ceres.loss_function_scale = config.loss_scale_px
-    options.ceres.solver_options.max_num_iterations = config.max_iterations
-    options.print_summary = False
-    ba_config = pycolmap.BundleAdjustmentConfig()
-    for image_id in rec.reg_image_ids():
-        ba_config.add_image(image_id)
-    ba_config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
-    summary = pycolmap.create_default_bundle_adjuster(options, ba_config, rec).solve()
-    return bool(summary.is_solution_usable())
 
 
 def _remove_bad_points(rec: pycolmap.Reconstruction, max_error_px: float) -> int:

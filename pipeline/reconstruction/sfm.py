@@ -10,6 +10,12 @@ The incremental mapper runs with a bundle-adjustment schedule for video (``BA_SC
 a video's frames arrive in small, well-connected steps, so global adjustments every 50 %
 of growth instead of COLMAP's 10 %, fewer refinement rounds and no redundant points in the
 global adjustment cut the mapping time at unchanged accuracy (docs/benchmarks.md, issue 12).
+
+The kept model, after the sanity check, gets one last bundle adjustment of every camera and point with a
+robust (Cauchy, 0.5 px) loss (:func:`refine_model`): the mapper's global adjustments use a squared loss and
+leave redundant points out, so a few wrong observations (matches COLMAP's 4 px filter lets through) bend
+the model. Measured on the real sequences and the synthetic demo (docs/benchmarks.md, "A final robust
+bundle adjustment").
 """
 
 from __future__ import annotations
@@ -68,6 +74,13 @@ class SfmConfig:
     # mapping retried at other seeds"): a video that gives no usable model is verified and mapped again at the next
     # seeds, up to this many times in all
     mapper_attempts: int = 3
+    # the last bundle adjustment of the kept model (refine_model): Cauchy loss scale in pixels (0: none), its
+    # iterations, and the reprojection error / triangulation angle above / below which points are dropped after it
+    # (COLMAP's mapper's own filter values)
+    final_ba_loss_px: float = 0.5
+    final_ba_iterations: int = 50
+    filter_max_reprojection_px: float = 4.0
+    filter_min_triangulation_deg: float = 1.5
 
 
 @dataclass
@@ -273,7 +286,53 @@ def _reconstruct_once(video: str, names: Sequence[str], features: Sequence[Featu
         (tmp_path / "images").mkdir()
         models = run_mapper(db_path, tmp_path / "images", tmp_path / "sparse", config, len(names))
     model = _keep_largest(video, list(models.values()), names, images, config)
-    return _sane(model, features, matches, config, say) if config.sanity_check else model
+    if config.sanity_check:
+        model = _sane(model, features, matches, config, say)
+    if config.final_ba_loss_px > 0:
+        model.reconstruction, figures = refine_model(model.reconstruction, config)
+        model.stats.update(figures)
+    return model
+
+
+def refine_model(rec: pycolmap.Reconstruction, config: SfmConfig) -> tuple[pycolmap.Reconstruction, dict[str, float]]:
+    """A copy of ``rec`` after one bundle adjustment of every registered camera, every point and the intrinsics with
+    a Cauchy loss of scale ``config.final_ba_loss_px``, then COLMAP's point filter; and its figures for the stats
+    (``final_ba_*``). ``rec`` itself, with ``final_ba_applied`` 0, when Ceres finds no usable solution."""
+    rec.update_point_3d_errors()
+    before = float(rec.compute_mean_reprojection_error())
+    refined = pycolmap.Reconstruction(rec)
+    solved = robust_bundle_adjustment(refined, config.final_ba_loss_px, config.final_ba_iterations,
+                                      config.num_threads)
+    filtered = 0
+    if solved:
+        filtered = pycolmap.ObservationManager(refined).filter_all_points3D(config.filter_max_reprojection_px,
+                                                                            config.filter_min_triangulation_deg)
+    applied = bool(solved) and refined.num_points3D() > 0
+    kept = refined if applied else rec
+    return kept, {"final_ba_applied": int(applied),
+                  "final_ba_reprojection_before_px": before,
+                  "final_ba_filtered_observations": int(filtered) if applied else 0,
+                  **{k: v for k, v in model_stats(kept, 0).items() if k in _POINT_STATS}}
+
+
+_POINT_STATS = ("points3D", "mean_reprojection_error_px", "mean_track_length")
+
+
+def robust_bundle_adjustment(rec: pycolmap.Reconstruction, loss_scale_px: float, max_iterations: int,
+                             num_threads: int = -1) -> bool:
+    """One bundle adjustment of every registered image's pose, every point and the intrinsics, with a Cauchy loss
+    of scale ``loss_scale_px`` (two cameras fix the gauge); in place. Whether Ceres' solution is usable."""
+    options = pycolmap.BundleAdjustmentOptions()
+    options.print_summary = False
+    options.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
+    options.ceres.loss_function_scale = loss_scale_px
+    options.ceres.solver_options.max_num_iterations = max_iterations
+    options.ceres.solver_options.num_threads = num_threads
+    ba_config = pycolmap.BundleAdjustmentConfig()
+    for image_id in rec.reg_image_ids():
+        ba_config.add_image(image_id)
+    ba_config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+    return bool(pycolmap.create_default_bundle_adjuster(options, ba_config, rec).solve().is_solution_usable())
 
 
 def _sane(model: SfmModel, features: Sequence[Features], matches: Mapping[tuple[int, int], np.ndarray],

@@ -1,5 +1,6 @@
 """Per-video SfM: a video whose mapping yields no usable model is verified and mapped again at the next COLMAP
-seeds, and a video that fails at every seed fails with one error naming it.
+seeds, and a video that fails at every seed fails with one error naming it; the kept model's final robust bundle
+adjustment resists wrong observations a squared loss follows.
 
 COLMAP's own failure on a knife-edge video depends on the seed and the threads (docs/benchmarks.md, "A failed
 mapping retried at other seeds"), so the first attempts' failure is planted by wrapping the mapper or the sanity
@@ -7,6 +8,7 @@ check; every model kept is COLMAP's, checked against the truth."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +19,7 @@ from conftest import synthetic_arc_video
 
 from pipeline.alignment.similarity import umeyama
 from pipeline.reconstruction import sfm
-from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, SfmModel, reconstruct_video
+from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, SfmModel, reconstruct_video, refine_model
 
 
 def _arc_centres(n: int) -> np.ndarray:
@@ -98,3 +100,62 @@ def test_a_video_failing_at_every_attempt_names_it_and_the_seeds(monkeypatch: py
         reconstruct_video("test/arc", names, feats, matches,
                           config=SfmConfig(num_threads=1, random_seed=2, mapper_attempts=attempts))
     assert used == {"verification": seeds, "mapping": seeds}
+
+
+def _model_with_wrong_observations(seed: int) -> tuple[pycolmap.Reconstruction, dict[str, np.ndarray]]:
+    """pycolmap's synthetic scene (12 rigs of 2 cameras, 300 points seen 4 times each) at its true poses and points,
+    with 0.5 px of noise on every observation and a quarter of them moved 3.5 px (wrong, yet inside COLMAP's 4 px
+    filter); and the true camera centres by image name."""
+    pycolmap.set_random_seed(seed)
+    options = pycolmap.SyntheticDatasetOptions()
+    options.num_frames_per_rig, options.num_points3D, options.track_length = 12, 300, 4
+    options.camera_width, options.camera_height = 640, 480
+    rec = pycolmap.synthesize_dataset(options)
+    truth = {im.name: np.array(im.projection_center()) for im in rec.images.values()}
+    noise = pycolmap.SyntheticNoiseOptions()
+    noise.point2D_stddev = 0.5
+    pycolmap.synthesize_noise(noise, rec)
+    rng = np.random.default_rng(seed)
+    for image in rec.images.values():
+        for point in image.points2D:
+            if point.has_point3D() and rng.random() < 0.25:
+                angle = rng.uniform(0, 2 * np.pi)
+                point.xy = point.xy + 3.5 * np.array([np.cos(angle), np.sin(angle)])
+    return rec, truth
+
+
+def _centre_error(rec: pycolmap.Reconstruction, truth: dict[str, np.ndarray]) -> float:
+    names = sorted(truth)
+    centres = np.array([rec.find_image_with_name(n).projection_center() for n in names])
+    true = np.array([truth[n] for n in names])
+    return float(np.median(np.linalg.norm(umeyama(centres, true).apply(centres) - true, axis=1)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_the_final_robust_adjustment_resists_wrong_observations(seed: int) -> None:
+    rec, truth = _model_with_wrong_observations(seed)
+    squared, _ = refine_model(rec, replace(SfmConfig(num_threads=1), final_ba_loss_px=1e6))  # Cauchy ~ squared
+    robust, stats = refine_model(rec, SfmConfig(num_threads=1))
+    # measured: 0.23-0.71x the squared loss's median centre error over seeds 0-3 (0.005-0.017 against 0.011-0.027)
+    assert _centre_error(robust, truth) < 0.8 * _centre_error(squared, truth)
+    assert _centre_error(rec, truth) < 1e-9  # the input model is left as it was (a copy is adjusted)
+    assert stats["final_ba_applied"] == 1 and stats["final_ba_filtered_observations"] > 0
+    assert stats["mean_reprojection_error_px"] < stats["final_ba_reprojection_before_px"]  # filtered, adjusted
+
+
+def test_a_model_the_final_adjustment_cannot_use_is_kept_as_it_was() -> None:
+    rec, _ = _model_with_wrong_observations(0)
+    for point_id in list(rec.point3D_ids()):
+        rec.delete_point3D(point_id)
+    kept, stats = refine_model(rec, SfmConfig(num_threads=1))
+    assert kept is rec and stats["final_ba_applied"] == 0 and stats["points3D"] == 0
+
+
+def test_reconstruct_video_records_the_final_adjustment() -> None:
+    names, feats, matches, _ = synthetic_arc_video()
+    model = reconstruct_video("test/arc", names, feats, matches, config=SfmConfig(num_threads=1))
+    assert model.stats["final_ba_applied"] == 1
+    assert model.stats["points3D"] == model.reconstruction.num_points3D()
+    _assert_true_arc(model, names)
+    off = reconstruct_video("test/arc", names, feats, matches, config=SfmConfig(num_threads=1, final_ba_loss_px=0))
+    assert "final_ba_applied" not in off.stats
