@@ -289,8 +289,9 @@ def _reconstruct_once(video: str, names: Sequence[str], features: Sequence[Featu
     if config.sanity_check:
         model = _sane(model, features, matches, config, say)
     if config.final_ba_loss_px > 0:
+        t1 = time.perf_counter()
         model.reconstruction, figures = refine_model(model.reconstruction, config)
-        model.stats.update(figures)
+        model.stats.update(figures, final_ba_seconds=time.perf_counter() - t1)
     return model
 
 
