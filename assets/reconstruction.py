@@ -177,10 +177,7 @@ def build_video_assets() -> list[AssetsDefinition]:
             "mean_track_length": float(s["mean_track_length"]), "seconds": float(s["sfm_seconds"]),
             "discarded_models": len(model.discarded), FINGERPRINT: model_fingerprint(source, stamps.tags),
             "mapper_attempts": int(s.get("mapper_attempts", 1)),
-            "final_ba_applied": bool(s.get("final_ba_applied", 0)),
-            "final_ba_reprojection_px": f"{float(s.get('final_ba_reprojection_before_px', float('nan'))):.2f} -> "
-                                        f"{float(s['mean_reprojection_error_px']):.2f}",
-            "final_ba_filtered_observations": int(s.get("final_ba_filtered_observations", 0)),
+            **_final_adjustment_metadata(s),
             "sanity_removed_frames": len(model.removed),
             "sanity_agreeing_pairs": f"{int(s.get('sanity_agreeing_pairs', 0))}/"
                                      f"{int(s.get('sanity_checked_pairs', 0))}",
@@ -192,6 +189,17 @@ def build_video_assets() -> list[AssetsDefinition]:
         yield from check_results(SFM_MODEL, model_gates(model))
 
     return [frames, narration, local_features, feature_matches, sfm_model]
+
+
+def _final_adjustment_metadata(stats: dict[str, float]) -> dict[str, object]:
+    """What the final robust bundle adjustment did (pipeline.reconstruction.sfm.refine_model); nothing when it is off.
+    The reprojection error before covers every observation, after only those the point filter kept."""
+    if "final_ba_applied" not in stats:
+        return {"final_ba_applied": False}
+    return {"final_ba_applied": bool(stats["final_ba_applied"]),
+            "final_ba_reprojection_px": f"{float(stats['final_ba_reprojection_before_px']):.2f} -> "
+                                        f"{float(stats['mean_reprojection_error_px']):.2f}",
+            "final_ba_filtered_observations": int(stats["final_ba_filtered_observations"])}
 
 
 def build_car_assets() -> list[AssetsDefinition]:

@@ -54,45 +54,53 @@ def _value(text: str) -> object:
     return _WORDS.get(text.lower(), text)
 
 
-def parse_variant(text: str) -> tuple[str, dict[str, object]]:
-    """``"xfeat:subpixel=0,max_keypoints=4096"`` -> ``("xfeat", {"subpixel": 0, "max_keypoints": 4096})``.
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One variant's backend and its options for the extractor, the mnn matcher and ``SfmConfig``."""
+
+    backend: str
+    extractor: dict[str, object]
+    matcher: dict[str, object]
+    sfm: dict[str, object]
+
+
+_SFM_FIELDS = {f.name for f in dataclasses.fields(SfmConfig)} - {"random_seed", "mapper_attempts"}
+
+
+def parse_variant(text: str) -> Variant:
+    """``"xfeat:subpixel=0,match.ratio=0.8,sfm.final_ba_loss_px=0"`` -> ``Variant("xfeat", {"subpixel": 0},
+    {"ratio": 0.8}, {"final_ba_loss_px": 0})``.
 
     Raises:
-        ValueError: an option without ``=VALUE``.
+        ValueError: an option without ``=VALUE``, or an ``sfm.`` key that is not an SfmConfig field (the seed and
+            the attempts have flags of their own).
     """
     backend, _, options = text.partition(":")
-    parsed: dict[str, object] = {}
+    parsed: dict[str, dict[str, object]] = {"": {}, "match.": {}, "sfm.": {}}
     for item in filter(None, options.split(",")):
         key, equals, value = item.partition("=")
         if not equals or not key:
             raise ValueError(f"variant {text!r}: option {item!r} is not KEY=VALUE")
-        parsed[key] = _value(value)
-    return backend, parsed
-
-
-def split_options(options: dict[str, object]) -> tuple[dict[str, object], dict[str, object], dict[str, object]]:
-    """A variant's options as (extractor, matcher, SfmConfig options): ``match.KEY`` goes to the matcher,
-    ``sfm.KEY`` to the SfM configuration, the rest to the extractor."""
-    def prefixed(prefix: str) -> dict[str, object]:
-        return {key.removeprefix(prefix): value for key, value in options.items() if key.startswith(prefix)}
-    extractor = {key: value for key, value in options.items() if not key.startswith(("match.", "sfm."))}
-    return extractor, prefixed("match."), prefixed("sfm.")
+        prefix = next((p for p in ("match.", "sfm.") if key.startswith(p)), "")
+        parsed[prefix][key.removeprefix(prefix)] = _value(value)
+    unknown = sorted(set(parsed["sfm."]) - _SFM_FIELDS)
+    if unknown:
+        raise ValueError(f"variant {text!r}: sfm.{unknown[0]} is not one of sfm.{', sfm.'.join(sorted(_SFM_FIELDS))}")
+    return Variant(backend, parsed[""], parsed["match."], parsed["sfm."])
 
 
 def log(msg: str) -> None:
     print(f"[bench_sfm_seeds {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 
 
-def sweep(data: str, store_root: str, variants: dict[str, tuple[str, dict[str, object]]], seeds: list[int],
+def sweep(data: str, store_root: str, variants: dict[str, Variant], seeds: list[int],
           only: list[str] | None, json_path: str | None = None, attempts: int | None = None) -> list[dict]:
     """Rows of every (video, variant, seed); ``variants`` maps each name to :func:`parse_variant`'s result;
     ``attempts``: verifications and mappings per model (None: the SfM default, ``SfmConfig.mapper_attempts``)."""
     store, settings, rows = Store(store_root), ReconstructionSettings(), []
-    extractors = {name: create_extractor(backend, **{"max_keypoints": Settings.max_keypoints,
-                                                     **split_options(options)[0]})
-                  for name, (backend, options) in variants.items()}
-    matchers = {name: create_matcher("mnn", features=backend, **split_options(options)[1])
-                for name, (backend, options) in variants.items()}
+    extractors = {name: create_extractor(v.backend, **{"max_keypoints": Settings.max_keypoints, **v.extractor})
+                  for name, v in variants.items()}
+    matchers = {name: create_matcher("mnn", features=v.backend, **v.matcher) for name, v in variants.items()}
     for video in scan_data_root(data):
         if video.ground_truth is None or (only and video.label not in only):
             continue
@@ -109,7 +117,7 @@ def sweep(data: str, store_root: str, variants: dict[str, tuple[str, dict[str, o
             for seed in seeds:
                 row = {"video": video.label, "variant": variant, "seed": seed, "frames": len(frames.names)}
                 row.update(build_and_score(video.label, frames, features, pairs, settings, seed, truth, attempts,
-                                           split_options(variants[variant][1])[2]))
+                                           variants[variant].sfm))
                 rows.append(row)
                 log(f"{video.label} {variant} seed {seed}: {row['registered']}/{len(frames.names)}, "
                     f"{row['median_centre_error_cm']:.3g}")

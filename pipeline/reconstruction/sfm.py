@@ -219,14 +219,8 @@ def colour_points(rec: pycolmap.Reconstruction, images: Mapping[str, np.ndarray]
 
 
 def model_stats(rec: pycolmap.Reconstruction, num_frames: int) -> dict[str, float]:
-    return {
-        "frames": num_frames,
-        "registered": rec.num_reg_images(),
-        "registered_fraction": rec.num_reg_images() / max(num_frames, 1),
-        "points3D": rec.num_points3D(),
-        "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
-        "mean_track_length": float(rec.compute_mean_track_length()) if rec.num_points3D() else 0.0,
-    }
+    return {"frames": num_frames, "registered": rec.num_reg_images(),
+            "registered_fraction": rec.num_reg_images() / max(num_frames, 1), **_point_stats(rec)}
 
 
 def reconstruct_video(video: str, names: Sequence[str], features: Sequence[Features],
@@ -275,7 +269,8 @@ def reconstruct_video(video: str, names: Sequence[str], features: Sequence[Featu
 def _reconstruct_once(video: str, names: Sequence[str], features: Sequence[Features],
                       matches: Mapping[tuple[int, int], np.ndarray], images: Mapping[str, np.ndarray] | None,
                       config: SfmConfig, usable: int, say: Callable[[str], None]) -> SfmModel:
-    """Verification and mapping at ``config.random_seed``: the largest model, sanity-checked."""
+    """Verification and mapping at ``config.random_seed``: the largest model, sanity-checked, then bundle-adjusted
+    once more with a robust loss (:func:`refine_model`)."""
     t0 = time.perf_counter()
     with scratch_dir("howto3d-sfm", config.scratch_root) as tmp:
         tmp_path = Path(tmp)
@@ -296,33 +291,44 @@ def _reconstruct_once(video: str, names: Sequence[str], features: Sequence[Featu
 
 
 def refine_model(rec: pycolmap.Reconstruction, config: SfmConfig) -> tuple[pycolmap.Reconstruction, dict[str, float]]:
-    """A copy of ``rec`` after one bundle adjustment of every registered camera, every point and the intrinsics with
-    a Cauchy loss of scale ``config.final_ba_loss_px``, then COLMAP's point filter; and its figures for the stats
-    (``final_ba_*``). ``rec`` itself, with ``final_ba_applied`` 0, when Ceres finds no usable solution."""
-    rec.update_point_3d_errors()
+    """A copy of ``rec`` after one bundle adjustment of every registered camera's pose, every point and the focal
+    lengths and distortion (the principal point stays) with a Cauchy loss of scale ``config.final_ba_loss_px``, then
+    COLMAP's point filter; and its figures for the stats (``final_ba_*``). ``rec`` itself, with ``final_ba_applied``
+    0, when Ceres fails or finds no usable solution, when a camera's intrinsics end implausible or when the filter
+    leaves no point. Only ``rec``'s cached point errors are updated (its "before" figure)."""
+    rec.update_point_3d_errors()  # the sanity check's de-registrations leave the cached errors stale
     before = float(rec.compute_mean_reprojection_error())
-    refined = pycolmap.Reconstruction(rec)
-    solved = robust_bundle_adjustment(refined, config.final_ba_loss_px, config.final_ba_iterations,
-                                      config.num_threads)
-    filtered = 0
-    if solved:
-        filtered = pycolmap.ObservationManager(refined).filter_all_points3D(config.filter_max_reprojection_px,
-                                                                            config.filter_min_triangulation_deg)
-    applied = bool(solved) and refined.num_points3D() > 0
+    refined, filtered = pycolmap.Reconstruction(rec), 0
+    try:
+        applied = robust_bundle_adjustment(refined, config.final_ba_loss_px, config.final_ba_iterations,
+                                           config.num_threads)
+        applied = applied and not any(_implausible(refined.cameras[c]) for c in {im.camera_id for im in
+                                                                                 refined.images.values()})
+        if applied:
+            filtered = pycolmap.ObservationManager(refined).filter_all_points3D(config.filter_max_reprojection_px,
+                                                                                config.filter_min_triangulation_deg)
+            applied = refined.num_points3D() > 0
+    except (RuntimeError, ValueError):  # COLMAP's failed checks surface as either
+        applied = False
     kept = refined if applied else rec
-    return kept, {"final_ba_applied": int(applied),
-                  "final_ba_reprojection_before_px": before,
-                  "final_ba_filtered_observations": int(filtered) if applied else 0,
-                  **{k: v for k, v in model_stats(kept, 0).items() if k in _POINT_STATS}}
+    return kept, {"final_ba_applied": int(applied), "final_ba_reprojection_before_px": before,
+                  "final_ba_filtered_observations": int(filtered) if applied else 0, **_point_stats(kept)}
 
 
-_POINT_STATS = ("points3D", "mean_reprojection_error_px", "mean_track_length")
+def _implausible(camera: pycolmap.Camera) -> bool:
+    """The focal-length ratio or distortion the mapper's own image filter rejects (COLMAP's defaults)."""
+    return bool(camera.has_bogus_params(0.1, 10.0, 1.0))
+
+
+def _point_stats(rec: pycolmap.Reconstruction) -> dict[str, float]:
+    return {"points3D": rec.num_points3D(), "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+            "mean_track_length": float(rec.compute_mean_track_length()) if rec.num_points3D() else 0.0}
 
 
 def robust_bundle_adjustment(rec: pycolmap.Reconstruction, loss_scale_px: float, max_iterations: int,
                              num_threads: int = -1) -> bool:
-    """One bundle adjustment of every registered image's pose, every point and the intrinsics, with a Cauchy loss
-    of scale ``loss_scale_px`` (two cameras fix the gauge); in place. Whether Ceres' solution is usable."""
+    """One bundle adjustment of every registered image's pose, every point, the focal lengths and distortion, with a
+    Cauchy loss of scale ``loss_scale_px`` (two cameras fix the gauge); in place. Whether Ceres' solution is usable."""
     options = pycolmap.BundleAdjustmentOptions()
     options.print_summary = False
     options.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
