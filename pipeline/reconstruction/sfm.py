@@ -302,8 +302,7 @@ def refine_model(rec: pycolmap.Reconstruction, config: SfmConfig) -> tuple[pycol
     try:
         applied = robust_bundle_adjustment(refined, config.final_ba_loss_px, config.final_ba_iterations,
                                            config.num_threads)
-        applied = applied and not any(_implausible(refined.cameras[c]) for c in {im.camera_id for im in
-                                                                                 refined.images.values()})
+        applied = applied and not any(_implausible(camera) for camera in refined.cameras.values())
         if applied:
             filtered = pycolmap.ObservationManager(refined).filter_all_points3D(config.filter_max_reprojection_px,
                                                                                 config.filter_min_triangulation_deg)
