@@ -111,9 +111,14 @@ def sweep(data: str, store_root: str, variants: dict[str, Variant], seeds: list[
         frames = store.load(video.car_key, FRAMES, video.video_key)
         wanted = settings.frame_pairs(store.load(video.car_key, GLOBAL_DESCRIPTORS, video.video_key).descriptors)
         truth = load_ground_truth(video.ground_truth)
+        matched: dict[tuple, tuple[list, dict]] = {}  # variants that differ only in sfm.* share features and pairs
         for variant, extractor in extractors.items():
-            features = [extractor.extract(image) for image in frames.images]
-            pairs = match_pairs(features, matchers[variant], wanted)
+            v = variants[variant]
+            key = (v.backend, tuple(sorted(v.extractor.items())), tuple(sorted(v.matcher.items())))
+            if key not in matched:
+                features = [extractor.extract(image) for image in frames.images]
+                matched[key] = (features, match_pairs(features, matchers[variant], wanted))
+            features, pairs = matched[key]
             for seed in seeds:
                 row = {"video": video.label, "variant": variant, "seed": seed, "frames": len(frames.names)}
                 row.update(build_and_score(video.label, frames, features, pairs, settings, seed, truth, attempts,
