@@ -99,11 +99,13 @@ def _views(frames: dict[str, FrameSet], features: dict[str, VideoFeatures], desc
     features is matched with those (pipeline.alignment.alignment_features), else with its SfM features."""
     views = []
     for k in sorted(frames):
-        sfm = features[k].features
         own = _has_own(cross[k], features[k])
-        views.append(VideoView(k, frames[k].names, frames[k].images, cross[k].features if own else sfm,
-                               descriptors[k].descriptors, models[k].reconstruction,
-                               sfm_features=sfm if own else None))
+        if not own and models[k].keypoints:
+            raise ValueError(f"{k}: its model was built from {models[k].keypoints} keypoints (the SfM fallback), "
+                             f"which the SfM features cannot match across videos; rebuild it with the current "
+                             "settings or set --alignment-features")
+        views.append(VideoView(k, frames[k].names, frames[k].images, cross[k].features if own else features[k].features,
+                               descriptors[k].descriptors, models[k].reconstruction, own_features=own))
     return views
 
 

@@ -40,10 +40,11 @@ from pipeline.common.store import (
 )
 from pipeline.evaluation.quality import model_gates
 from pipeline.grounding.narration import Narration, NarrationError, load_narration
+from pipeline.reconstruction.fallback import reconstruct_with_fallback
 from pipeline.reconstruction.frames import FrameSet, VideoDecodeError, sample_frames
 from pipeline.reconstruction.local_features import VideoFeatures
 from pipeline.reconstruction.matching import VideoMatches, match_pairs
-from pipeline.reconstruction.sfm import ReconstructionError, SfmModel, reconstruct_video
+from pipeline.reconstruction.sfm import ReconstructionError, SfmModel
 from resources.models import (
     DataRootResource,
     LocalFeaturesResource,
@@ -157,16 +158,21 @@ def build_video_assets() -> list[AssetsDefinition]:
            code_version=VERSIONS[SFM_MODEL], **common,
            ins={"frames": AssetIn(key=AssetKey(FRAMES)),
                 "local_features": AssetIn(key=AssetKey(LOCAL_FEATURES)),
-                "feature_matches": AssetIn(key=AssetKey(FEATURE_MATCHES))},
-           description="Per-video COLMAP model (largest one kept; model/ binary, points.ply).")
+                "feature_matches": AssetIn(key=AssetKey(FEATURE_MATCHES)),
+                "global_descriptors": AssetIn(key=AssetKey(GLOBAL_DESCRIPTORS))},
+           description="Per-video COLMAP model (largest one kept; model/ binary, points.ply), rebuilt from the "
+                       "fallback features where it keeps too few frames.")
     def sfm_model(context: AssetExecutionContext, data_root: DataRootResource, settings: ReconstructionSettings,
-                  stamps: StampsResource, frames: FrameSet, local_features: VideoFeatures,
-                  feature_matches: VideoMatches) -> Iterator[Output[SfmModel] | AssetCheckResult]:
+                  stamps: StampsResource, features: LocalFeaturesResource, frames: FrameSet,
+                  local_features: VideoFeatures, feature_matches: VideoMatches,
+                  global_descriptors: GlobalDescriptors) -> Iterator[Output[SfmModel] | AssetCheckResult]:
         source = data_root.video_at(context.partition_key)
         images = frames.by_name()
-        model = _fail_cleanly(source.label, lambda: reconstruct_video(
+        fallback = features.fallback()
+        pairs = settings.frame_pairs(global_descriptors.descriptors) if fallback else None  # as feature_matches
+        model = _fail_cleanly(source.label, lambda: reconstruct_with_fallback(
             source.label, frames.names, local_features.features, feature_matches.pairs, images,
-            settings.sfm_config(), progress=context.log.info))
+            settings.sfm_config(), fallback, pairs, progress=context.log.info))
         assert isinstance(model, SfmModel)
         s = model.stats
         context.log.info(f"{source.label}: registered {s['registered']}/{s['frames']} frames, "
@@ -177,7 +183,7 @@ def build_video_assets() -> list[AssetsDefinition]:
             "mean_track_length": float(s["mean_track_length"]), "seconds": float(s["sfm_seconds"]),
             "discarded_models": len(model.discarded), FINGERPRINT: model_fingerprint(source, stamps.tags),
             "mapper_attempts": int(s.get("mapper_attempts", 1)),
-            **_final_adjustment_metadata(s),
+            **_final_adjustment_metadata(s), **_fallback_metadata(model, local_features.backend),
             "sanity_removed_frames": len(model.removed),
             "sanity_agreeing_pairs": f"{int(s.get('sanity_agreeing_pairs', 0))}/"
                                      f"{int(s.get('sanity_checked_pairs', 0))}",
@@ -189,6 +195,17 @@ def build_video_assets() -> list[AssetsDefinition]:
         yield from check_results(SFM_MODEL, model_gates(model))
 
     return [frames, narration, local_features, feature_matches, sfm_model]
+
+
+def _fallback_metadata(model: SfmModel, backend: str) -> dict[str, object]:
+    """Which features the model was built from and, where the fallback ran, both models' registered frames."""
+    meta: dict[str, object] = {"keypoints": model.keypoints or backend}
+    if model.stats.get("fallback_tried"):
+        first, second = int(model.stats["first_registered"]), int(model.stats["fallback_registered"])
+        meta["fallback"] = (f"{backend} kept {max(first, 0)}/{len(model.frame_names)} frames; "
+                            f"the fallback {max(second, 0)}/{len(model.frame_names)}: "
+                            f"{'fallback' if model.stats['fallback_kept'] else 'first'} model kept")
+    return meta
 
 
 def _final_adjustment_metadata(stats: dict[str, float]) -> dict[str, object]:

@@ -17,8 +17,9 @@ VERSIONS: dict[str, str] = {
     # this version: a change that reaches the SIFT preset must bump ALIGNMENT_FEATURES too
     names.LOCAL_FEATURES: "2",
     names.FEATURE_MATCHES: "2",  # 2: sequential + retrieval pairs
-    # 2: the model sanity check; 3: the bundle-adjustment schedule for video; 4: the final robust bundle adjustment
-    names.SFM_MODEL: "4",
+    # 2: the model sanity check; 3: the bundle-adjustment schedule for video; 4: the final robust bundle adjustment;
+    # 5: the fallback features for a model that keeps too few frames
+    names.SFM_MODEL: "5",
     names.GLOBAL_DESCRIPTORS: "1",
     names.ALIGNMENT_FEATURES: "2",  # 2: SIFT without the upsampled octave (ALIGNMENT_FEATURE_OPTIONS)
     names.TRAINING_POINTS: "4",  # 4: hands detected inside each narration segment's window

@@ -31,7 +31,7 @@ def _add_pipeline_options(p: argparse.ArgumentParser, data_required: bool = True
 _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "matcher", "max_keypoints": "max_keypoints",
                   "alignment_features": "alignment_features",
                   "video_pairing": "video_pairing", "pair_window": "pair_window", "pair_retrieval": "pair_retrieval",
-                  "mapper": "mapper", "ba_schedule": "ba_schedule",
+                  "mapper": "mapper", "ba_schedule": "ba_schedule", "fallback_features": "fallback_features",
                   "num_frames": "num_frames", "sampling": "sampling", "seed": "seed", "max_long_side": "max_long_side",
                   "global_descriptor": "global_descriptor", "dense_flow": "dense_flow", "match_mode": "match_mode",
                   "num_frame_pairs": "num_frame_pairs", "second_chance": "second_chance",
@@ -311,6 +311,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ba-schedule", choices=list(BA_SCHEDULES),
                    help="incremental mapping's bundle adjustments: video (fewer global BAs) or colmap (COLMAP's "
                         f"defaults) (default {d.ba_schedule})")
+    p.add_argument("--fallback-features", metavar="BACKEND",
+                   help="a video whose model keeps under 75%% of its frames is reconstructed again from these "
+                        "features and the model keeping more frames is kept; '' none (off when --alignment-features "
+                        f"is the SfM features) (default {d.fallback_features})")
     p.add_argument("--num-frames", type=int, help=f"frames sampled per video (default {d.num_frames})")
     p.add_argument("--sampling", choices=list(SAMPLING_STRATEGIES), help=f"default {d.sampling}")
     p.add_argument("--max-long-side", type=int, metavar="PX",

@@ -53,6 +53,8 @@ def evaluate_sfm(data_root: Path | str, store_root: Path | str,
             row["checks_failed"] = ", ".join(g.name for g in model_gates(model) if not g.passed)  # = the UI's checks
             if model.removed:
                 row["removed_frames"] = ", ".join(sorted(model.removed))
+            if model.keypoints:  # rebuilt from the fallback features (pipeline.reconstruction.fallback)
+                row["fallback_features"] = model.keypoints
             rows.append(row)
             continue
         rows.append({"video": video.label, "frames": len(sampled_frame_names(store, video.car_key, video.video_key)),

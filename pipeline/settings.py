@@ -36,6 +36,7 @@ from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.data_root import DEFAULT_LANGUAGE, LANGUAGE_CODE
 from pipeline.grounding.config import POOLINGS, TrainConfig
 from pipeline.grounding.supervision import SUPERVISION_BACKENDS
+from pipeline.reconstruction.fallback import FallbackConfig
 from pipeline.reconstruction.frames import SAMPLING_STRATEGIES, FrameSamplingConfig
 from pipeline.reconstruction.local_features import available_backends
 from pipeline.reconstruction.matching import PAIRINGS, available_matchers
@@ -53,7 +54,7 @@ ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     names.FRAMES: ("num_frames", "sampling", "max_long_side", "seed"),
     names.LOCAL_FEATURES: ("features", "max_keypoints"),
     names.FEATURE_MATCHES: ("matcher", "video_pairing", "pair_window", "pair_retrieval"),
-    names.SFM_MODEL: ("seed", "mapper", "ba_schedule"),
+    names.SFM_MODEL: ("seed", "mapper", "ba_schedule", "fallback_features"),
     names.GLOBAL_DESCRIPTORS: ("global_descriptor",),
     # the backend of its own, or none where it equals the SfM features (resources.models.alignment_features_tag)
     names.ALIGNMENT_FEATURES: ("alignment_features", "features", "max_keypoints"),
@@ -83,6 +84,9 @@ class Settings:
     pair_retrieval: int = 3  # ... and with its pair_retrieval most similar frames further away (global descriptor)
     mapper: str = "incremental"  # per-video SfM: incremental (COLMAP's, the paper's) or global (GLOMAP)
     ba_schedule: str = "video"  # incremental mapping's bundle adjustments: video or colmap (COLMAP's defaults)
+    # a video whose model keeps too few frames is reconstructed again from these features, the model keeping more
+    # frames kept (pipeline.reconstruction.fallback); '' none. Off where cross-video matching uses the SfM features
+    fallback_features: str = FallbackConfig.features
     num_frames: int = FrameSamplingConfig.num_frames  # frames sampled per video
     sampling: str = FrameSamplingConfig.strategy  # random (the paper's), uniform, sharpness
     max_long_side: int = FrameSamplingConfig.max_long_side  # stored frames are resized to this long side
@@ -127,6 +131,8 @@ class Settings:
         _choice("video_pairing", self.video_pairing, PAIRINGS)
         _choice("mapper", self.mapper, MAPPERS)
         _choice("ba_schedule", self.ba_schedule, list(BA_SCHEDULES))
+        if self.fallback_features:
+            _choice("fallback_features", self.fallback_features, available_backends())
         _choice("sampling", self.sampling, SAMPLING_STRATEGIES)
         _choice("global_descriptor", self.global_descriptor, available_global_descriptors())
         _choice("dense_flow", self.dense_flow, available_dense_flows())

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,7 @@ from pipeline.grounding.hand_windows import HandDetection, HandWindowConfig, han
 from pipeline.grounding.model import GroundingModels, TextEncoder
 from pipeline.grounding.narration import Narration
 from pipeline.grounding.supervision import FINGERTIPS, PER_VIDEO_BACKENDS, FrameLocator, HandLocator, create_locator
+from pipeline.reconstruction.fallback import Fallback, FallbackConfig
 from pipeline.reconstruction.frames import FrameSamplingConfig, FrameSet
 from pipeline.reconstruction.local_features import LocalFeatureExtractor, create_extractor
 from pipeline.reconstruction.matching import Matcher, create_matcher, video_pairs
@@ -82,9 +84,22 @@ class LocalFeaturesResource(_ModelResource):
     backend: str = Settings.features
     max_keypoints: int = Settings.max_keypoints
 
+    # the per-video SfM fallback's backend as it applies ('' none; sfm_fallback), with its extractor and matcher
+    fallback_features: str = ""
+    _fallback: Any = PrivateAttr(default=None)
+
     def extractor(self) -> LocalFeatureExtractor:
         return self._cached(lambda: create_extractor(self.backend, max_keypoints=self.max_keypoints,
                                                      device=self.device))
+
+    def fallback(self) -> Fallback | None:
+        """The SfM fallback's extractor and matcher (pipeline.reconstruction.fallback), built once; None when off."""
+        if not self.fallback_features:
+            return None
+        if self._fallback is None:
+            limit_torch_threads(self.torch_threads)
+            self._fallback = Fallback.create(FallbackConfig(features=self.fallback_features), device=self.device)
+        return self._fallback
 
 
 class MatcherResource(_ModelResource):
@@ -281,6 +296,13 @@ def own_alignment_features(settings: Settings) -> str:
     return settings.alignment_features if settings.alignment_features != settings.features else ""
 
 
+def sfm_fallback(settings: Settings) -> str:
+    """The per-video SfM fallback's backend as it applies: '' where cross-video matching uses the SfM features
+    themselves (a model built from other keypoints could not be matched by them) or it is the SfM backend."""
+    fallback = settings.fallback_features
+    return fallback if own_alignment_features(settings) and fallback != settings.features else ""
+
+
 def alignment_features_tag(settings: Settings) -> str:
     """The ``alignment_features`` asset's settings tag: its own backend ('' for none) and the keypoint budget."""
     def values(s: Settings) -> dict[str, object]:
@@ -319,7 +341,9 @@ def stamp_tags(settings: Settings) -> dict[str, str]:
     """Asset name -> tag of the settings it depends on ('' at the defaults): per-video steps from
     ``Settings.tag``, the pairs' from the alignment resources (which also cover their internal constants)."""
     tags = {name: settings.tag(name) for name in (names.FRAMES, names.LOCAL_FEATURES, names.FEATURE_MATCHES,
-                                                  names.SFM_MODEL, names.GLOBAL_DESCRIPTORS)}
+                                                  names.GLOBAL_DESCRIPTORS)}
+    # by the fallback as it applies: switching cross-video matching to the SfM features turns it off
+    tags[names.SFM_MODEL] = replace(settings, fallback_features=sfm_fallback(settings)).tag(names.SFM_MODEL)
     tags[names.MATCHES_3D], tags[names.SIMILARITY_EDGE] = alignment_tags(settings)
     tags[names.ALIGNMENT_FEATURES] = alignment_features_tag(settings)
     tags[names.MERGED_MODEL] = settings.tag(names.MERGED_MODEL)  # refine_merged
@@ -332,7 +356,8 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
         "io_manager": io_manager or StoreIOManager(store_root=str(Path(settings.store_root).absolute())),
         "data_root": DataRootResource(path=str(Path(settings.data_root).absolute()),
                                       subtitle_language=settings.subtitle_language),
-        "features": LocalFeaturesResource(backend=settings.features, max_keypoints=settings.max_keypoints),
+        "features": LocalFeaturesResource(backend=settings.features, max_keypoints=settings.max_keypoints,
+                                          fallback_features=sfm_fallback(settings)),
         "matcher": MatcherResource(name=settings.matcher, features=settings.features),
         "settings": ReconstructionSettings(num_frames=settings.num_frames, sampling=settings.sampling,
                                            max_long_side=settings.max_long_side, seed=settings.seed,

@@ -31,8 +31,9 @@ class VideoView:
     """What pairwise alignment needs of one video: frames, features, descriptors, model.
 
     ``features`` are the cross-video matching features. By default they are the SfM features themselves
-    (``sfm_features`` None: keypoint ``k`` is the model's ``points2D[k]``); with ``sfm_features`` given, they are
-    another backend's (:mod:`pipeline.alignment.alignment_features`) and :meth:`sfm_index` ties them to the model.
+    (``own_features`` False: keypoint ``k`` is the model's ``points2D[k]``); with ``own_features``, they are
+    another backend's (:mod:`pipeline.alignment.alignment_features`) and :meth:`sfm_index` ties them to the model's
+    own keypoints (its images' ``points2D``, whichever features built it: pipeline.reconstruction.fallback).
     """
 
     key: str
@@ -41,7 +42,7 @@ class VideoView:
     features: Sequence[Features]
     descriptors: np.ndarray  # (N, d) global descriptors, one per frame
     rec: pycolmap.Reconstruction
-    sfm_features: Sequence[Features] | None = None
+    own_features: bool = False  # with features of their own, interpolated depths lift what no track does
     _tracked: dict[int, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
     _snapped: dict[int, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
     _own_points: dict[int, np.ndarray] = field(default_factory=dict, repr=False, compare=False)
@@ -55,23 +56,29 @@ class VideoView:
         """``(K,)`` bool: which SfM keypoints of frame ``i`` have a 3D point in the model (all False if
         unregistered)."""
         if i not in self._tracked:
-            sfm = self.features if self.sfm_features is None else self.sfm_features
             image = self.rec.find_image_with_name(self.names[i])
-            mask = np.zeros(len(sfm[i]), bool)
+            count = len(self.sfm_keypoints(i)) if self.own_features else len(self.features[i])
+            mask = np.zeros(count, bool)
             if image is not None and image.has_pose:
                 ids = track_ids(image)[:len(mask)] >= 0
                 mask[:len(ids)] = ids
             self._tracked[i] = mask
         return self._tracked[i]
 
+    def sfm_keypoints(self, i: int) -> np.ndarray:
+        """``(K, 2)`` the model's keypoints of frame ``i`` (its ``points2D``; ``(0, 2)`` where the model lacks it)."""
+        image = self.rec.find_image_with_name(self.names[i])
+        if image is None:
+            return np.zeros((0, 2))
+        return np.array([p.xy for p in image.points2D], np.float64).reshape(-1, 2)
+
     def sfm_index(self, i: int, index: np.ndarray) -> np.ndarray:
         """``(M,)`` SfM keypoint index (or -1) of the matching keypoints ``index`` (-1 allowed) of frame ``i``."""
         index = np.asarray(index, np.int64).reshape(-1)
-        if self.sfm_features is None:
+        if not self.own_features:
             return index
         if i not in self._snapped:
-            self._snapped[i] = snap_to_tracks(self.features[i].keypoints, self.sfm_features[i].keypoints,
-                                              self.sfm_tracked(i))
+            self._snapped[i] = snap_to_tracks(self.features[i].keypoints, self.sfm_keypoints(i), self.sfm_tracked(i))
         snapped = self._snapped[i]
         out = np.full(index.shape, -1, np.int64)
         ok = (index >= 0) & (index < snapped.shape[0])
@@ -88,7 +95,7 @@ class VideoView:
     def tracked(self, i: int) -> np.ndarray:
         """``(K,)`` bool over ``features[i]``: which matching keypoints lift to a 3D track of the model (with
         features of their own: an SfM track they snap to, or a track of their own)."""
-        if self.sfm_features is None:
+        if not self.own_features:
             return self.sfm_tracked(i)
         return (self.sfm_index(i, np.arange(len(self.features[i]))) >= 0) | np.isfinite(self.own_points(i)).all(1)
 
@@ -113,10 +120,6 @@ class VideoView:
             points[rest[more_ok]], ok[rest[more_ok]] = more[more_ok], True
         return points, ok
 
-    @property
-    def own_features(self) -> bool:
-        """Whether cross-video matching uses features of its own (interpolated depths then lift the rest)."""
-        return self.sfm_features is not None
 
 
 def select_frame_pairs(a: VideoView, b: VideoView, config: AlignmentConfig) -> pd.DataFrame:

@@ -93,6 +93,9 @@ class SfmModel:
     stats: dict[str, float] = field(default_factory=dict)
     discarded: list[dict[str, float]] = field(default_factory=list)
     removed: dict[str, str] = field(default_factory=dict)  # frame -> why the sanity check de-registered it
+    # the backend of the keypoints the model was built from where they are not the video's local features ('':
+    # they are; pipeline.reconstruction.fallback); each registered image's points2D hold them all either way
+    keypoints: str = ""
 
     @property
     def registered_names(self) -> list[str]:
@@ -103,7 +106,8 @@ class SfmModel:
         self.reconstruction.write(str(folder / "model"))
         self.reconstruction.export_PLY(str(folder / "points.ply"))
         write_json(folder / "stats.json", {"video": self.video, "frame_names": self.frame_names,
-                                           "stats": self.stats, "removed": self.removed})
+                                           "stats": self.stats, "removed": self.removed,
+                                           "keypoints": self.keypoints})
         write_parquet(folder / "discarded_models.parquet",
                       pd.DataFrame(self.discarded, columns=["images", "points3D"]))
         write_png(folder / "top_view.png", draw_top_view(self.reconstruction))
@@ -118,6 +122,7 @@ class SfmModel:
             stats=dict(meta["stats"]),
             discarded=pd.read_parquet(folder / "discarded_models.parquet").to_dict("records"),
             removed=dict(meta.get("removed", {})),  # stores written before the sanity check have none
+            keypoints=str(meta.get("keypoints", "")),
         )
 
 

@@ -77,7 +77,7 @@ def videos() -> tuple:
 
 def _own(view: VideoView, own: list[Features]) -> VideoView:
     """The view matched with the other backend's features (as the ``alignment_features`` asset stores them)."""
-    return dataclasses.replace(view, features=own, sfm_features=view.features, _tracked={}, _snapped={},
+    return dataclasses.replace(view, features=own, own_features=True, _tracked={}, _snapped={},
                                _own_points={})
 
 

@@ -35,7 +35,14 @@ from pipeline.settings import (
     resolve_settings,
     stored_settings,
 )
-from resources.models import AlignmentSettings, ReconstructionSettings, alignment_tags, build_resources, stamp_tags
+from resources.models import (
+    AlignmentSettings,
+    ReconstructionSettings,
+    alignment_tags,
+    build_resources,
+    sfm_fallback,
+    stamp_tags,
+)
 
 
 def test_defaults_are_the_stage_defaults() -> None:
@@ -123,8 +130,9 @@ def test_every_artifact_setting_changes_the_stamp_of_what_depends_on_it() -> Non
                "num_frame_pairs": 5, "workers": 7, "global_descriptor": "gem_aliked", "max_concurrent_runs": 4,
                "second_chance": True, "pair_budget": 3,
                "grounding_warm_start": 10, "alignment_features": "aliked", "triangulate_untracked": True,
-               "grounding_augment": 0.3, "grounding_pooling": "mean"}
-    expected = {"features": {LOCAL_FEATURES, MATCHES_3D, ALIGNMENT_FEATURES},
+               "grounding_augment": 0.3, "grounding_pooling": "mean", "fallback_features": ""}
+    # features sift: the cross-video SIFT is then the SfM features themselves, which turns the SIFT fallback off
+    expected = {"features": {LOCAL_FEATURES, MATCHES_3D, ALIGNMENT_FEATURES, SFM_MODEL},
                 "max_keypoints": {LOCAL_FEATURES, ALIGNMENT_FEATURES},
                 "matcher": {FEATURE_MATCHES},
                 "num_frames": {FRAMES}, "sampling": {FRAMES}, "max_long_side": {FRAMES}, "seed": {FRAMES, SFM_MODEL},
@@ -132,7 +140,8 @@ def test_every_artifact_setting_changes_the_stamp_of_what_depends_on_it() -> Non
                 "workers": set(), "global_descriptor": {GLOBAL_DESCRIPTORS}, "max_concurrent_runs": set(),
                 "second_chance": {MATCHES_3D}, "pair_budget": set(),
                 "grounding_warm_start": set(), "alignment_features": {MATCHES_3D, ALIGNMENT_FEATURES},
-                "triangulate_untracked": {MATCHES_3D}, "grounding_augment": set(), "grounding_pooling": set()}
+                "triangulate_untracked": {MATCHES_3D}, "grounding_augment": set(), "grounding_pooling": set(),
+                "fallback_features": {SFM_MODEL}}
     for name, value in changed.items():
         tags = stamp_tags(replace(DEFAULTS, **{name: value}))
         assert {asset for asset, tag in tags.items() if tag} == expected[name], name
@@ -140,6 +149,20 @@ def test_every_artifact_setting_changes_the_stamp_of_what_depends_on_it() -> Non
     # cross-video features equal to the SfM ones are the SfM features themselves ('')
     same = stamp_tags(replace(DEFAULTS, alignment_features=DEFAULTS.features))
     assert same == stamp_tags(replace(DEFAULTS, alignment_features=""))
+
+
+def test_the_sfm_fallback_applies_only_where_cross_video_matching_has_features_of_its_own() -> None:
+    """A model rebuilt from fallback keypoints cannot be matched across videos by the SfM features' descriptors."""
+    assert sfm_fallback(DEFAULTS) == "sift"
+    assert sfm_fallback(replace(DEFAULTS, alignment_features="")) == ""
+    assert sfm_fallback(replace(DEFAULTS, alignment_features=DEFAULTS.features)) == ""
+    assert sfm_fallback(replace(DEFAULTS, features="sift", alignment_features="xfeat")) == ""  # the SfM backend
+    assert sfm_fallback(replace(DEFAULTS, fallback_features="")) == ""
+    # the fallback as it applies stamps the models: turning it off by the cross-video setting rebuilds them
+    off = stamp_tags(replace(DEFAULTS, alignment_features=""))[SFM_MODEL]
+    assert off and off == stamp_tags(replace(DEFAULTS, fallback_features=""))[SFM_MODEL]
+    with pytest.raises(ValueError, match="fallback_features: unknown value 'bogus'"):
+        replace(DEFAULTS, fallback_features="bogus")
 
 
 def test_cross_video_features_at_other_settings_carry_the_local_features_version() -> None:

@@ -1,0 +1,131 @@
+"""The per-video SfM fallback (pipeline.reconstruction.fallback): a video whose first model keeps too few frames is
+reconstructed again from other features, and the model that keeps more frames is the video's.
+
+The first features are :func:`synthetic_arc_video`'s with the frame pairs of the last frames left unmatched (a
+detector that found nothing there), so COLMAP registers only the first frames. The fallback's extractor gives the
+same scene's keypoints with descriptors that identify each point, matched by the real mutual-nearest-neighbour
+matcher; every model is COLMAP's, checked against the true arc."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import ARC_SIZE, synthetic_arc_video
+
+from pipeline.alignment.similarity import umeyama
+from pipeline.reconstruction.fallback import Fallback, FallbackConfig, fallback_reason, reconstruct_with_fallback
+from pipeline.reconstruction.local_features import Features
+from pipeline.reconstruction.matching import create_matcher
+from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, SfmModel, reconstruct_video
+
+FRAMES = 12
+CONFIG = SfmConfig(num_threads=1, final_ba_loss_px=0)
+POINT_DESCRIPTORS = np.random.default_rng(7).normal(size=(1500, 32))
+
+
+class _ArcExtractor:
+    """The fallback's extractor: the arc's keypoints of the frame an image stands for (its first pixel's value),
+    with a descriptor per point, so that mutual nearest neighbours are the true correspondences; frames in
+    ``blind`` get no keypoints."""
+
+    name = "arc"
+    descriptor_dim = 32
+
+    def __init__(self, blind: set[int] | None = None) -> None:
+        _, self.features, _, self.visible = synthetic_arc_video(FRAMES, noise_seed=4)
+        self.blind = blind or set()
+        self.calls = 0
+
+    def extract(self, image: np.ndarray) -> Features:
+        self.calls += 1
+        k = int(image[0, 0, 0])
+        if k in self.blind:
+            return Features.empty(self.descriptor_dim, ARC_SIZE, self.name)
+        desc = POINT_DESCRIPTORS[self.visible[k]]
+        desc = (desc / np.linalg.norm(desc, axis=1, keepdims=True)).astype(np.float32)
+        return Features(self.features[k].keypoints, desc, np.ones(len(desc), np.float32), ARC_SIZE, self.name)
+
+
+def _fallback(blind: set[int] | None = None) -> Fallback:
+    return Fallback("arc", _ArcExtractor(blind), create_matcher("mnn", features="sift"), FallbackConfig("arc"))
+
+
+def _video(unmatched_from: int) -> tuple[list[str], list[Features], dict, dict[str, np.ndarray]]:
+    """The arc's first features, with no match for pairs that involve frames ``unmatched_from`` onwards."""
+    names, feats, matches, _ = synthetic_arc_video(FRAMES)
+    kept = {p: m for p, m in matches.items() if max(p) < unmatched_from}
+    images = {n: np.full((4, 4, 3), k, np.uint8) for k, n in enumerate(names)}
+    return names, feats, kept, images
+
+
+def _rebuild(unmatched_from: int, fallback: Fallback, matches: dict | None = None) -> SfmModel:
+    """:func:`reconstruct_with_fallback` of :func:`_video`, the fallback matching every pair of frames."""
+    names, feats, first, images = _video(unmatched_from)
+    every = [(i, j) for i in range(FRAMES) for j in range(i + 1, FRAMES)]
+    return reconstruct_with_fallback("test/arc", names, feats, first if matches is None else matches, images, CONFIG,
+                                     fallback, every)
+
+
+def _assert_on_the_arc(model: SfmModel, names: list[str]) -> None:
+    angles = np.deg2rad(-40.0 + 80 * np.arange(FRAMES) / (FRAMES - 1))
+    truth = np.stack([5 * np.sin(angles), np.full(FRAMES, -0.5), -5 * np.cos(angles)], 1)
+    by_name = {im.name: im.projection_center() for im in model.reconstruction.images.values() if im.has_pose}
+    index = [i for i, n in enumerate(names) if n in by_name]
+    centres = np.array([by_name[names[i]] for i in index])
+    sim = umeyama(centres, truth[index])
+    assert np.linalg.norm(sim.apply(centres) - truth[index], axis=1).max() < 0.05
+
+
+def test_a_model_keeping_too_few_frames_is_rebuilt_from_the_fallback_features() -> None:
+    names, _, _, images = _video(unmatched_from=7)
+    fallback = _fallback()
+    model = _rebuild(7, fallback)
+    assert fallback.extractor.calls == FRAMES
+    assert model.keypoints == "arc"
+    assert model.reconstruction.num_reg_images() == FRAMES
+    assert model.stats["fallback_tried"] == 1 and model.stats["fallback_kept"] == 1
+    assert model.stats["first_registered"] == 7 and model.stats["fallback_registered"] == FRAMES
+    _assert_on_the_arc(model, names)
+    # the model's keypoints are the fallback's: each registered image holds all of them
+    image = model.reconstruction.find_image_with_name(names[3])
+    kp = fallback.extractor.extract(images[names[3]]).keypoints
+    assert np.allclose([p.xy for p in image.points2D], kp)
+
+
+def test_a_model_keeping_enough_frames_never_extracts_the_fallback() -> None:
+    fallback = _fallback()
+    model = _rebuild(FRAMES, fallback)
+    assert fallback.extractor.calls == 0 and model.keypoints == "" and model.stats["fallback_tried"] == 0
+    assert model.reconstruction.num_reg_images() == FRAMES
+
+
+def test_a_fallback_model_keeping_fewer_frames_leaves_the_first() -> None:
+    names = _video(unmatched_from=8)[0]
+    model = _rebuild(8, _fallback(blind=set(range(6, FRAMES))))
+    assert model.keypoints == "" and model.stats["fallback_kept"] == 0
+    assert model.stats["first_registered"] == 8 and model.stats["fallback_registered"] < 8
+    assert model.reconstruction.num_reg_images() == 8
+    _assert_on_the_arc(model, names)
+
+
+def test_a_video_without_a_first_model_gets_the_fallback_one() -> None:
+    names, _, matches, _ = _video(unmatched_from=FRAMES)
+    too_few = {p: m[:10] for p, m in matches.items()}  # under SfmConfig.min_num_matches on every pair
+    model = _rebuild(FRAMES, _fallback(), too_few)
+    assert model.stats["first_registered"] == -1 and model.keypoints == "arc"
+    assert model.reconstruction.num_reg_images() == FRAMES
+    _assert_on_the_arc(model, names)
+
+
+def test_a_video_neither_features_reconstruct_names_both_reasons() -> None:
+    with pytest.raises(ReconstructionError, match=r"^test/arc: .*; with arc features: ") as error:
+        _rebuild(2, _fallback(blind=set(range(2, FRAMES))))  # 2 of 12 frames: under SfmConfig.min_registered_fraction
+    assert "\n" not in str(error.value)
+
+
+def test_the_reason_names_the_kept_fraction() -> None:
+    names, feats, matches, _ = _video(unmatched_from=FRAMES)
+    full = reconstruct_video("test/arc", names, feats, matches, config=CONFIG)
+    assert fallback_reason(full, None, FRAMES, FallbackConfig()) is None
+    assert fallback_reason(full, None, 20, FallbackConfig()) == "12/20 frames kept (below 75%)"
+    assert fallback_reason(None, ReconstructionError("x: no model"), FRAMES, FallbackConfig()).startswith("no model")
