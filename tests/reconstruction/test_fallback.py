@@ -129,3 +129,14 @@ def test_the_reason_names_the_kept_fraction() -> None:
     assert fallback_reason(full, None, FRAMES, FallbackConfig()) is None
     assert fallback_reason(full, None, 20, FallbackConfig()) == "12/20 frames kept (below 75%)"
     assert fallback_reason(None, ReconstructionError("x: no model"), FRAMES, FallbackConfig()).startswith("no model")
+
+
+def test_the_asset_metadata_names_the_keypoints_and_both_models() -> None:
+    """What the Dagster UI shows of a model the fallback rebuilt (assets.reconstruction._fallback_metadata)."""
+    from assets.reconstruction import _fallback_metadata
+
+    model = _rebuild(7, _fallback())
+    meta = _fallback_metadata(model, "xfeat")
+    assert meta == {"keypoints": "arc", "fallback": "xfeat kept 7/12 frames; the fallback 12/12: fallback model kept"}
+    first = _rebuild(FRAMES, _fallback())
+    assert _fallback_metadata(first, "xfeat") == {"keypoints": "xfeat"}
