@@ -168,6 +168,9 @@ def build_video_assets() -> list[AssetsDefinition]:
                   global_descriptors: GlobalDescriptors) -> Iterator[Output[SfmModel] | AssetCheckResult]:
         source = data_root.video_at(context.partition_key)
         images = frames.by_name()
+        if list(global_descriptors.names) != list(frames.names):
+            raise ValueError(f"{source.label}: global descriptors and frames cover different frames "
+                             "(a run stopped between them; re-run the video)")
         fallback = features.fallback()
         pairs = settings.frame_pairs(global_descriptors.descriptors) if fallback else None  # as feature_matches
         model = _fail_cleanly(source.label, lambda: reconstruct_with_fallback(

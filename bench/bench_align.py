@@ -49,6 +49,9 @@ def load_views(data: str, store: str, car: str, descriptor: str) -> tuple[dict, 
         model = artifacts.load_if_present(v.car_key, SFM_MODEL, v.video_key)
         if model is None:
             continue
+        if model.keypoints:  # this script matches with the SfM features, which cannot match fallback keypoints
+            print(f"{v.label}: model built from {model.keypoints} keypoints (the SfM fallback), left out")
+            continue
         frames = artifacts.load(v.car_key, FRAMES, v.video_key)
         feats = artifacts.load(v.car_key, LOCAL_FEATURES, v.video_key)
         stored = artifacts.load_if_present(v.car_key, GLOBAL_DESCRIPTORS, v.video_key)

@@ -8,7 +8,9 @@ A per-video model of a few frames moves from one COLMAP seed to the next by as m
 every video with ground truth whose frames and global descriptors are in ``--store`` (any store a ``howto3d run``
 made), each variant extracts its features from the stored frames, matches them with the default matcher on the
 in-video pairs of the default settings, and each seed builds a model with the default SfM options
-(``reconstruct_video``: verification, mapping, the sanity check); ``eval sfm``'s scorer gives the errors. The
+(``reconstruct_video``: verification, mapping, the sanity check, the final adjustment; not the SIFT fallback, so
+each variant's own features are scored, e.g. ``sift:max_keypoints=4096,match.ratio=0.8`` for the fallback's);
+``eval sfm``'s scorer gives the errors. The
 defaults are used whatever settings built the store (only its frames and descriptors are read).
 A variant is ``BACKEND[:KEY=VALUE,...]`` with keys of the backend's preset (``LOCAL_FEATURE_PRESETS``), and
 ``match.KEY=VALUE`` for keys of the mnn matcher's preset (``MATCHER_PRESETS``, e.g. ``sift:match.ratio=0.8``) and

@@ -57,7 +57,7 @@ class VideoView:
         unregistered)."""
         if i not in self._tracked:
             image = self.rec.find_image_with_name(self.names[i])
-            count = len(self.sfm_keypoints(i)) if self.own_features else len(self.features[i])
+            count = (0 if image is None else len(image.points2D)) if self.own_features else len(self.features[i])
             mask = np.zeros(count, bool)
             if image is not None and image.has_pose:
                 ids = track_ids(image)[:len(mask)] >= 0

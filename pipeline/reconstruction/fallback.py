@@ -29,7 +29,8 @@ from pipeline.reconstruction.matching import Matcher, create_matcher, match_pair
 from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, SfmModel, reconstruct_video
 
 #: Extractor and mnn-matcher options of each fallback backend (over LOCAL_FEATURE_PRESETS / MATCHER_PRESETS). SIFT
-#: with 4096 keypoints and a Lowe ratio of 0.8: templeSparseRing 16/16 at every seed (docs/benchmarks.md).
+#: with 4096 keypoints and a Lowe ratio of 0.8: templeSparseRing 16/16 at every seed (docs/benchmarks.md). No stamp
+#: carries these: a change here must bump SFM_MODEL's version (assets/versions.py).
 FALLBACK_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "sift": {"extractor": {"max_keypoints": 4096}, "matcher": {"ratio": 0.8}},
 }
@@ -100,9 +101,17 @@ def reconstruct_with_fallback(video: str, names: Sequence[str], features: Sequen
         return first
     say(f"{video}: {reason}; reconstructing again from {fallback.features} features")
     t0 = time.perf_counter()
-    own = [fallback.extractor.extract(images[name]) for name in names]
-    own_matches = match_pairs(own, fallback.matcher, sorted(matches) if pairs is None else list(pairs))
-    second, second_error = _attempt(lambda: reconstruct_video(video, names, own, own_matches, images, config, say))
+    try:
+        own = [fallback.extractor.extract(images[name]) for name in names]
+        own_matches = match_pairs(own, fallback.matcher, sorted(matches) if pairs is None else list(pairs))
+        second, second_error = _attempt(lambda: reconstruct_video(video, names, own, own_matches, images, config,
+                                                                  say))
+    except Exception as error:  # noqa: BLE001 - the fallback is an extra: its crash must not lose the first model
+        if first is None:
+            raise
+        say(f"{video}: the {fallback.features} fallback failed ({type(error).__name__}: {error}); "
+            "keeping the first model")
+        second, second_error = None, ReconstructionError(f"{video}: {error}")
     kept = _better(first, second)
     if kept is None:
         raise ReconstructionError(f"{first_error}; with {fallback.features} features: "

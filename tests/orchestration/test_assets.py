@@ -271,6 +271,9 @@ SETTING_CHANGES = [
     ("max_long_side", 512, _WHOLE_CHAIN, False), ("seed", 5, _WHOLE_CHAIN, False),
     ("dense_flow", "none", set(), True), ("match_mode", "flow", set(), True), ("num_frame_pairs", 4, set(), True),
     ("alignment_features", "aliked", {"alignment_features"}, False),  # the pairs wait for the new features
+    # matching across videos with the SfM features turns the SIFT fallback off, which the models are stamped with
+    ("alignment_features", "", {"alignment_features", "sfm_model", "training_points"}, False),
+    ("fallback_features", "", {"sfm_model", "training_points"}, False),
     ("triangulate_untracked", True, set(), True),
     # the in-video loop closures are retrieved with D: a new descriptor re-matches and re-maps the videos
     ("global_descriptor", "gem_aliked", {"global_descriptors", "feature_matches", "sfm_model", "training_points"},

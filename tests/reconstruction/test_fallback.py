@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from conftest import ARC_SIZE, synthetic_arc_video
 
+from pipeline.alignment.matches_3d import VideoView
 from pipeline.alignment.similarity import umeyama
 from pipeline.reconstruction.fallback import Fallback, FallbackConfig, fallback_reason, reconstruct_with_fallback
 from pipeline.reconstruction.local_features import Features
@@ -32,7 +33,11 @@ class _ArcExtractor:
     descriptor_dim = 32
 
     def __init__(self, blind: set[int] | None = None) -> None:
-        _, self.features, _, self.visible = synthetic_arc_video(FRAMES, noise_seed=4)
+        _, features, _, visible = synthetic_arc_video(FRAMES, noise_seed=4)
+        # in another order than the first features' keypoints, as another detector's would be
+        order = [np.random.default_rng(k).permutation(len(v)) for k, v in enumerate(visible)]
+        self.keypoints = [f.keypoints[o] for f, o in zip(features, order, strict=True)]
+        self.visible = [v[o] for v, o in zip(visible, order, strict=True)]
         self.blind = blind or set()
         self.calls = 0
 
@@ -43,7 +48,7 @@ class _ArcExtractor:
             return Features.empty(self.descriptor_dim, ARC_SIZE, self.name)
         desc = POINT_DESCRIPTORS[self.visible[k]]
         desc = (desc / np.linalg.norm(desc, axis=1, keepdims=True)).astype(np.float32)
-        return Features(self.features[k].keypoints, desc, np.ones(len(desc), np.float32), ARC_SIZE, self.name)
+        return Features(self.keypoints[k], desc, np.ones(len(desc), np.float32), ARC_SIZE, self.name)
 
 
 def _fallback(blind: set[int] | None = None) -> Fallback:
@@ -140,3 +145,78 @@ def test_the_asset_metadata_names_the_keypoints_and_both_models() -> None:
     assert meta == {"keypoints": "arc", "fallback": "xfeat kept 7/12 frames; the fallback 12/12: fallback model kept"}
     first = _rebuild(FRAMES, _fallback())
     assert _fallback_metadata(first, "xfeat") == {"keypoints": "xfeat"}
+
+
+def test_cross_video_keypoints_lift_through_the_fallback_models_own_keypoints() -> None:
+    """A fallback model's points2D are its own features' keypoints, in their own order: the cross-video lift
+    snaps to those (VideoView.sfm_keypoints), so a keypoint of other features takes its own point's track."""
+    names, first, _, images = _video(unmatched_from=7)
+    fallback = _fallback()
+    model = _rebuild(7, fallback)
+    _, _, _, first_visible = synthetic_arc_video(FRAMES)
+    view = VideoView("arc", names, list(images.values()), first, np.eye(FRAMES), model.reconstruction,
+                     own_features=True)
+    for i in (0, 5, 11):
+        index = view.sfm_index(i, np.arange(len(first[i])))
+        snapped = index >= 0
+        assert snapped.mean() > 0.5
+        same_point = fallback.extractor.visible[i][index[snapped]] == first_visible[i][snapped]
+        assert same_point.mean() > 0.95  # (the first features' own index would hit the same point by chance only)
+        points, ok = view.lift(i, first[i].keypoints, np.arange(len(first[i])), interpolate=False)
+        tracked = np.array([model.reconstruction.points3D[p].xyz for p in _track_ids(model, names[i], index[snapped])])
+        assert ok[snapped].all() and np.allclose(points[snapped], tracked)
+
+
+def _track_ids(model: SfmModel, name: str, keypoints: np.ndarray) -> list[int]:
+    image = model.reconstruction.find_image_with_name(name)
+    return [image.points2D[int(k)].point3D_id for k in keypoints]
+
+
+def test_a_fallback_model_cannot_meet_cross_video_matching_by_the_sfm_features() -> None:
+    """Matching across videos with the SfM features would index fallback keypoints by XFeat ones: refused."""
+    from types import SimpleNamespace
+
+    from assets.alignment import _views
+
+    names, first, _, images = _video(unmatched_from=7)
+    model = _rebuild(7, _fallback())
+    frames = {"v": SimpleNamespace(names=names, images=list(images.values()))}
+    descriptors = {"v": SimpleNamespace(descriptors=np.eye(FRAMES))}
+    with pytest.raises(ValueError, match="v: its model was built from arc keypoints"):
+        _views(frames, {"v": _Feats(first, "xfeat")}, descriptors, {"v": model}, {"v": _Feats([], "sift")})
+
+
+class _Feats:
+    def __init__(self, features: list[Features], backend: str) -> None:
+        self.features, self.backend = features, backend
+
+    def __len__(self) -> int:
+        return len(self.features)
+
+
+def test_the_sift_fallback_preset_builds_what_the_benchmark_measured() -> None:
+    """SIFT at 4096 keypoints with a Lowe ratio of 0.8, on by default, off where the pairs match with the SfM
+    features (resources.models)."""
+    from dataclasses import replace
+
+    from pipeline.settings import DEFAULTS
+    from resources.models import build_resources
+
+    fallback = Fallback.create(FallbackConfig("sift"))
+    assert fallback is not None and fallback.extractor.name == "sift"
+    assert fallback.extractor.max_keypoints == 4096 and fallback.matcher.ratio == 0.8
+    assert Fallback.create(FallbackConfig("")) is None
+    assert build_resources(DEFAULTS)["features"].fallback().features == "sift"
+    assert build_resources(replace(DEFAULTS, alignment_features=""))["features"].fallback() is None
+
+
+def test_a_crashing_fallback_keeps_the_first_model() -> None:
+    """The fallback is an extra: an error inside it (here its extractor) leaves the first model, not a failure."""
+    class _Broken(_ArcExtractor):
+        def extract(self, image: np.ndarray) -> Features:
+            raise RuntimeError("no SIFT today")
+
+    fallback = Fallback("arc", _Broken(), create_matcher("mnn", features="sift"), FallbackConfig("arc"))
+    model = _rebuild(7, fallback)
+    assert model.keypoints == "" and model.reconstruction.num_reg_images() == 7
+    assert model.stats["fallback_tried"] == 1 and model.stats["fallback_registered"] == -1
