@@ -175,19 +175,20 @@ def dc_pairs_matched(store: Path, videos: list[VideoSource]) -> int:
     return inside + across
 
 
-def scaling_cell(videos: list[VideoSource], n: int, frames: int, work: Path, joint_max_pairs: int) -> dict:
+def scaling_cell(videos: list[VideoSource], n: int, frames: int, work: Path, joint_max_pairs: int,
+                 budgets: tuple[int, ...] = (0,)) -> dict:
     """Both sides on the first ``n`` videos at ``frames`` sampled frames each (the joint side only where its
-    exhaustive matching stays under ``joint_max_pairs``)."""
-    data, store = subset_root(videos, n, work / f"{n}x{frames}"), work / f"{n}x{frames}" / "store"
+    exhaustive matching stays under ``joint_max_pairs``); divide and conquer once per pair budget in ``budgets``
+    (0: every video pair, the paper's), the first budget's figures the row's ``dc_*``, the others' keyed
+    ``budget_K``."""
+    data = subset_root(videos, n, work / f"{n}x{frames}")
+    row = dc_cell(videos, n, frames, data, work / f"{n}x{frames}" / "store", budgets[0])
+    for budget in budgets[1:]:
+        other = dc_cell(videos, n, frames, data, work / f"{n}x{frames}" / f"store_budget{budget}", budget)
+        row[f"budget_{budget}"] = {k: v for k, v in other.items() if k not in ("videos", "frames", "total_frames")}
+    store = work / f"{n}x{frames}" / "store"
     config = Settings(data_root=str(data), store_root=str(store), num_frames=frames)
     car = videos[0].car_model
-    cost = timed_run(config)
-    align = next(iter(evaluate_alignment(data, store, car)["cars"]), {})
-    dc_wall = cost["wall_s"] - cost["grounding_s"]  # the joint side has no grounding model to train
-    row = {"videos": n, "frames": frames, "total_frames": n * frames, **cost, "dc_align_s": dc_wall,
-           "dc_registered": _registered_fraction(store, data, car, frames),
-           "dc_pairs": dc_pairs_matched(store, videos[:n]),
-           "dc_pck8": align.get("pck_graph", [0.0] * 30)[7], "dc_connected": align.get("connected", 0)}
     exhaustive = (n * frames) * (n * frames - 1) // 2
     row["joint_pairs_exhaustive"] = exhaustive
     if exhaustive <= joint_max_pairs:
@@ -197,6 +198,21 @@ def scaling_cell(videos: list[VideoSource], n: int, frames: int, work: Path, joi
                    joint_matching_s=joint["seconds_matching"], joint_sfm_s=joint["seconds_sfm"],
                    joint_videos_in_model=joint["videos_in_model"])
     print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
+    return row
+
+
+def dc_cell(videos: list[VideoSource], n: int, frames: int, data: Path, store: Path, budget: int) -> dict:
+    """Divide and conquer (``howto3d run``, every stage) of one cell into a fresh ``store``, with pair ``budget``."""
+    config = Settings(data_root=str(data), store_root=str(store), num_frames=frames, pair_budget=budget)
+    car = videos[0].car_model
+    cost = timed_run(config)
+    align = next(iter(evaluate_alignment(data, store, car)["cars"]), {})
+    dc_wall = cost["wall_s"] - cost["grounding_s"]  # the joint side has no grounding model to train
+    row = {"videos": n, "frames": frames, "total_frames": n * frames, **cost, "dc_align_s": dc_wall,
+           "dc_registered": _registered_fraction(store, data, car, frames),
+           "dc_pairs": dc_pairs_matched(store, videos[:n]),
+           "dc_pck8": align.get("pck_graph", [0.0] * 30)[7], "dc_connected": align.get("connected", 0),
+           "dc_pair_budget": budget}
     return row
 
 
@@ -232,11 +248,19 @@ def predict_joint(model: dict[str, float], frames: int) -> float:
     return model["per_frame_s"] * frames + model["per_pair_s"] * frames * (frames - 1) / 2
 
 
-def scaling(work: Path, counts: list[int], frame_counts: list[int], joint_max_pairs: int) -> dict:
+def scaling(work: Path, counts: list[int], frame_counts: list[int], joint_max_pairs: int,
+            budgets: tuple[int, ...] = (0,)) -> dict:
     videos = scaling_videos()
     if max(counts) > len(videos):
         raise SystemExit(f"the scale preset has {len(videos)} videos; asked for {max(counts)}")
-    rows = [scaling_cell(videos, n, frames, work, joint_max_pairs) for frames in frame_counts for n in counts]
+    rows = [scaling_cell(videos, n, frames, work, joint_max_pairs, budgets) for frames in frame_counts
+            for n in counts]
+    for r in rows:
+        for budget in budgets[1:]:
+            b = r[f"budget_{budget}"]
+            print(f"{r['videos']} x {r['frames']}, --pair-budget {budget}: dc {b['dc_align_s']:.0f} s "
+                  f"({b['pair_runs']} pair runs; every pair: {r['dc_align_s']:.0f} s, {r['pair_runs']} pair runs), "
+                  f"PCK@8cm {b['dc_pck8']:.2f} (every pair {r['dc_pck8']:.2f}), registered {b['dc_registered']:.2f}")
     models = cost_models(rows)
     table = []
     for r in rows:
@@ -343,7 +367,8 @@ def main() -> None:
     ap.add_argument("--incremental", type=int, nargs="+", metavar="N",
                     help="add one video to N done ones, against a full rebuild (scale preset, first --frames)")
     ap.add_argument("--pair-budget", type=int, default=0, metavar="K",
-                    help="--incremental with `howto3d run --pair-budget K` (and a rebuild aligning every pair)")
+                    help="--incremental with `howto3d run --pair-budget K` (and a rebuild aligning every pair); "
+                         "--scaling: each cell's divide and conquer once more with it, beside every pair")
     ap.add_argument("--grounding-warm-start", type=int, default=0, metavar="EPOCHS",
                     help="--incremental with `howto3d run --grounding-warm-start EPOCHS`")
     args = ap.parse_args()
@@ -353,7 +378,8 @@ def main() -> None:
     if args.scaling or args.incremental:
         result: dict[str, object] = {}
         if args.scaling:
-            result["scaling"] = scaling(work, args.videos, args.frames, args.joint_max_pairs)
+            budgets = (0, args.pair_budget) if args.pair_budget else (0,)
+            result["scaling"] = scaling(work, args.videos, args.frames, args.joint_max_pairs, budgets)
         if args.incremental:
             result["incremental"] = incremental(work, args.incremental, args.frames[0], args.pair_budget,
                                                 args.grounding_warm_start)

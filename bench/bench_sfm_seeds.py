@@ -8,13 +8,14 @@ A per-video model of a few frames moves from one COLMAP seed to the next by as m
 every video with ground truth whose frames and global descriptors are in ``--store`` (any store a ``howto3d run``
 made), each variant extracts its features from the stored frames, matches them with the default matcher on the
 in-video pairs of the default settings, and each seed builds a model with the default SfM options
-(``reconstruct_video``: verification, mapping, the sanity check, the final adjustment; not the SIFT fallback, so
-each variant's own features are scored, e.g. ``sift:max_keypoints=4096,match.ratio=0.8`` for the fallback's);
-``eval sfm``'s scorer gives the errors. The
+(``reconstruct_video``: verification, mapping, the sanity check, the final adjustment; the SIFT fallback only with
+``fallback.features=sift``, so that by default each variant's own features are scored); ``eval sfm``'s scorer gives
+the errors. The
 defaults are used whatever settings built the store (only its frames and descriptors are read).
 A variant is ``BACKEND[:KEY=VALUE,...]`` with keys of the backend's preset (``LOCAL_FEATURE_PRESETS``), and
 ``match.KEY=VALUE`` for keys of the mnn matcher's preset (``MATCHER_PRESETS``, e.g. ``sift:match.ratio=0.8``) and
-``sfm.KEY=VALUE`` for fields of ``SfmConfig`` (e.g. ``xfeat:sfm.final_ba_loss_px=0``).
+``sfm.KEY=VALUE`` for fields of ``SfmConfig`` (e.g. ``xfeat:sfm.final_ba_loss_px=0``) and ``fallback.KEY=VALUE``
+for fields of ``FallbackConfig`` (``xfeat:fallback.features=sift`` is the pipeline's default per-video SfM).
 
 Prints one row per video and variant (registered / removed and the median centre error per seed, their median)
 and a summary: per variant, the median over videos of its median error relative to the first variant's.
@@ -36,10 +37,11 @@ from pipeline.common.data_root import scan_data_root
 from pipeline.common.store import FRAMES, GLOBAL_DESCRIPTORS, Store
 from pipeline.evaluation.groundtruth import GroundTruth, load_ground_truth
 from pipeline.evaluation.sfm import score_model
+from pipeline.reconstruction.fallback import Fallback, FallbackConfig, reconstruct_with_fallback
 from pipeline.reconstruction.frames import FrameSet
 from pipeline.reconstruction.local_features import create_extractor
 from pipeline.reconstruction.matching import create_matcher, match_pairs
-from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, reconstruct_video
+from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig
 from pipeline.settings import Settings
 from resources.models import ReconstructionSettings
 
@@ -64,9 +66,12 @@ class Variant:
     extractor: dict[str, object]
     matcher: dict[str, object]
     sfm: dict[str, object]
+    fallback: dict[str, object] = dataclasses.field(default_factory=dict)  # FallbackConfig fields ({}: none)
 
 
 _SFM_FIELDS = {f.name for f in dataclasses.fields(SfmConfig)} - {"random_seed", "mapper_attempts"}
+_FALLBACK_FIELDS = {f.name for f in dataclasses.fields(FallbackConfig)}
+_PREFIXES = ("match.", "sfm.", "fallback.")
 
 
 def parse_variant(text: str) -> Variant:
@@ -78,17 +83,19 @@ def parse_variant(text: str) -> Variant:
             the attempts have flags of their own).
     """
     backend, _, options = text.partition(":")
-    parsed: dict[str, dict[str, object]] = {"": {}, "match.": {}, "sfm.": {}}
+    parsed: dict[str, dict[str, object]] = {"": {}, **{p: {} for p in _PREFIXES}}
     for item in filter(None, options.split(",")):
         key, equals, value = item.partition("=")
         if not equals or not key:
             raise ValueError(f"variant {text!r}: option {item!r} is not KEY=VALUE")
-        prefix = next((p for p in ("match.", "sfm.") if key.startswith(p)), "")
+        prefix = next((p for p in _PREFIXES if key.startswith(p)), "")
         parsed[prefix][key.removeprefix(prefix)] = _value(value)
-    unknown = sorted(set(parsed["sfm."]) - _SFM_FIELDS)
-    if unknown:
-        raise ValueError(f"variant {text!r}: sfm.{unknown[0]} is not one of sfm.{', sfm.'.join(sorted(_SFM_FIELDS))}")
-    return Variant(backend, parsed[""], parsed["match."], parsed["sfm."])
+    for prefix, fields in (("sfm.", _SFM_FIELDS), ("fallback.", _FALLBACK_FIELDS)):
+        unknown = sorted(set(parsed[prefix]) - fields)
+        if unknown:
+            raise ValueError(f"variant {text!r}: {prefix}{unknown[0]} is not one of "
+                             f"{prefix}{(', ' + prefix).join(sorted(fields))}")
+    return Variant(backend, parsed[""], parsed["match."], parsed["sfm."], parsed["fallback."])
 
 
 def log(msg: str) -> None:
@@ -103,6 +110,8 @@ def sweep(data: str, store_root: str, variants: dict[str, Variant], seeds: list[
     extractors = {name: create_extractor(v.backend, **{"max_keypoints": Settings.max_keypoints, **v.extractor})
                   for name, v in variants.items()}
     matchers = {name: create_matcher("mnn", features=v.backend, **v.matcher) for name, v in variants.items()}
+    fallbacks = {name: Fallback.create(FallbackConfig(**v.fallback)) if v.fallback else None  # type: ignore[arg-type]
+                 for name, v in variants.items()}
     for video in scan_data_root(data):
         if video.ground_truth is None or (only and video.label not in only):
             continue
@@ -124,7 +133,7 @@ def sweep(data: str, store_root: str, variants: dict[str, Variant], seeds: list[
             for seed in seeds:
                 row = {"video": video.label, "variant": variant, "seed": seed, "frames": len(frames.names)}
                 row.update(build_and_score(video.label, frames, features, pairs, settings, seed, truth, attempts,
-                                           variants[variant].sfm))
+                                           variants[variant].sfm, fallbacks[variant], wanted))
                 rows.append(row)
                 log(f"{video.label} {variant} seed {seed}: {row['registered']}/{len(frames.names)}, "
                     f"{row['median_centre_error_cm']:.3g}")
@@ -135,15 +144,18 @@ def sweep(data: str, store_root: str, variants: dict[str, Variant], seeds: list[
 
 def build_and_score(label: str, frames: FrameSet, features: list, pairs: dict, settings: ReconstructionSettings,
                     seed: int, truth: GroundTruth, attempts: int | None = None,
-                    sfm_options: dict[str, object] | None = None) -> dict[str, object]:
-    """One model with COLMAP seed ``seed`` (and ``sfm_options``, fields of SfmConfig), scored; a video COLMAP cannot
-    reconstruct scores 0 registered."""
+                    sfm_options: dict[str, object] | None = None, fallback: Fallback | None = None,
+                    wanted: list[tuple[int, int]] | None = None) -> dict[str, object]:
+    """One model with COLMAP seed ``seed`` (and ``sfm_options``, fields of SfmConfig; with ``fallback``, rebuilt from
+    its features on the ``wanted`` pairs where it keeps too few frames, as ``sfm_model`` does), scored; a video
+    COLMAP cannot reconstruct scores 0 registered."""
     t0 = time.perf_counter()
     config = dataclasses.replace(settings.sfm_config(), random_seed=seed, **(sfm_options or {}))
     if attempts is not None:
         config = dataclasses.replace(config, mapper_attempts=attempts)
     try:
-        model = reconstruct_video(label, frames.names, features, pairs, frames.by_name(), config)
+        model = reconstruct_with_fallback(label, frames.names, features, pairs, frames.by_name(), config, fallback,
+                                          wanted)
     except ReconstructionError as err:
         log(f"{label} seed {seed}: {err}")
         return {"registered": 0, "removed": 0, "median_centre_error_cm": float("nan"),
@@ -153,7 +165,8 @@ def build_and_score(label: str, frames: FrameSet, features: list, pairs: dict, s
     return {"registered": score["registered"], "removed": len(model.removed),
             "median_centre_error_cm": score["median_centre_error_cm"],
             "max_centre_error_cm": score.get("max_centre_error_cm", float("nan")),
-            "attempts": int(model.stats.get("mapper_attempts", 1)), "seconds": time.perf_counter() - t0}
+            "attempts": int(model.stats.get("mapper_attempts", 1)), "keypoints": model.keypoints or "",
+            "seconds": time.perf_counter() - t0}
 
 
 def tables(rows: list[dict], variants: list[str]) -> tuple[pd.DataFrame, pd.DataFrame]:
