@@ -81,11 +81,19 @@ def _assert_on_the_arc(model: SfmModel, names: list[str]) -> None:
     assert np.linalg.norm(sim.apply(centres) - truth[index], axis=1).max() < 0.05
 
 
-def test_a_model_keeping_too_few_frames_is_rebuilt_from_the_fallback_features() -> None:
-    names, _, _, images = _video(unmatched_from=7)
+@pytest.fixture(scope="module")
+def rebuilt() -> tuple[SfmModel, Fallback, int]:
+    """A model whose first features keep 7 of the 12 frames, rebuilt from the fallback's (shared by the tests that
+    only read it); the fallback; how many frames it extracted."""
     fallback = _fallback()
     model = _rebuild(7, fallback)
-    assert fallback.extractor.calls == FRAMES
+    return model, fallback, fallback.extractor.calls
+
+
+def test_a_model_keeping_too_few_frames_is_rebuilt_from_the_fallback_features(rebuilt: tuple) -> None:
+    names, _, _, images = _video(unmatched_from=7)
+    model, fallback, calls = rebuilt
+    assert calls == FRAMES
     assert model.keypoints == "arc"
     assert model.reconstruction.num_reg_images() == FRAMES
     assert model.stats["fallback_tried"] == 1 and model.stats["fallback_kept"] == 1
@@ -136,23 +144,22 @@ def test_the_reason_names_the_kept_fraction() -> None:
     assert fallback_reason(None, ReconstructionError("x: no model"), FRAMES, FallbackConfig()).startswith("no model")
 
 
-def test_the_asset_metadata_names_the_keypoints_and_both_models() -> None:
+def test_the_asset_metadata_names_the_keypoints_and_both_models(rebuilt: tuple) -> None:
     """What the Dagster UI shows of a model the fallback rebuilt (assets.reconstruction._fallback_metadata)."""
     from assets.reconstruction import _fallback_metadata
 
-    model = _rebuild(7, _fallback())
+    model = rebuilt[0]
     meta = _fallback_metadata(model, "xfeat")
     assert meta == {"keypoints": "arc", "fallback": "xfeat kept 7/12 frames; the fallback 12/12: fallback model kept"}
     first = _rebuild(FRAMES, _fallback())
     assert _fallback_metadata(first, "xfeat") == {"keypoints": "xfeat"}
 
 
-def test_cross_video_keypoints_lift_through_the_fallback_models_own_keypoints() -> None:
+def test_cross_video_keypoints_lift_through_the_fallback_models_own_keypoints(rebuilt: tuple) -> None:
     """A fallback model's points2D are its own features' keypoints, in their own order: the cross-video lift
     snaps to those (VideoView.sfm_keypoints), so a keypoint of other features takes its own point's track."""
     names, first, _, images = _video(unmatched_from=7)
-    fallback = _fallback()
-    model = _rebuild(7, fallback)
+    model, fallback, _ = rebuilt
     _, _, _, first_visible = synthetic_arc_video(FRAMES)
     view = VideoView("arc", names, list(images.values()), first, np.eye(FRAMES), model.reconstruction,
                      own_features=True)
@@ -172,14 +179,14 @@ def _track_ids(model: SfmModel, name: str, keypoints: np.ndarray) -> list[int]:
     return [image.points2D[int(k)].point3D_id for k in keypoints]
 
 
-def test_a_fallback_model_cannot_meet_cross_video_matching_by_the_sfm_features() -> None:
+def test_a_fallback_model_cannot_meet_cross_video_matching_by_the_sfm_features(rebuilt: tuple) -> None:
     """Matching across videos with the SfM features would index fallback keypoints by XFeat ones: refused."""
     from types import SimpleNamespace
 
     from assets.alignment import _views
 
     names, first, _, images = _video(unmatched_from=7)
-    model = _rebuild(7, _fallback())
+    model = rebuilt[0]
     frames = {"v": SimpleNamespace(names=names, images=list(images.values()))}
     descriptors = {"v": SimpleNamespace(descriptors=np.eye(FRAMES))}
     with pytest.raises(ValueError, match="v: its model was built from arc keypoints"):
