@@ -8,7 +8,7 @@ they resolve the partition to a video, call ``pipeline`` functions and attach me
 
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 import pandas as pd
@@ -138,9 +138,7 @@ def build_video_assets() -> list[AssetsDefinition]:
                         settings: ReconstructionSettings, data_root: DataRootResource,
                         stamps: StampsResource) -> Output[VideoMatches]:
         t0 = time.perf_counter()
-        if list(global_descriptors.names) != list(local_features.names):
-            raise ValueError(f"{local_features.video}: global descriptors and local features cover different frames "
-                             "(a run stopped between them; re-run the video)")
+        _check_same_frames(local_features.video, "local features", local_features.names, global_descriptors.names)
         wanted = settings.frame_pairs(global_descriptors.descriptors)
         pairs = match_pairs(local_features.features, matcher.matcher(), wanted)
         result = VideoMatches(local_features.video, matcher.name, pairs)
@@ -168,9 +166,7 @@ def build_video_assets() -> list[AssetsDefinition]:
                   global_descriptors: GlobalDescriptors) -> Iterator[Output[SfmModel] | AssetCheckResult]:
         source = data_root.video_at(context.partition_key)
         images = frames.by_name()
-        if list(global_descriptors.names) != list(frames.names):
-            raise ValueError(f"{source.label}: global descriptors and frames cover different frames "
-                             "(a run stopped between them; re-run the video)")
+        _check_same_frames(source.label, "frames", frames.names, global_descriptors.names)
         fallback = features.fallback()
         pairs = settings.frame_pairs(global_descriptors.descriptors) if fallback else None  # as feature_matches
         model = _fail_cleanly(source.label, lambda: reconstruct_with_fallback(
@@ -198,6 +194,13 @@ def build_video_assets() -> list[AssetsDefinition]:
         yield from check_results(SFM_MODEL, model_gates(model))
 
     return [frames, narration, local_features, feature_matches, sfm_model]
+
+
+def _check_same_frames(video: str, what: str, names: Sequence[str], descriptor_names: Sequence[str]) -> None:
+    """Raise when a video's global descriptors and its ``what`` cover different frames."""
+    if list(descriptor_names) != list(names):
+        raise ValueError(f"{video}: global descriptors and {what} cover different frames "
+                         "(a run stopped between them; re-run the video)")
 
 
 def _fallback_metadata(model: SfmModel, backend: str) -> dict[str, object]:

@@ -181,12 +181,12 @@ def scaling_cell(videos: list[VideoSource], n: int, frames: int, work: Path, joi
     exhaustive matching stays under ``joint_max_pairs``); divide and conquer once per pair budget in ``budgets``
     (0: every video pair, the paper's), the first budget's figures the row's ``dc_*``, the others' keyed
     ``budget_K``."""
-    data = subset_root(videos, n, work / f"{n}x{frames}")
-    row = dc_cell(videos, n, frames, data, work / f"{n}x{frames}" / "store", budgets[0])
+    cell = work / f"{n}x{frames}"
+    data, store = subset_root(videos, n, cell), cell / "store"
+    row = dc_cell(videos, n, frames, data, store, budgets[0])
     for budget in budgets[1:]:
-        other = dc_cell(videos, n, frames, data, work / f"{n}x{frames}" / f"store_budget{budget}", budget)
+        other = dc_cell(videos, n, frames, data, cell / f"store_budget{budget}", budget)
         row[f"budget_{budget}"] = {k: v for k, v in other.items() if k not in ("videos", "frames", "total_frames")}
-    store = work / f"{n}x{frames}" / "store"
     config = Settings(data_root=str(data), store_root=str(store), num_frames=frames)
     car = videos[0].car_model
     exhaustive = (n * frames) * (n * frames - 1) // 2

@@ -37,6 +37,11 @@ def track_ids(image: pycolmap.Image) -> np.ndarray:
     return np.array([p.point3D_id if p.has_point3D() else -1 for p in image.points2D], np.int64)
 
 
+def keypoint_xy(image: pycolmap.Image) -> np.ndarray:
+    """``(K, 2)`` float64 pixel position of each keypoint of ``image`` (its ``points2D``, COLMAP convention)."""
+    return np.array([p.xy for p in image.points2D], np.float64).reshape(-1, 2)
+
+
 def observed_depths(rec: pycolmap.Reconstruction, image: pycolmap.Image) -> tuple[np.ndarray, np.ndarray]:
     """Pixels and depths of the 3D points observed in a registered image.
 

@@ -21,7 +21,7 @@ from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.cross_matching import CrossMatches, epipolar_inliers, match_frames
 from pipeline.alignment.dense_flow import DenseFlow
 from pipeline.alignment.frame_pairs import rerank_frame_pairs, top_frame_pairs
-from pipeline.alignment.lift_3d import lift_points, track_ids
+from pipeline.alignment.lift_3d import keypoint_xy, lift_points, track_ids
 from pipeline.common.artifacts import write_parquet
 from pipeline.reconstruction.local_features import Features
 
@@ -70,7 +70,7 @@ class VideoView:
         image = self.rec.find_image_with_name(self.names[i])
         if image is None:
             return np.zeros((0, 2))
-        return np.array([p.xy for p in image.points2D], np.float64).reshape(-1, 2)
+        return keypoint_xy(image)
 
     def sfm_index(self, i: int, index: np.ndarray) -> np.ndarray:
         """``(M,)`` SfM keypoint index (or -1) of the matching keypoints ``index`` (-1 allowed) of frame ``i``."""

@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from pipeline.alignment.lift_3d import keypoint_xy
 from pipeline.alignment.similarity import Sim3
 from pipeline.common.artifacts import write_json, write_parquet, write_png
 from pipeline.common.plots import top_view_image
@@ -40,7 +41,7 @@ def _add_video(merged: pycolmap.Reconstruction, video: str, rec: pycolmap.Recons
         ids["image"] += 1
         image_ids[image.image_id] = ids["image"]
         name = f"{video}/{image.name}"
-        keypoints = np.array([p.xy for p in image.points2D], float).reshape(-1, 2)
+        keypoints = keypoint_xy(image)
         if name in extra_keypoints:
             keypoints = np.vstack([keypoints, np.asarray(extra_keypoints[name], float).reshape(-1, 2)])
         new = pycolmap.Image(name=name, keypoints=keypoints,

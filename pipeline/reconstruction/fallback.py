@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -46,10 +46,14 @@ class FallbackConfig:
 class Fallback:
     """The fallback backend's extractor and matcher, built once (per worker process)."""
 
-    features: str
     extractor: LocalFeatureExtractor
     matcher: Matcher
-    config: FallbackConfig = field(default_factory=FallbackConfig)
+    config: FallbackConfig
+
+    @property
+    def features(self) -> str:
+        """The fallback's local-feature backend."""
+        return self.config.features
 
     @classmethod
     def create(cls, config: FallbackConfig, device: str = "cpu") -> Fallback | None:
@@ -57,7 +61,7 @@ class Fallback:
         if not config.features:
             return None
         preset = FALLBACK_PRESETS.get(config.features, {})
-        return cls(config.features, create_extractor(config.features, device=device, **preset.get("extractor", {})),
+        return cls(create_extractor(config.features, device=device, **preset.get("extractor", {})),
                    create_matcher("mnn", features=config.features, device=device, **preset.get("matcher", {})),
                    config)
 

@@ -52,7 +52,7 @@ class _ArcExtractor:
 
 
 def _fallback(blind: set[int] | None = None) -> Fallback:
-    return Fallback("arc", _ArcExtractor(blind), create_matcher("mnn", features="sift"), FallbackConfig("arc"))
+    return Fallback(_ArcExtractor(blind), create_matcher("mnn", features="sift"), FallbackConfig("arc"))
 
 
 def _video(unmatched_from: int) -> tuple[list[str], list[Features], dict, dict[str, np.ndarray]]:
@@ -223,7 +223,7 @@ def test_a_crashing_fallback_keeps_the_first_model() -> None:
         def extract(self, image: np.ndarray) -> Features:
             raise RuntimeError("no SIFT today")
 
-    fallback = Fallback("arc", _Broken(), create_matcher("mnn", features="sift"), FallbackConfig("arc"))
+    fallback = Fallback(_Broken(), create_matcher("mnn", features="sift"), FallbackConfig("arc"))
     model = _rebuild(7, fallback)
     assert model.keypoints == "" and model.reconstruction.num_reg_images() == 7
     assert model.stats["fallback_tried"] == 1 and model.stats["fallback_registered"] == -1
