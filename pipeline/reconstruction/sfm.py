@@ -79,6 +79,15 @@ class SfmConfig:
     # (COLMAP's mapper's own filter values)
     final_ba_loss_px: float = 0.5
     final_ba_iterations: int = 50
+    # Ceres' relative cost decrease below which the final adjustment stops before its iterations are spent (0: never,
+    # COLMAP's setting for its own adjustments)
+    final_ba_function_tolerance: float = 0.0
+    # the camera model the final adjustment refines ('': the mapper's camera_model): the mapper keeps few intrinsics so
+    # that a model of few frames initialises reliably and agrees with the sanity check's two-view geometries (mapping
+    # with OPENCV de-registers real cameras there); the final adjustment, after the check and over every camera and
+    # point at once, can afford two focal lengths and tangential distortion (upgraded_camera; docs/benchmarks.md, "An
+    # OPENCV camera in the final adjustment": 0.78x fox-phone's and 0.86x fountain-P11's error)
+    final_ba_camera_model: str = "OPENCV"
     filter_max_reprojection_px: float = 4.0
     filter_min_triangulation_deg: float = 1.5
 
@@ -298,25 +307,69 @@ def _reconstruct_once(video: str, names: Sequence[str], features: Sequence[Featu
 def refine_model(rec: pycolmap.Reconstruction, config: SfmConfig) -> tuple[pycolmap.Reconstruction, dict[str, float]]:
     """A copy of ``rec`` after one bundle adjustment of every registered camera's pose, every point and the focal
     lengths and distortion (the principal point stays) with a Cauchy loss of scale ``config.final_ba_loss_px``, then
-    COLMAP's point filter; and its figures for the stats (``final_ba_*``). ``rec`` itself, with ``final_ba_applied``
-    0, when Ceres fails or finds no usable solution, when a camera's intrinsics end implausible or when the filter
-    leaves no point. Only ``rec``'s cached point errors are updated (its "before" figure)."""
+    COLMAP's point filter; and its figures for the stats (``final_ba_*``). With ``config.final_ba_camera_model`` the
+    cameras are first upgraded to that model; where that adjustment is not usable, the cameras' own model is adjusted
+    instead (``final_ba_upgraded`` 0). ``rec`` itself, with ``final_ba_applied`` 0, when Ceres fails or finds no usable
+    solution, when a camera's intrinsics end implausible or when the filter leaves no point. Only ``rec``'s cached
+    point errors are updated (its "before" figure)."""
     rec.update_point_3d_errors()  # the sanity check's de-registrations leave the cached errors stale
     before = float(rec.compute_mean_reprojection_error())
-    refined, filtered = pycolmap.Reconstruction(rec), 0
+    stats: dict[str, float] = {}
+    if config.final_ba_camera_model:
+        refined, filtered = _adjusted(rec, config, config.final_ba_camera_model)
+        stats["final_ba_upgraded"] = int(refined is not None)
+    if not config.final_ba_camera_model or refined is None:
+        refined, filtered = _adjusted(rec, config, "")
+    kept = refined if refined is not None else rec
+    return kept, {"final_ba_applied": int(refined is not None), "final_ba_reprojection_before_px": before,
+                  "final_ba_filtered_observations": filtered, **stats, **_point_stats(kept)}
+
+
+def _adjusted(rec: pycolmap.Reconstruction, config: SfmConfig,
+              camera_model: str) -> tuple[pycolmap.Reconstruction | None, int]:
+    """refine_model's adjustment and filter of a copy of ``rec`` whose cameras are upgraded to ``camera_model`` (''
+    none), and the observations filtered; None, 0 where the result is not usable."""
+    refined = pycolmap.Reconstruction(rec)
+    for camera_id, camera in list(refined.cameras.items()) if camera_model else []:
+        refined.cameras[camera_id] = upgraded_camera(camera, camera_model)  # not nesting: the caller's error, raised
     try:
-        applied = robust_bundle_adjustment(refined, config.final_ba_loss_px, config.final_ba_iterations,
-                                           config.num_threads)
-        applied = applied and not any(_implausible(camera) for camera in refined.cameras.values())
-        if applied:
-            filtered = pycolmap.ObservationManager(refined).filter_all_points3D(config.filter_max_reprojection_px,
-                                                                                config.filter_min_triangulation_deg)
-            applied = refined.num_points3D() > 0
+        usable = robust_bundle_adjustment(refined, config.final_ba_loss_px, config.final_ba_iterations,
+                                          config.num_threads, config.final_ba_function_tolerance)
+        if not usable or any(_implausible(camera) for camera in refined.cameras.values()):
+            return None, 0
+        filtered = pycolmap.ObservationManager(refined).filter_all_points3D(config.filter_max_reprojection_px,
+                                                                            config.filter_min_triangulation_deg)
     except (RuntimeError, ValueError):  # COLMAP's failed checks surface as either
-        applied = False
-    kept = refined if applied else rec
-    return kept, {"final_ba_applied": int(applied), "final_ba_reprojection_before_px": before,
-                  "final_ba_filtered_observations": int(filtered) if applied else 0, **_point_stats(kept)}
+        return None, 0
+    return (refined, int(filtered)) if refined.num_points3D() > 0 else (None, 0)
+
+
+# COLMAP's camera models whose extra parameters extend each other's (k1, k2, p1, p2, k3, ...; one focal length in the
+# first family, two in the second), so that a camera upgrades by copying its focal length(s), principal point and
+# extra parameters and zeroing the new terms
+_NESTED_CAMERA_MODELS = (("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"), ("PINHOLE", "OPENCV", "FULL_OPENCV"))
+
+
+def upgraded_camera(camera: pycolmap.Camera, model_name: str) -> pycolmap.Camera:
+    """``camera`` as a ``model_name`` camera with the same projection: its focal length(s), principal point and
+    distortion terms carried over, the new terms zero. Raises ValueError for a model that does not extend it."""
+    old = camera.model.name
+    if old == model_name:
+        return camera
+    family = {name: i for i, names in enumerate(_NESTED_CAMERA_MODELS) for name in names}
+    new = pycolmap.Camera.create_from_model_name(camera.camera_id, model_name, 1.0, camera.width, camera.height) \
+        if model_name in family else None
+    if new is None or old not in family or family[old] > family[model_name] \
+            or len(new.extra_params_idxs()) < len(camera.extra_params_idxs()):
+        raise ValueError(f"cannot upgrade camera model {old} to {model_name}: their parameters do not nest")
+    params = np.zeros(len(new.params))
+    focal = camera.params[list(camera.focal_length_idxs())]
+    params[list(new.focal_length_idxs())] = focal if len(focal) == len(new.focal_length_idxs()) else focal[0]
+    params[list(new.principal_point_idxs())] = camera.params[list(camera.principal_point_idxs())]
+    extra = camera.params[list(camera.extra_params_idxs())]
+    params[list(new.extra_params_idxs())[:len(extra)]] = extra
+    new.params = params
+    return new
 
 
 def _implausible(camera: pycolmap.Camera) -> bool:
@@ -330,7 +383,7 @@ def _point_stats(rec: pycolmap.Reconstruction) -> dict[str, float]:
 
 
 def robust_bundle_adjustment(rec: pycolmap.Reconstruction, loss_scale_px: float, max_iterations: int,
-                             num_threads: int = -1) -> bool:
+                             num_threads: int = -1, function_tolerance: float = 0.0) -> bool:
     """One bundle adjustment of every registered image's pose, every point, the focal lengths and distortion, with a
     Cauchy loss of scale ``loss_scale_px`` (two cameras fix the gauge); in place. Whether Ceres' solution is usable."""
     options = pycolmap.BundleAdjustmentOptions()
@@ -339,6 +392,7 @@ def robust_bundle_adjustment(rec: pycolmap.Reconstruction, loss_scale_px: float,
     options.ceres.loss_function_scale = loss_scale_px
     options.ceres.solver_options.max_num_iterations = max_iterations
     options.ceres.solver_options.num_threads = num_threads
+    options.ceres.solver_options.function_tolerance = function_tolerance
     ba_config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.reg_image_ids():
         ba_config.add_image(image_id)

@@ -166,3 +166,60 @@ def test_reconstruct_video_records_the_final_adjustment() -> None:
     assert model.stats["mean_reprojection_error_px"] < off.stats["mean_reprojection_error_px"]
     assert model.stats["points3D"] == model.reconstruction.num_points3D()
     _assert_true_arc(model, names)
+
+
+def _lens_with_tangential_distortion(seed: int) -> tuple[pycolmap.Reconstruction, dict[str, np.ndarray]]:
+    """pycolmap's synthetic scene seen through an OPENCV lens (unequal focal lengths, two radial and two tangential
+    terms; 0.5 px of noise), its cameras then given to the adjustment as the mapper's SIMPLE_RADIAL approximation
+    (mean focal length, the first radial term), poses and points true; and the true camera centres by name."""
+    pycolmap.set_random_seed(seed)
+    options = pycolmap.SyntheticDatasetOptions()
+    options.num_frames_per_rig, options.num_points3D, options.track_length = 12, 1000, 6
+    options.camera_width, options.camera_height = 1024, 768
+    options.camera_model_id = pycolmap.CameraModelId.OPENCV
+    options.camera_params = [1280.0, 1240.0, 512.0, 384.0, 0.05, 0.0, 0.004, -0.003]
+    rec = pycolmap.synthesize_dataset(options)
+    truth = {im.name: np.array(im.projection_center()) for im in rec.images.values()}
+    noise = pycolmap.SyntheticNoiseOptions()
+    noise.point2D_stddev = 0.5
+    pycolmap.synthesize_noise(noise, rec)
+    for camera_id, camera in list(rec.cameras.items()):
+        fx, fy, cx, cy, k1 = camera.params[:5]
+        rec.cameras[camera_id] = pycolmap.Camera(model="SIMPLE_RADIAL", width=camera.width, height=camera.height,
+                                                 params=[(fx + fy) / 2, cx, cy, k1], camera_id=camera_id)
+    return rec, truth
+
+
+def test_an_upgraded_camera_projects_as_before_and_a_lens_it_cannot_nest_is_refused() -> None:
+    camera = pycolmap.Camera(model="SIMPLE_RADIAL", width=640, height=480, params=[500.0, 321.0, 239.0, 0.02])
+    pixels = np.array([[3.0, 5.0], [630.0, 470.0], [321.0, 239.0], [100.0, 400.0]])
+    for model in ("RADIAL", "OPENCV", "FULL_OPENCV"):
+        upgraded = sfm.upgraded_camera(camera, model)
+        assert upgraded.model.name == model and upgraded.camera_id == camera.camera_id
+        np.testing.assert_allclose(upgraded.cam_from_img(pixels), camera.cam_from_img(pixels), atol=1e-12)
+    for source, target in (("OPENCV", "RADIAL"), ("RADIAL", "SIMPLE_RADIAL"), ("SIMPLE_RADIAL", "FISHEYE")):
+        lens = pycolmap.Camera.create_from_model_name(1, source, 500.0, 640, 480)
+        with pytest.raises(ValueError, match=f"cannot upgrade camera model {source} to {target}"):
+            sfm.upgraded_camera(lens, target)
+
+
+def test_the_final_adjustment_on_an_upgraded_camera_fits_the_lens_the_mapper_could_not() -> None:
+    for seed in (1, 2, 3, 4):
+        rec, truth = _lens_with_tangential_distortion(seed)
+        kept, _ = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model=""))
+        upgraded, stats = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model="OPENCV"))
+        assert {c.model.name for c in rec.cameras.values()} == {"SIMPLE_RADIAL"}  # the input is left as it was
+        assert {c.model.name for c in upgraded.cameras.values()} == {"OPENCV"}
+        assert stats["final_ba_applied"] == stats["final_ba_upgraded"] == 1
+        # measured: 0.515-0.525 px against 1.18-1.21 px, and 0.02-0.06x the SIMPLE_RADIAL adjustment's centre error
+        assert stats["mean_reprojection_error_px"] < 0.6 < 1.1 < kept.compute_mean_reprojection_error()
+        assert _centre_error(upgraded, truth) < 0.2 * _centre_error(kept, truth)
+
+
+def test_an_upgraded_adjustment_with_implausible_intrinsics_falls_back_to_the_cameras_own_model() -> None:
+    rec, _ = _lens_with_tangential_distortion(0)  # this scene's k2 is weakly constrained: at seed 0 it ends above 1
+    kept, _ = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model=""))
+    fallen_back, stats = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model="OPENCV"))
+    assert stats["final_ba_applied"] == 1 and stats["final_ba_upgraded"] == 0
+    assert {c.model.name for c in fallen_back.cameras.values()} == {"SIMPLE_RADIAL"}
+    assert stats["mean_reprojection_error_px"] == pytest.approx(kept.compute_mean_reprojection_error())
