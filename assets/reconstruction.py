@@ -182,7 +182,7 @@ def build_video_assets() -> list[AssetsDefinition]:
             "mean_track_length": float(s["mean_track_length"]), "seconds": float(s["sfm_seconds"]),
             "discarded_models": len(model.discarded), FINGERPRINT: model_fingerprint(source, stamps.tags),
             "mapper_attempts": int(s.get("mapper_attempts", 1)),
-            **_final_adjustment_metadata(s), **_fallback_metadata(model, local_features.backend),
+            **_final_adjustment_metadata(model), **_fallback_metadata(model, local_features.backend),
             "sanity_removed_frames": len(model.removed),
             "sanity_agreeing_pairs": f"{int(s.get('sanity_agreeing_pairs', 0))}/"
                                      f"{int(s.get('sanity_checked_pairs', 0))}",
@@ -214,15 +214,21 @@ def _fallback_metadata(model: SfmModel, backend: str) -> dict[str, object]:
     return meta
 
 
-def _final_adjustment_metadata(stats: dict[str, float]) -> dict[str, object]:
+def _final_adjustment_metadata(model: SfmModel) -> dict[str, object]:
     """What the final robust bundle adjustment did (pipeline.reconstruction.sfm.refine_model); nothing when it is off.
-    The reprojection error before covers every observation, after only those the point filter kept."""
+    The reprojection error before covers every observation, after only those the point filter kept; the camera model
+    is the kept model's, with the reason where the adjustment's upgrade was not kept."""
+    stats = model.stats
     if "final_ba_applied" not in stats:
         return {"final_ba_applied": False}
+    cameras = ", ".join(sorted({camera.model.name for camera in model.reconstruction.cameras.values()}))
+    if stats.get("final_ba_upgraded") == 0:
+        cameras += " (the upgraded camera's adjustment ended implausible or failed)"
     return {"final_ba_applied": bool(stats["final_ba_applied"]),
             "final_ba_reprojection_px": f"{float(stats['final_ba_reprojection_before_px']):.2f} -> "
                                         f"{float(stats['mean_reprojection_error_px']):.2f}",
-            "final_ba_filtered_observations": int(stats["final_ba_filtered_observations"])}
+            "final_ba_filtered_observations": int(stats["final_ba_filtered_observations"]),
+            "camera_model": cameras}
 
 
 def build_car_assets() -> list[AssetsDefinition]:

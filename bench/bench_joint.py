@@ -12,7 +12,8 @@ curve is extrapolated from stated cost models fitted on the measured cells (:fun
 ``--incremental`` times, for each n, a full run of n videos, then the run after one more video arrives
 (its own chain, its n pairs, the per-car and shared assets), against a full rebuild of all n + 1;
 ``--pair-budget K`` runs all of that with ``howto3d run --pair-budget K`` and adds a rebuild that aligns every
-pair, the accuracy and time reference.
+pair, the accuracy and time reference; with ``--scaling`` it runs each cell's divide and conquer once more with
+the budget (``--budget-only``: with the budget alone).
 
 Both run in this one invocation, one after the other, on the same car model:
 
@@ -369,6 +370,8 @@ def main() -> None:
     ap.add_argument("--pair-budget", type=int, default=0, metavar="K",
                     help="--incremental with `howto3d run --pair-budget K` (and a rebuild aligning every pair); "
                          "--scaling: each cell's divide and conquer once more with it, beside every pair")
+    ap.add_argument("--budget-only", action="store_true",
+                    help="--scaling with --pair-budget: run divide and conquer with the budget only, not every pair")
     ap.add_argument("--grounding-warm-start", type=int, default=0, metavar="EPOCHS",
                     help="--incremental with `howto3d run --grounding-warm-start EPOCHS`")
     args = ap.parse_args()
@@ -379,6 +382,10 @@ def main() -> None:
         result: dict[str, object] = {}
         if args.scaling:
             budgets = (0, args.pair_budget) if args.pair_budget else (0,)
+            if args.budget_only:
+                if not args.pair_budget:
+                    ap.error("--budget-only needs --pair-budget K")
+                budgets = (args.pair_budget,)
             result["scaling"] = scaling(work, args.videos, args.frames, args.joint_max_pairs, budgets)
         if args.incremental:
             result["incremental"] = incremental(work, args.incremental, args.frames[0], args.pair_budget,

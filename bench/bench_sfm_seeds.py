@@ -166,7 +166,7 @@ def build_and_score(label: str, frames: FrameSet, features: list, pairs: dict, s
             "median_centre_error_cm": score["median_centre_error_cm"],
             "max_centre_error_cm": score.get("max_centre_error_cm", float("nan")),
             "attempts": int(model.stats.get("mapper_attempts", 1)), "keypoints": model.keypoints or "",
-            "seconds": time.perf_counter() - t0}
+            "final_ba_seconds": float(model.stats.get("final_ba_seconds", 0.0)), "seconds": time.perf_counter() - t0}
 
 
 def tables(rows: list[dict], variants: list[str]) -> tuple[pd.DataFrame, pd.DataFrame]:

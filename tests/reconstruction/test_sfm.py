@@ -223,3 +223,20 @@ def test_an_upgraded_adjustment_with_implausible_intrinsics_falls_back_to_the_ca
     assert stats["final_ba_applied"] == 1 and stats["final_ba_upgraded"] == 0
     assert {c.model.name for c in fallen_back.cameras.values()} == {"SIMPLE_RADIAL"}
     assert stats["mean_reprojection_error_px"] == pytest.approx(kept.compute_mean_reprojection_error())
+
+
+def test_the_asset_metadata_names_the_kept_camera_model() -> None:
+    """What the Dagster UI shows of the final adjustment (assets.reconstruction._final_adjustment_metadata)."""
+    from assets.reconstruction import _final_adjustment_metadata
+
+    def shown(config: SfmConfig, seed: int = 1) -> dict[str, object]:
+        rec, _ = _lens_with_tangential_distortion(seed)
+        kept, stats = refine_model(rec, config)
+        return _final_adjustment_metadata(SfmModel("test/lens", kept, sorted(im.name for im in kept.images.values()),
+                                                   stats))
+
+    assert shown(SfmConfig(num_threads=1))["camera_model"] == "OPENCV"
+    assert shown(SfmConfig(num_threads=1, final_ba_camera_model=""))["camera_model"] == "SIMPLE_RADIAL"
+    fallen_back = shown(SfmConfig(num_threads=1), seed=0)
+    assert fallen_back["camera_model"] == "SIMPLE_RADIAL (the upgraded camera's adjustment ended implausible or failed)"
+    assert fallen_back["final_ba_applied"] is True
