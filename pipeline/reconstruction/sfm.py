@@ -82,12 +82,15 @@ class SfmConfig:
     # Ceres' relative cost decrease below which the final adjustment stops before its iterations are spent (0: never,
     # COLMAP's setting for its own adjustments)
     final_ba_function_tolerance: float = 0.0
-    # the camera model the final adjustment refines ('': the mapper's camera_model): the mapper keeps few intrinsics so
-    # that a model of few frames initialises reliably and agrees with the sanity check's two-view geometries (mapping
-    # with OPENCV de-registers real cameras there); the final adjustment, after the check and over every camera and
-    # point at once, can afford two focal lengths and tangential distortion (upgraded_camera; docs/benchmarks.md, "An
-    # OPENCV camera in the final adjustment": 0.78x fox-phone's and 0.86x fountain-P11's error)
-    final_ba_camera_model: str = "OPENCV"
+    # the camera model the final adjustment refines ('': the mapper's camera_model; upgraded_camera). Mapping with
+    # OPENCV made the sanity check de-register real fox-phone cameras; upgrading only in this adjustment, after the
+    # check, gives better per-video models (0.78x fox-phone's, 0.86x fountain-P11's error) but worse cross-video
+    # edges on the real splits, so it is not the default (docs/benchmarks.md, "An OPENCV camera in the final
+    # adjustment")
+    final_ba_camera_model: str = ""
+    # the upgraded adjustment is kept only where its two focal lengths agree to this fraction: pixels are square, so
+    # a larger spread says the extra intrinsics are unconstrained (a video of 5 frames, a weakly textured ring)
+    final_ba_max_focal_spread: float = 0.01
     filter_max_reprojection_px: float = 4.0
     filter_min_triangulation_deg: float = 1.5
 
@@ -335,7 +338,7 @@ def _adjusted(rec: pycolmap.Reconstruction, config: SfmConfig,
     try:
         usable = robust_bundle_adjustment(refined, config.final_ba_loss_px, config.final_ba_iterations,
                                           config.num_threads, config.final_ba_function_tolerance)
-        if not usable or any(_implausible(camera) for camera in refined.cameras.values()):
+        if not usable or any(_implausible(camera, config) for camera in refined.cameras.values()):
             return None, 0
         filtered = pycolmap.ObservationManager(refined).filter_all_points3D(config.filter_max_reprojection_px,
                                                                             config.filter_min_triangulation_deg)
@@ -372,9 +375,12 @@ def upgraded_camera(camera: pycolmap.Camera, model_name: str) -> pycolmap.Camera
     return new
 
 
-def _implausible(camera: pycolmap.Camera) -> bool:
-    """The focal-length ratio or distortion the mapper's own image filter rejects (COLMAP's defaults)."""
-    return bool(camera.has_bogus_params(0.1, 10.0, 1.0))
+def _implausible(camera: pycolmap.Camera, config: SfmConfig) -> bool:
+    """The focal-length ratio or distortion the mapper's own image filter rejects (COLMAP's defaults), or two focal
+    lengths further apart than ``config.final_ba_max_focal_spread``."""
+    focal = camera.params[list(camera.focal_length_idxs())]
+    spread = float(abs(focal[0] / focal[-1] - 1.0))
+    return bool(camera.has_bogus_params(0.1, 10.0, 1.0)) or spread > config.final_ba_max_focal_spread
 
 
 def _point_stats(rec: pycolmap.Reconstruction) -> dict[str, float]:

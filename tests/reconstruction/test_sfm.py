@@ -168,16 +168,18 @@ def test_reconstruct_video_records_the_final_adjustment() -> None:
     _assert_true_arc(model, names)
 
 
-def _lens_with_tangential_distortion(seed: int) -> tuple[pycolmap.Reconstruction, dict[str, np.ndarray]]:
-    """pycolmap's synthetic scene seen through an OPENCV lens (unequal focal lengths, two radial and two tangential
-    terms; 0.5 px of noise), its cameras then given to the adjustment as the mapper's SIMPLE_RADIAL approximation
-    (mean focal length, the first radial term), poses and points true; and the true camera centres by name."""
+def _lens_with_tangential_distortion(seed: int, focal_y: float = 1272.0) -> tuple[pycolmap.Reconstruction,
+                                                                                 dict[str, np.ndarray]]:
+    """pycolmap's synthetic scene seen through an OPENCV lens (focal lengths 1280 and ``focal_y``, a radial and two
+    tangential terms; 0.5 px of noise), its cameras then given to the adjustment as the mapper's SIMPLE_RADIAL
+    approximation (mean focal length, the first radial term), poses and points true; and the true camera centres by
+    name."""
     pycolmap.set_random_seed(seed)
     options = pycolmap.SyntheticDatasetOptions()
     options.num_frames_per_rig, options.num_points3D, options.track_length = 12, 1000, 6
     options.camera_width, options.camera_height = 1024, 768
     options.camera_model_id = pycolmap.CameraModelId.OPENCV
-    options.camera_params = [1280.0, 1240.0, 512.0, 384.0, 0.05, 0.0, 0.004, -0.003]
+    options.camera_params = [1280.0, focal_y, 512.0, 384.0, 0.05, 0.0, 0.004, -0.003]
     rec = pycolmap.synthesize_dataset(options)
     truth = {im.name: np.array(im.projection_center()) for im in rec.images.values()}
     noise = pycolmap.SyntheticNoiseOptions()
@@ -204,39 +206,47 @@ def test_an_upgraded_camera_projects_as_before_and_a_lens_it_cannot_nest_is_refu
 
 
 def test_the_final_adjustment_on_an_upgraded_camera_fits_the_lens_the_mapper_could_not() -> None:
-    for seed in (1, 2, 3, 4):
+    for seed in (0, 1, 2, 3, 4):
         rec, truth = _lens_with_tangential_distortion(seed)
         kept, _ = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model=""))
         upgraded, stats = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model="OPENCV"))
         assert {c.model.name for c in rec.cameras.values()} == {"SIMPLE_RADIAL"}  # the input is left as it was
         assert {c.model.name for c in upgraded.cameras.values()} == {"OPENCV"}
         assert stats["final_ba_applied"] == stats["final_ba_upgraded"] == 1
-        # measured: 0.515-0.525 px against 1.18-1.21 px, and 0.02-0.06x the SIMPLE_RADIAL adjustment's centre error
-        assert stats["mean_reprojection_error_px"] < 0.6 < 1.1 < kept.compute_mean_reprojection_error()
-        assert _centre_error(upgraded, truth) < 0.2 * _centre_error(kept, truth)
+        # measured: 0.515-0.525 px against 0.69-0.72 px, and 0.21-0.41x the SIMPLE_RADIAL adjustment's centre error
+        assert stats["mean_reprojection_error_px"] < 0.6 < 0.68 < kept.compute_mean_reprojection_error()
+        assert _centre_error(upgraded, truth) < 0.5 * _centre_error(kept, truth)
 
 
 def test_an_upgraded_adjustment_with_implausible_intrinsics_falls_back_to_the_cameras_own_model() -> None:
-    rec, _ = _lens_with_tangential_distortion(0)  # this scene's k2 is weakly constrained: at seed 0 it ends above 1
+    # focal lengths 3 % apart (no real sensor's pixels are that far from square): over the 1 % bound
+    rec, _ = _lens_with_tangential_distortion(1, focal_y=1240.0)
     kept, _ = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model=""))
     fallen_back, stats = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model="OPENCV"))
     assert stats["final_ba_applied"] == 1 and stats["final_ba_upgraded"] == 0
     assert {c.model.name for c in fallen_back.cameras.values()} == {"SIMPLE_RADIAL"}
     assert stats["mean_reprojection_error_px"] == pytest.approx(kept.compute_mean_reprojection_error())
+    looser = SfmConfig(num_threads=1, final_ba_camera_model="OPENCV", final_ba_max_focal_spread=0.05)
+    _, loose = refine_model(rec, looser)
+    assert loose["final_ba_upgraded"] == 1  # the same lens within a looser bound
+    rec, _ = _lens_with_tangential_distortion(0, focal_y=1240.0)  # and COLMAP's own bound: here k2 ends above 1
+    _, loose = refine_model(rec, looser)
+    assert loose["final_ba_upgraded"] == 0 and loose["final_ba_applied"] == 1
 
 
 def test_the_asset_metadata_names_the_kept_camera_model() -> None:
     """What the Dagster UI shows of the final adjustment (assets.reconstruction._final_adjustment_metadata)."""
     from assets.reconstruction import _final_adjustment_metadata
 
-    def shown(config: SfmConfig, seed: int = 1) -> dict[str, object]:
-        rec, _ = _lens_with_tangential_distortion(seed)
+    def shown(config: SfmConfig, focal_y: float = 1272.0) -> dict[str, object]:
+        rec, _ = _lens_with_tangential_distortion(1, focal_y)
         kept, stats = refine_model(rec, config)
         return _final_adjustment_metadata(SfmModel("test/lens", kept, sorted(im.name for im in kept.images.values()),
                                                    stats))
 
-    assert shown(SfmConfig(num_threads=1))["camera_model"] == "OPENCV"
-    assert shown(SfmConfig(num_threads=1, final_ba_camera_model=""))["camera_model"] == "SIMPLE_RADIAL"
-    fallen_back = shown(SfmConfig(num_threads=1), seed=0)
+    upgrade = SfmConfig(num_threads=1, final_ba_camera_model="OPENCV")
+    assert shown(upgrade)["camera_model"] == "OPENCV"
+    assert shown(SfmConfig(num_threads=1))["camera_model"] == "SIMPLE_RADIAL"  # the default: the mapper's camera
+    fallen_back = shown(upgrade, focal_y=1240.0)
     assert fallen_back["camera_model"] == "SIMPLE_RADIAL (the upgraded camera's adjustment ended implausible or failed)"
     assert fallen_back["final_ba_applied"] is True
