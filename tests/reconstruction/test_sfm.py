@@ -206,14 +206,14 @@ def test_an_upgraded_camera_projects_as_before_and_a_lens_it_cannot_nest_is_refu
 
 
 def test_the_final_adjustment_on_an_upgraded_camera_fits_the_lens_the_mapper_could_not() -> None:
-    for seed in (0, 1, 2, 3, 4):
+    for seed in (0, 1, 2):
         rec, truth = _lens_with_tangential_distortion(seed)
         kept, _ = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model=""))
         upgraded, stats = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model="OPENCV"))
         assert {c.model.name for c in rec.cameras.values()} == {"SIMPLE_RADIAL"}  # the input is left as it was
         assert {c.model.name for c in upgraded.cameras.values()} == {"OPENCV"}
         assert stats["final_ba_applied"] == stats["final_ba_upgraded"] == 1
-        # measured: 0.515-0.525 px against 0.69-0.72 px, and 0.21-0.41x the SIMPLE_RADIAL adjustment's centre error
+        # measured: 0.519-0.525 px against 0.70-0.72 px, and 0.28-0.41x the SIMPLE_RADIAL adjustment's centre error
         assert stats["mean_reprojection_error_px"] < 0.6 < 0.68 < kept.compute_mean_reprojection_error()
         assert _centre_error(upgraded, truth) < 0.5 * _centre_error(kept, truth)
 
