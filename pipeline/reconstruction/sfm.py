@@ -318,10 +318,11 @@ def refine_model(rec: pycolmap.Reconstruction, config: SfmConfig) -> tuple[pycol
     rec.update_point_3d_errors()  # the sanity check's de-registrations leave the cached errors stale
     before = float(rec.compute_mean_reprojection_error())
     stats: dict[str, float] = {}
+    refined, filtered = None, 0
     if config.final_ba_camera_model:
         refined, filtered = _adjusted(rec, config, config.final_ba_camera_model)
         stats["final_ba_upgraded"] = int(refined is not None)
-    if not config.final_ba_camera_model or refined is None:
+    if refined is None:  # no upgrade asked for, or the upgraded adjustment was not usable
         refined, filtered = _adjusted(rec, config, "")
     kept = refined if refined is not None else rec
     return kept, {"final_ba_applied": int(refined is not None), "final_ba_reprojection_before_px": before,
@@ -351,6 +352,7 @@ def _adjusted(rec: pycolmap.Reconstruction, config: SfmConfig,
 # first family, two in the second), so that a camera upgrades by copying its focal length(s), principal point and
 # extra parameters and zeroing the new terms
 _NESTED_CAMERA_MODELS = (("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"), ("PINHOLE", "OPENCV", "FULL_OPENCV"))
+_CAMERA_FAMILY = {name: i for i, names in enumerate(_NESTED_CAMERA_MODELS) for name in names}
 
 
 def upgraded_camera(camera: pycolmap.Camera, model_name: str) -> pycolmap.Camera:
@@ -359,7 +361,7 @@ def upgraded_camera(camera: pycolmap.Camera, model_name: str) -> pycolmap.Camera
     old = camera.model.name
     if old == model_name:
         return camera
-    family = {name: i for i, names in enumerate(_NESTED_CAMERA_MODELS) for name in names}
+    family = _CAMERA_FAMILY
     new = pycolmap.Camera.create_from_model_name(camera.camera_id, model_name, 1.0, camera.width, camera.height) \
         if model_name in family else None
     if new is None or old not in family or family[old] > family[model_name] \
