@@ -32,8 +32,8 @@ from pipeline.alignment.joint_refinement import RefinementReport, graph_tracks, 
 from pipeline.alignment.matches_3d import Matches3D, VideoView
 from pipeline.alignment.merged_model import MergedModel, merge_models, sim3_table, top_view_by_video
 from pipeline.alignment.second_chance import pair_matches_3d
-from pipeline.alignment.similarity import EDGE_SUMMARY_COLUMNS, SimilarityEdge, edges_table, estimate_similarity
-from pipeline.alignment.verification import apply_verification
+from pipeline.alignment.similarity import EDGE_SUMMARY_COLUMNS, SimilarityEdge, edges_table
+from pipeline.alignment.verification import fit_edge
 from pipeline.common.geometry import model_centre, model_extent
 from pipeline.common.pictures import png_markdown
 from pipeline.common.store import (
@@ -91,6 +91,15 @@ def _has_own(cross: VideoFeatures, sfm: VideoFeatures) -> bool:
 def _matched_backends(cross: dict[str, VideoFeatures], sfm: dict[str, VideoFeatures]) -> str:
     """The backend(s) a pair's 2D matches were made with, for the asset's metadata."""
     return ", ".join(sorted({(cross[k] if _has_own(cross[k], f) else f).backend for k, f in sfm.items()}))
+
+
+def _pair_backend(cross: dict[str, VideoFeatures], sfm: dict[str, VideoFeatures]) -> str:
+    """The one backend both videos of a pair are matched with (a learned matcher is for one backend)."""
+    backends = sorted({(cross[k] if _has_own(cross[k], f) else f).backend for k, f in sfm.items()})
+    if len(backends) != 1:
+        raise ValueError(f"the two videos' cross-video features differ ({', '.join(backends)}); rebuild them with the "
+                         "current settings")
+    return backends[0]
 
 
 def _views(frames: dict[str, FrameSet], features: dict[str, VideoFeatures], descriptors: dict[str, GlobalDescriptors],
@@ -162,13 +171,16 @@ def build_alignment_assets() -> list[AssetsDefinition]:
         stamp = match_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target), stamps.tags)
         a, b = _views(frames, local_features, global_descriptors, sfm_model, alignment_features)
         config = alignment.config()
-        pairs_table, result, second = pair_matches_3d(a, b, flow.flow(), config)
+        matcher = alignment.cross_matcher(_pair_backend(alignment_features, local_features), flow.device,
+                                          flow.torch_threads)
+        pairs_table, result, second = pair_matches_3d(a, b, flow.flow(), config, matcher)
         context.log.info(f"{context.partition_key}: {len(pairs_table)} frame pairs, {len(result.table)} 3D matches"
                          + (" (with a second retrieval pass)" if second else ""))
         return Output(result, metadata={
             "frame_pairs": len(pairs_table), "matches_3d": len(result.table), "second_chance": second,
             "flow": flow.backend, "features": _matched_backends(alignment_features, local_features),
-            "mode": config.match_mode, "seconds": time.perf_counter() - t0, FINGERPRINT: stamp,
+            "mode": config.match_mode, "matcher": alignment.matcher, "seconds": time.perf_counter() - t0,
+            FINGERPRINT: stamp,
             "pairs": MetadataValue.md(result.per_frame_pair.head(20).to_markdown(index=False))})
 
     @asset(name=SIMILARITY_EDGE, check_specs=check_specs(SIMILARITY_EDGE),
@@ -181,14 +193,15 @@ def build_alignment_assets() -> list[AssetsDefinition]:
         car_key, pair = split_partition(context.partition_key)
         source, target = pair.split("~")
         stamp = edge_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target), stamps.tags)
-        edge = estimate_similarity(matches_3d, source, target, model_extent(sfm_model[target].reconstruction),
-                                   alignment.config())
-        edge = apply_verification(edge, matches_3d, sfm_model[source].reconstruction,
-                                  sfm_model[target].reconstruction)
+        config = alignment.config()
+        edge = fit_edge(matches_3d, source, target, sfm_model[source].reconstruction,
+                        sfm_model[target].reconstruction, config)
         context.log.info(f"{context.partition_key}: {edge.reason} ({edge.num_inliers}/{edge.num_matches} inliers)")
         yield Output(edge, metadata={"accepted": edge.accepted, "reason": edge.reason,
                                       "inliers": edge.num_inliers, "matches": edge.num_matches,
-                                      "inlier_ratio": edge.inlier_ratio, FINGERPRINT: stamp,
+                                      "inlier_ratio": edge.inlier_ratio, "inlier_metric": config.inlier_metric,
+                                      "reprojection_retry": bool(edge.stats.get("reprojection_retry", 0.0)),
+                                      FINGERPRINT: stamp,
                                       **{k: v for k, v in edge.stats.items() if k.startswith("verify_")}})
         yield from check_results(SIMILARITY_EDGE, edge_gates(edge))
 

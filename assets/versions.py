@@ -26,7 +26,8 @@ VERSIONS: dict[str, str] = {
     names.ALIGNMENT_FEATURES: "2",  # 2: SIFT without the upsampled octave (ALIGNMENT_FEATURE_OPTIONS)
     names.TRAINING_POINTS: "4",  # 4: hands detected inside each narration segment's window
     names.MATCHES_3D: "3",  # 2: epipolar fallback where the dense field failed; 3: SIFT alignment features (default)
-    names.SIMILARITY_EDGE: "3",  # 3: edge verification
+    # 3: edge verification; 4: a reprojection-scored RANSAC where the 3D one finds no edge (inlier_metric)
+    names.SIMILARITY_EDGE: "4",
     names.SFM_REPORT: "1",
     names.ALIGNMENT_GRAPH: "2",
     names.MERGED_MODEL: "2",  # 2: bundle-adjusted with cross-video tracks (pipeline.alignment.joint_refinement)

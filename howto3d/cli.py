@@ -12,10 +12,11 @@ from pathlib import Path
 import pandas as pd
 
 from howto3d.tables import format_table
+from pipeline.alignment.config import INLIER_METRICS
 from pipeline.alignment.cross_matching import MATCH_MODES
 from pipeline.grounding.supervision import SUPERVISION_BACKENDS
 from pipeline.reconstruction.frames import SAMPLING_STRATEGIES
-from pipeline.reconstruction.matching import PAIRINGS
+from pipeline.reconstruction.matching import PAIRINGS, available_matchers
 from pipeline.reconstruction.sfm import BA_SCHEDULES, MAPPERS
 from pipeline.settings import DAGSTER_STORAGES, EXECUTORS, STAGES, Settings, resolve_settings
 
@@ -29,7 +30,8 @@ def _add_pipeline_options(p: argparse.ArgumentParser, data_required: bool = True
 
 # `howto3d run` flag -> Settings field; a flag not given keeps the store's recorded value (or the default)
 _SETTING_FLAGS = {"data": "data_root", "features": "features", "matcher": "matcher", "max_keypoints": "max_keypoints",
-                  "alignment_features": "alignment_features",
+                  "alignment_features": "alignment_features", "alignment_matcher": "alignment_matcher",
+                  "edge_inliers": "edge_inliers",
                   "video_pairing": "video_pairing", "pair_window": "pair_window", "pair_retrieval": "pair_retrieval",
                   "mapper": "mapper", "ba_schedule": "ba_schedule", "fallback_features": "fallback_features",
                   "num_frames": "num_frames", "sampling": "sampling", "seed": "seed", "max_long_side": "max_long_side",
@@ -298,6 +300,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local features of the cross-video 2D matches: sift, xfeat, aliked, disk, extracted for "
                         "the retrieved frames and tied to each model through its tracks; the --features backend (or "
                         f"'') matches with the SfM features themselves, the paper's (default {d.alignment_features})")
+    p.add_argument("--alignment-matcher", choices=available_matchers(),
+                   help="matcher of the cross-video 2D matches: mnn (mutual nearest neighbours, the paper's) or "
+                        "lightglue (LightGlue for aliked / disk, LighterGlue for xfeat; not sift) "
+                        f"(default {d.alignment_matcher})")
+    p.add_argument("--edge-inliers", choices=list(INLIER_METRICS),
+                   help="RANSAC's inlier test of a video pair's Sim(3): 3d (the mapped points within 2%% of the "
+                        "target model's extent, the paper's), reprojection (each side's point reprojects into the "
+                        "other video's frame within 8 px), or 3d-then-reprojection (a second, reprojection-scored "
+                        f"RANSAC where the 3D one finds no edge) (default {d.edge_inliers})")
     p.add_argument("--video-pairing", choices=list(PAIRINGS),
                    help="in-video frame pairs matched: sequential (each frame with its --pair-window next frames, "
                         "the frames 2^k further on and its --pair-retrieval most similar ones) or exhaustive, the "

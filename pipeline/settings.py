@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from pipeline.alignment.config import AlignmentConfig
+from pipeline.alignment.config import INLIER_METRICS, AlignmentConfig
 from pipeline.alignment.cross_matching import MATCH_MODES
 from pipeline.alignment.dense_flow import available_dense_flows
 from pipeline.alignment.global_descriptors import available_global_descriptors
@@ -59,8 +59,9 @@ ARTIFACT_FIELDS: dict[str, tuple[str, ...]] = {
     # the backend of its own, or none where it equals the SfM features (resources.models.alignment_features_tag)
     names.ALIGNMENT_FEATURES: ("alignment_features", "features", "max_keypoints"),
     names.MERGED_MODEL: ("refine_merged",),
+    names.SIMILARITY_EDGE: ("edge_inliers",),
     names.MATCHES_3D: ("dense_flow", "match_mode", "num_frame_pairs", "second_chance", "alignment_features",
-                      "triangulate_untracked"),
+                      "triangulate_untracked", "alignment_matcher"),
     names.GROUNDING_MODEL: ("grounding_backends", "grounding_epochs", "freeze_encoder", "grounding_holdout",
                             "grounding_warm_start", "grounding_augment", "grounding_pooling"),
 }
@@ -79,6 +80,11 @@ class Settings:
     # filmed at different zoom), or '' for the SfM features themselves (the paper's single L)
     alignment_features: str = "sift"
     matcher: str = "mnn"  # in-video matcher: mnn (the paper's) or lightglue
+    # cross-video matcher: mnn (the paper's) or lightglue (needs LightGlue weights for the cross-video features:
+    # xfeat, aliked, disk; not sift)
+    alignment_matcher: str = "mnn"
+    # RANSAC's inlier test of a video pair's Sim(3): 3d (the paper's 3D distance) or reprojection (pixels)
+    edge_inliers: str = AlignmentConfig.inlier_metric
     video_pairing: str = "sequential"  # in-video frame pairs: sequential (+ retrieval loop closures) or exhaustive
     pair_window: int = 5  # sequential: each frame is matched with its next pair_window frames ...
     pair_retrieval: int = 3  # ... and with its pair_retrieval most similar frames further away (global descriptor)
@@ -128,6 +134,8 @@ class Settings:
         if self.alignment_features:
             _choice("alignment_features", self.alignment_features, available_backends())
         _choice("matcher", self.matcher, available_matchers())
+        _choice("alignment_matcher", self.alignment_matcher, available_matchers())
+        _choice("edge_inliers", self.edge_inliers, INLIER_METRICS)
         _choice("video_pairing", self.video_pairing, PAIRINGS)
         _choice("mapper", self.mapper, MAPPERS)
         _choice("ba_schedule", self.ba_schedule, list(BA_SCHEDULES))

@@ -168,6 +168,7 @@ class AlignmentSettings(ConfigurableResource):
     match_mode: str = AlignmentConfig.match_mode
     tolerance_px: float = AlignmentConfig.tolerance_px
     interpolate_depth: bool = AlignmentConfig.interpolate_depth
+    inlier_metric: str = AlignmentConfig.inlier_metric
     inlier_threshold: float = AlignmentConfig.inlier_threshold
     min_inliers: int = AlignmentConfig.min_inliers
     second_chance: bool = AlignmentConfig.second_chance
@@ -176,12 +177,15 @@ class AlignmentSettings(ConfigurableResource):
     # cross-video features of their own ('' = the SfM features): one setting names both the extractor
     # (:meth:`extractor`) and the pairs' fingerprints (:meth:`match_tag`), so the two cannot disagree
     features: str = Settings.alignment_features
+    matcher: str = Settings.alignment_matcher  # the cross-video local matches: mnn (the paper's) or lightglue
     _extractor: Any = PrivateAttr(default=None)
+    _matchers: dict[str, Matcher] = PrivateAttr(default_factory=dict)
 
     def config(self) -> AlignmentConfig:
         return AlignmentConfig(num_frame_pairs=self.num_frame_pairs, match_mode=self.match_mode,
                                tolerance_px=self.tolerance_px, interpolate_depth=self.interpolate_depth,
-                               inlier_threshold=self.inlier_threshold, min_inliers=self.min_inliers,
+                               inlier_metric=self.inlier_metric, inlier_threshold=self.inlier_threshold,
+                               min_inliers=self.min_inliers,
                                second_chance=self.second_chance, triangulate_untracked=self.triangulate_untracked)
 
     def extractor(self, sfm: LocalFeaturesResource) -> LocalFeatureExtractor | None:
@@ -195,9 +199,19 @@ class AlignmentSettings(ConfigurableResource):
                                                **ALIGNMENT_FEATURE_OPTIONS.get(self.features, {}))
         return self._extractor
 
+    def cross_matcher(self, backend: str, device: str = "cpu", torch_threads: int = 1) -> Matcher | None:
+        """The cross-video matcher for features of ``backend``, built once per process; None for mutual nearest
+        neighbours. ValueError where ``backend`` has no LightGlue weights (SIFT)."""
+        if self.matcher == "mnn":
+            return None
+        if backend not in self._matchers:
+            limit_torch_threads(torch_threads)
+            self._matchers[backend] = create_matcher(self.matcher, features=backend, device=device)
+        return self._matchers[backend]
+
     _MATCH_FIELDS = ("num_frame_pairs", "match_mode", "tolerance_px", "interpolate_depth", "second_chance",
-                     "features", "triangulate_untracked")
-    _EDGE_FIELDS = ("inlier_threshold", "min_inliers")
+                     "features", "triangulate_untracked", "matcher")
+    _EDGE_FIELDS = ("inlier_threshold", "min_inliers", "inlier_metric")
 
     def match_tag(self, flow_backend: str) -> str:
         """What the 3D-3D matches depend on besides the two videos: '' at the defaults, else a short hash.
@@ -315,7 +329,8 @@ def alignment_settings(settings: Settings) -> AlignmentSettings:
     return AlignmentSettings(num_frame_pairs=settings.num_frame_pairs, match_mode=settings.match_mode,
                              second_chance=settings.second_chance, features=own,
                              triangulate_untracked=settings.triangulate_untracked,
-                             refine_merged=settings.refine_merged)
+                             refine_merged=settings.refine_merged, matcher=settings.alignment_matcher,
+                             inlier_metric=settings.edge_inliers)
 
 
 def alignment_tags(settings: Settings) -> tuple[str, str]:

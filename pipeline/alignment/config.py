@@ -16,6 +16,11 @@ ALIGNMENT_FEATURE_OPTIONS: dict[str, dict[str, Any]] = {
 }
 
 
+#: RANSAC's inlier tests for the Sim(3) of a video pair (AlignmentConfig.inlier_metric): the paper's 3D distance,
+#: reprojection in pixels, or the 3D distance with a second, reprojection-scored RANSAC where it finds no edge.
+INLIER_METRICS = ("3d", "reprojection", "3d-then-reprojection")
+
+
 @dataclass(frozen=True)
 class AlignmentConfig:
     num_frame_pairs: int = 20  # N_M
@@ -38,7 +43,19 @@ class AlignmentConfig:
     # video through the model's poses (pipeline.alignment.alignment_features.own_tracks), so that more 2D matches
     # become 3D matches where tracks are sparse (issue 14: a 2x zoom between two videos left 13 of 15).
     triangulate_untracked: bool = False
+    # RANSAC's inlier test: "3d", the paper's (the distance of the mapped points, inlier_threshold of the target
+    # model's extent), "reprojection" (each side's point reprojects into the other video's frame within
+    # reprojection_px: pipeline.alignment.verification.reprojection_test), or "3d-then-reprojection" (a second
+    # RANSAC with the reprojection test where the 3D one finds no acceptable Sim(3): pipeline.alignment.
+    # verification.fit_edge)
+    inlier_metric: str = "3d-then-reprojection"
     inlier_threshold: float = 0.02  # RANSAC inlier distance, as a fraction of the target model's extent
+    reprojection_px: float = 8.0
+    # Where the reprojection test decides, the inliers must be at least this share of the matches: reprojection
+    # is looser than a 3D distance, and a partly consistent wrong set (a mirrored or symmetric model: 23 % of the
+    # test's matches within 8 px) shows as a low ratio, where the correct edges it exists for hold 88-100 % of
+    # theirs (the realistic renders' v01~v02: 23 of 23; the real splits: 94-98 %; docs/benchmarks.md).
+    reprojection_min_inlier_ratio: float = 0.5
     min_inliers: int = 15
     min_inlier_ratio: float = 0.1
     # The inliers must spread over at least this fraction of the target model's extent (standard deviation

@@ -33,7 +33,7 @@ import numpy as np
 from pipeline.alignment.dense_flow import DenseField
 from pipeline.common.geometry import magsac_fundamental
 from pipeline.reconstruction.local_features import Features
-from pipeline.reconstruction.matching import mutual_nearest_neighbours
+from pipeline.reconstruction.matching import Matcher, mutual_nearest_neighbours
 
 __all__ = ["DEFAULT_TOLERANCE_PX", "FIELD_FAILED_FRACTION", "MATCH_MODES", "CrossMatches", "epipolar_inliers",
            "match_frames"]
@@ -114,6 +114,7 @@ def match_frames(
     mode: str = "combined",
     tolerance_px: float = DEFAULT_TOLERANCE_PX,
     epipolar_px: float = 4.0,
+    matcher: Matcher | None = None,
     **mnn_options: Any,
 ) -> CrossMatches:
     """Correspondences between two frames of different videos.
@@ -129,6 +130,9 @@ def match_frames(
             the field's image of a keypoint of A and its MNN match in B.
         epipolar_px: ``verified`` (and ``combined`` where the field failed): the largest distance of a match to
             its epipolar line, in pixels.
+        matcher: the local matches' matcher (e.g. LightGlue, :func:`pipeline.reconstruction.matching.create_matcher`);
+            ``None``: mutual nearest neighbours, the paper's. Its matches take the place of the MNN matches in
+            every mode but ``flow``.
         **mnn_options: passed to :func:`pipeline.reconstruction.matching.mutual_nearest_neighbours` (``max_distance``,
             ``ratio``, ``chunk_size``, ``device``).
 
@@ -155,7 +159,10 @@ def match_frames(
         )
     if len(feat_a) == 0 or len(feat_b) == 0:
         return CrossMatches.empty()
-    pairs = mutual_nearest_neighbours(feat_a.descriptors, feat_b.descriptors, **mnn_options)
+    if matcher is not None and mnn_options:
+        raise ValueError(f"MNN options {sorted(mnn_options)} given with the matcher {matcher!r}")
+    pairs = (matcher.match(feat_a, feat_b) if matcher is not None
+             else mutual_nearest_neighbours(feat_a.descriptors, feat_b.descriptors, **mnn_options))
     matches = _from_indices(feat_a, feat_b, pairs)
     if mode == "local" or len(matches) == 0 or (field is None and mode == "combined"):
         return matches

@@ -24,6 +24,7 @@ from pipeline.alignment.frame_pairs import rerank_frame_pairs, top_frame_pairs
 from pipeline.alignment.lift_3d import keypoint_xy, lift_points, track_ids
 from pipeline.common.artifacts import write_parquet
 from pipeline.reconstruction.local_features import Features
+from pipeline.reconstruction.matching import Matcher
 
 
 @dataclass
@@ -185,8 +186,9 @@ _COLUMNS = ["frame_a", "frame_b", "xa", "ya", "xb", "yb", "Xa", "Ya", "Za", "Xb"
 
 
 def match_pair_3d(a: VideoView, b: VideoView, frame_pairs: pd.DataFrame, flow: DenseFlow,
-                  config: AlignmentConfig) -> Matches3D:
-    """2D-2D matches of every frame pair, lifted to 3D through both models and aggregated."""
+                  config: AlignmentConfig, matcher: Matcher | None = None) -> Matches3D:
+    """2D-2D matches of every frame pair, lifted to 3D through both models and aggregated; ``matcher`` (None:
+    mutual nearest neighbours) makes the local matches (:func:`pipeline.alignment.cross_matching.match_frames`)."""
     index_a = {n: i for i, n in enumerate(a.names)}
     index_b = {n: i for i, n in enumerate(b.names)}
     chunks, counts = [], []
@@ -194,7 +196,7 @@ def match_pair_3d(a: VideoView, b: VideoView, frame_pairs: pd.DataFrame, flow: D
         i, j = index_a[fa], index_b[fb]
         dense = flow.field(a.images[i], b.images[j]) if config.match_mode != "local" else None
         m2d = match_frames(a.features[i], b.features[j], dense, mode=config.match_mode,
-                           tolerance_px=config.tolerance_px, epipolar_px=config.epipolar_px)
+                           tolerance_px=config.tolerance_px, epipolar_px=config.epipolar_px, matcher=matcher)
         src, dst, xy_a, xy_b = _lift(a, i, b, j, m2d, config)
         counts.append({"frame_a": fa, "frame_b": fb, "matches_2d": len(m2d.index_a), "matches_3d": len(src)})
         chunks.append(pd.DataFrame(np.hstack([xy_a, xy_b, src, dst]), columns=_COLUMNS[2:]).assign(

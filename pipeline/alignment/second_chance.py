@@ -17,8 +17,8 @@ import pandas as pd
 from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.dense_flow import DenseFlow
 from pipeline.alignment.matches_3d import Matches3D, VideoView, match_pair_3d, select_frame_pairs
-from pipeline.alignment.similarity import estimate_similarity
-from pipeline.common.geometry import model_extent
+from pipeline.alignment.verification import fit_edge
+from pipeline.reconstruction.matching import Matcher
 
 
 def second_chance_config(config: AlignmentConfig) -> AlignmentConfig:
@@ -27,18 +27,18 @@ def second_chance_config(config: AlignmentConfig) -> AlignmentConfig:
                    rerank_max_per_frame=config.second_chance_max_per_frame)
 
 
-def pair_matches_3d(a: VideoView, b: VideoView, flow: DenseFlow,
-                    config: AlignmentConfig) -> tuple[pd.DataFrame, Matches3D, bool]:
+def pair_matches_3d(a: VideoView, b: VideoView, flow: DenseFlow, config: AlignmentConfig,
+                    matcher: Matcher | None = None) -> tuple[pd.DataFrame, Matches3D, bool]:
     """Frame pairs and their 3D matches, with the second pass when ``config.second_chance`` is on and the first
     pass's matches give no accepted Sim(3): the frame pairs of both passes, their matches, whether it ran."""
     pairs = select_frame_pairs(a, b, config)
-    result = match_pair_3d(a, b, pairs, flow, config)
-    if not config.second_chance or estimate_similarity(result, a.key, b.key, model_extent(b.rec), config).accepted:
+    result = match_pair_3d(a, b, pairs, flow, config, matcher)
+    if not config.second_chance or fit_edge(result, a.key, b.key, a.rec, b.rec, config, verify=False).accepted:
         return pairs, result, False
     seen = set(zip(pairs["frame_a"], pairs["frame_b"], strict=True))
     extra = select_frame_pairs(a, b, second_chance_config(config))
     extra = extra[[(fa, fb) not in seen for fa, fb in zip(extra["frame_a"], extra["frame_b"], strict=True)]]
-    more = match_pair_3d(a, b, extra, flow, config)
+    more = match_pair_3d(a, b, extra, flow, config, matcher)
     both = Matches3D(result.pair, _concat(result.table, more.table),
                      _concat(result.per_frame_pair, more.per_frame_pair))
     return _concat(pairs, extra), both, True

@@ -128,11 +128,23 @@ class RansacResult:
         return int(self.inliers.sum())
 
 
+#: An inlier test: the ``(N,)`` bool inliers of a Sim(3) hypothesis among the matches being fitted.
+InlierTest = Callable[[Sim3], np.ndarray]
+
+
+def distance_test(src: np.ndarray, dst: np.ndarray, threshold: float) -> InlierTest:
+    """The paper's inlier test: ``|S(src) - dst| < threshold`` in ``dst`` units."""
+    return lambda sim: np.linalg.norm(sim.apply(src) - dst, axis=1) < threshold
+
+
 def ransac_umeyama(src: np.ndarray, dst: np.ndarray, threshold: float, iterations: int = 1000,
-                   min_inliers: int = 6, seed: int = 0, groups: np.ndarray | None = None) -> RansacResult:
+                   min_inliers: int = 6, seed: int = 0, groups: np.ndarray | None = None,
+                   inlier_test: InlierTest | None = None) -> RansacResult:
     """Robust Sim(3) from 3D-3D matches ``src`` (N, 3) -> ``dst`` (N, 3).
 
-    ``threshold`` is the inlier distance in ``dst`` units. ``groups`` (N,) optionally labels
+    ``threshold`` is the inlier distance in ``dst`` units; ``inlier_test`` (e.g.
+    :func:`pipeline.alignment.verification.reprojection_test`) replaces that test where given, for the
+    hypotheses and the refinement alike. ``groups`` (N,) optionally labels
     where each match comes from (its frame pair): then every other minimal sample is drawn
     from one group. Matches aggregated over many frame pairs mix a few good pairs with many bad ones,
     so the pooled inlier ratio can be 5 % (a 3-sample is clean once in 8000 draws) while the
@@ -148,20 +160,20 @@ def ransac_umeyama(src: np.ndarray, dst: np.ndarray, threshold: float, iteration
         return RansacResult(None, none, np.full(n, np.inf), f"only {n} 3D-3D matches (need {max(3, min_inliers)})")
     rng = np.random.default_rng(seed)
     draw = _sampler(n, groups, rng)
+    test = inlier_test or distance_test(src, dst, threshold)
     best = none
     for it in range(iterations):
         sample = draw(it)
         if _is_degenerate(src[sample], 1e-2) or _is_degenerate(dst[sample], 1e-2):
             continue
-        candidate = umeyama(src[sample], dst[sample])
-        inl = np.linalg.norm(candidate.apply(src) - dst, axis=1) < threshold
+        inl = test(umeyama(src[sample], dst[sample]))
         if inl.sum() > best.sum():
             best = inl
     if best.sum() < max(3, min_inliers):
         return RansacResult(None, best, np.full(n, np.inf), f"{int(best.sum())} inliers (need {min_inliers})")
     if _is_degenerate(src[best]):
         return RansacResult(None, best, np.full(n, np.inf), "degenerate: inlier matches are collinear")
-    sim, inl = _refine(src, dst, best, threshold)
+    sim, inl = _refine(src, dst, best, test)
     return RansacResult(sim, inl, np.linalg.norm(sim.apply(src) - dst, axis=1))
 
 
@@ -184,12 +196,12 @@ def _sampler(n: int, groups: np.ndarray | None, rng: np.random.Generator) -> Cal
     return draw
 
 
-def _refine(src: np.ndarray, dst: np.ndarray, inliers: np.ndarray, threshold: float) -> tuple[Sim3, np.ndarray]:
+def _refine(src: np.ndarray, dst: np.ndarray, inliers: np.ndarray, test: InlierTest) -> tuple[Sim3, np.ndarray]:
     """Refit on the inliers until the inlier set stops changing (local optimisation)."""
     sim = umeyama(src[inliers], dst[inliers])
     for _ in range(5):
-        new = np.linalg.norm(sim.apply(src) - dst, axis=1) < threshold
-        if new.sum() < 3 or np.array_equal(new, inliers):
+        new = test(sim)
+        if new.sum() < 3 or np.array_equal(new, inliers) or _is_degenerate(src[new]) or _is_degenerate(dst[new]):
             break
         inliers = new
         sim = umeyama(src[inliers], dst[inliers])
@@ -240,8 +252,9 @@ def inlier_spread(points: np.ndarray) -> float:
 
 
 def estimate_similarity(matches: Matches3D, source: str, target: str, target_extent: float,
-                        config: AlignmentConfig) -> SimilarityEdge:
-    """Solver U on the aggregated 3D-3D matches, with the acceptance rules of the config."""
+                        config: AlignmentConfig, inlier_test: InlierTest | None = None) -> SimilarityEdge:
+    """Solver U on the aggregated 3D-3D matches, with the acceptance rules of the config; ``inlier_test``
+    replaces RANSAC's 3D distance test (``config.inlier_threshold``) where given (:func:`ransac_umeyama`)."""
     src, dst = matches.src(), matches.dst()
     n = len(src)
     edge = SimilarityEdge(source, target, False, "", n)
@@ -251,7 +264,7 @@ def estimate_similarity(matches: Matches3D, source: str, target: str, target_ext
     groups = matches.frame_pair_labels() if config.sample_per_frame_pair else None
     result = ransac_umeyama(src, dst, threshold=config.inlier_threshold * target_extent,
                             iterations=config.ransac_iterations, min_inliers=config.min_inliers, seed=config.seed,
-                            groups=groups)
+                            groups=groups, inlier_test=inlier_test)
     edge.num_inliers = result.num_inliers
     edge.inlier_ratio = result.num_inliers / n
     if result.sim is None:

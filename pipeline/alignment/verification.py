@@ -19,13 +19,15 @@ edge fails, the reason.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pycolmap
 
+from pipeline.alignment.config import INLIER_METRICS, AlignmentConfig
 from pipeline.alignment.matches_3d import Matches3D
-from pipeline.alignment.similarity import Sim3, SimilarityEdge, umeyama
+from pipeline.alignment.similarity import InlierTest, Sim3, SimilarityEdge, estimate_similarity, umeyama
+from pipeline.common.geometry import model_extent
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,78 @@ def reprojection_errors(rec: pycolmap.Reconstruction, frames: np.ndarray, points
             err[front] = np.linalg.norm(projected - xy[sel][front], axis=1)
         errors[sel] = err
     return errors
+
+
+class _Observations:
+    """One side's matches as seen from their frames: per match the frame's pose, the observation as a normalised
+    image point and the camera's focal length, so that a reprojection error of any ``(N, 3)`` points is one
+    vectorised expression (pixels measured at the focal length: the lens distortion's local scale left out)."""
+
+    def __init__(self, rec: pycolmap.Reconstruction, frames: np.ndarray, xy: np.ndarray) -> None:
+        n = len(frames)
+        self.rotation, self.translation = np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3))
+        self.normalised, self.focal, self.registered = np.zeros((n, 2)), np.ones(n), np.zeros(n, bool)
+        for name in np.unique(frames):
+            image = rec.find_image_with_name(str(name))
+            if image is None or not image.has_pose:
+                continue
+            sel = frames == name
+            pose, camera = image.cam_from_world(), rec.cameras[image.camera_id]
+            self.rotation[sel], self.translation[sel] = pose.rotation.matrix(), np.asarray(pose.translation)
+            self.normalised[sel] = np.asarray(camera.cam_from_img(xy[sel]), float).reshape(-1, 2)
+            self.focal[sel], self.registered[sel] = camera.mean_focal_length(), True
+
+    def within(self, points: np.ndarray, threshold_px: float) -> np.ndarray:
+        """``(N,)`` bool: ``points`` (N, 3) lie in front of their frames and reproject within ``threshold_px``."""
+        cam = np.einsum("nij,nj->ni", self.rotation, points) + self.translation
+        front = self.registered & (cam[:, 2] > 1e-9)
+        projected = cam[:, :2] / np.where(front, cam[:, 2], 1.0)[:, None]
+        return front & (np.linalg.norm(projected - self.normalised, axis=1) * self.focal < threshold_px)
+
+
+def reprojection_test(matches: Matches3D, rec_a: pycolmap.Reconstruction, rec_b: pycolmap.Reconstruction,
+                      threshold_px: float) -> InlierTest:
+    """RANSAC's inlier test in pixels (``AlignmentConfig.inlier_metric`` ``reprojection``): a match is an
+    inlier of a Sim(3) (A -> B) when A's point reprojects within ``threshold_px`` into B's frame and B's point
+    into A's frame, as :func:`confirmed_matches` tests. Unlike a 3D distance it does not punish the depth
+    error of points triangulated from a short baseline (real and realistic video: the points of a correct
+    match lie centimetres apart along the viewing ray while their images agree within a few pixels)."""
+    t = matches.table
+    side_a = _Observations(rec_a, t["frame_a"].to_numpy(), t[["xa", "ya"]].to_numpy(float))
+    side_b = _Observations(rec_b, t["frame_b"].to_numpy(), t[["xb", "yb"]].to_numpy(float))
+    src, dst = matches.src(), matches.dst()
+    return lambda sim: (side_b.within(sim.apply(src), threshold_px)
+                        & side_a.within(sim.inverse().apply(dst), threshold_px))
+
+
+def fit_edge(matches: Matches3D, source: str, target: str, rec_a: pycolmap.Reconstruction,
+             rec_b: pycolmap.Reconstruction, config: AlignmentConfig, verify: bool = True) -> SimilarityEdge:
+    """Solver U with the inlier test(s) ``config.inlier_metric`` names, then (``verify``) :func:`apply_verification`.
+
+    ``3d-then-reprojection``: where the paper's 3D test gives no acceptable Sim(3) (too few inliers, mostly: the
+    points of a correct match lie apart along the viewing ray where the videos' baselines are short), RANSAC runs
+    again with :func:`reprojection_test`; the same acceptance rules (with an inlier ratio of at least
+    ``config.reprojection_min_inlier_ratio``, as wherever the reprojection test decides) and the same verification
+    apply to its edge, and its stats say ``reprojection_retry`` 1. An edge the 3D test accepts is kept as it is.
+    """
+    if config.inlier_metric not in INLIER_METRICS:
+        raise ValueError(f"unknown inlier metric {config.inlier_metric!r}; expected one of {INLIER_METRICS}")
+    extent = model_extent(rec_b)
+
+    def reprojection() -> InlierTest | None:
+        return reprojection_test(matches, rec_a, rec_b, config.reprojection_px) if len(matches.table) else None
+
+    in_pixels = replace(config, min_inlier_ratio=max(config.min_inlier_ratio, config.reprojection_min_inlier_ratio))
+    if config.inlier_metric == "reprojection":
+        edge = estimate_similarity(matches, source, target, extent, in_pixels, reprojection())
+    else:
+        edge = estimate_similarity(matches, source, target, extent, config)
+    if not edge.accepted and config.inlier_metric == "3d-then-reprojection" and len(matches.table):
+        retry = estimate_similarity(matches, source, target, extent, in_pixels, reprojection())
+        if retry.accepted:
+            retry.stats["reprojection_retry"] = 1.0
+            edge = retry
+    return apply_verification(edge, matches, rec_a, rec_b) if verify else edge
 
 
 def confirmed_matches(matches: Matches3D, sim: Sim3, rec_a: pycolmap.Reconstruction,

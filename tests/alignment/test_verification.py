@@ -12,8 +12,8 @@ from conftest import synthetic_arc_video
 from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.lift_3d import lift_points
 from pipeline.alignment.matches_3d import Matches3D
-from pipeline.alignment.similarity import estimate_similarity, umeyama
-from pipeline.alignment.verification import apply_verification, verify_edge
+from pipeline.alignment.similarity import Sim3, estimate_similarity, umeyama
+from pipeline.alignment.verification import apply_verification, fit_edge, reprojection_test, verify_edge
 from pipeline.common.geometry import model_extent
 from pipeline.evaluation.quality import edge_gates
 from pipeline.reconstruction.sfm import SfmConfig, reconstruct_video
@@ -83,3 +83,57 @@ def test_edge_between_mirrored_models_is_rejected(videos: tuple) -> None:
     assert not edge.accepted, edge.reason
     (gate,) = edge_gates(edge)  # the pair's asset check fails with the rejection reason
     assert not gate.passed and gate.description == edge.reason and gate.severity == "WARN"
+
+
+def _depth_noise(matches: Matches3D, rec: pycolmap.Reconstruction, relative: float, seed: int = 0) -> Matches3D:
+    """The B side's points moved along their viewing rays by up to ``relative`` of their depth (a short baseline's
+    triangulation error: the images stay put, the points do not)."""
+    rng = np.random.default_rng(seed)
+    table = matches.table.copy()
+    points = table[["Xb", "Yb", "Zb"]].to_numpy(float).copy()
+    for name in table["frame_b"].unique():
+        sel = (table["frame_b"] == name).to_numpy()
+        centre = rec.find_image_with_name(name).projection_center()
+        points[sel] = centre + (points[sel] - centre) * (1 + rng.uniform(-relative, relative, (sel.sum(), 1)))
+    table[["Xb", "Yb", "Zb"]] = points
+    return Matches3D(matches.pair, table, matches.per_frame_pair)
+
+
+def test_reprojection_inliers_keep_a_correct_edge_whose_points_are_off_in_depth(videos: tuple) -> None:
+    a, b, _ = videos
+    clean = _matches(a, b, [(2, 1), (5, 4), (8, 7)])
+    truth = umeyama(clean.src(), clean.dst())
+    noisy = _depth_noise(_thin(clean), b[3], 0.15)
+    extent = model_extent(b[3])
+    plain = fit_edge(noisy, "a", "b", a[3], b[3], AlignmentConfig(inlier_metric="3d"))
+    assert not plain.accepted, plain.reason  # the paper's 3D test: most correct matches lie > 2 % apart
+    in_pixels = reprojection_test(noisy, a[3], b[3], 8.0)(truth)
+    assert in_pixels.mean() > 0.9  # while the true Sim(3) reprojects them within 8 px
+    edge = fit_edge(noisy, "a", "b", a[3], b[3], AlignmentConfig())  # the default: 3D, then reprojection
+    assert edge.accepted and edge.stats["reprojection_retry"] == 1.0, edge.reason
+    points = clean.src()
+    gap = np.median(np.linalg.norm(edge.sim.apply(points) - truth.apply(points), axis=1)) / extent
+    print(f"reprojection-retry edge: {edge.num_inliers}/{edge.num_matches} inliers, {gap:.4f} of the extent off")
+    assert gap < 0.045  # measured 2026-12-23: 0.028 (Umeyama on points up to 15 % off in depth)
+    wrong = Sim3(truth.scale * 1.5, truth.rotation, truth.translation)
+    assert reprojection_test(noisy, a[3], b[3], 8.0)(wrong).mean() < 0.3
+
+
+def _thin(matches: Matches3D) -> Matches3D:
+    """Every 4th match: the count of a real video pair, and a quarter of the RANSAC work."""
+    return Matches3D(matches.pair, matches.table.iloc[::4].reset_index(drop=True), matches.per_frame_pair)
+
+
+def test_reprojection_retry_accepts_no_wrong_edge(videos: tuple) -> None:
+    a, b, mirrored = videos
+    shuffled = _thin(_matches(a, b, [(2, 1), (5, 4), (8, 7)], shuffle_after=0))
+    mirror = _thin(_matches(a, mirrored, [(2, 2), (5, 5), (8, 8)]))
+    for matches, target in ((shuffled, b), (mirror, mirrored)):
+        for metric in ("reprojection", "3d-then-reprojection"):
+            edge = fit_edge(matches, "a", "t", a[3], target[3], AlignmentConfig(inlier_metric=metric))
+            assert not edge.accepted, (metric, edge.reason)
+    # the mirrored model: about a quarter of its matches reproject within 8 px under some Sim(3); the ratio rejects it
+    loose = AlignmentConfig(inlier_metric="reprojection", reprojection_min_inlier_ratio=0.0)
+    assert fit_edge(mirror, "a", "m", a[3], mirrored[3], loose).accepted
+    with pytest.raises(ValueError, match="unknown inlier metric"):
+        fit_edge(shuffled, "a", "b", a[3], b[3], AlignmentConfig(inlier_metric="pixels"))

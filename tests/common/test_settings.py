@@ -113,7 +113,7 @@ def test_a_broken_settings_file_is_one_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"howto3d.toml: not valid TOML"):
         resolve_settings(tmp_path, environ={})
     (tmp_path / SETTINGS_FILE).write_text('featurs = "sift"\n')
-    with pytest.raises(ValueError, match=r"unknown setting\(s\) featurs; valid: alignment_features, "
+    with pytest.raises(ValueError, match=r"unknown setting\(s\) featurs; valid: alignment_features, alignment_matcher, "
                                          r"ba_schedule, dagster_storage, dask_scheduler, data_root, dense_flow"):
         resolve_settings(tmp_path, {"data_root": "d"}, environ={})
     (tmp_path / SETTINGS_FILE).write_text('features = "bogus"\ndata_root = "d"\n')
