@@ -224,6 +224,8 @@ def _final_adjustment_metadata(model: SfmModel) -> dict[str, object]:
     cameras = ", ".join(sorted({camera.model.name for camera in model.reconstruction.cameras.values()}))
     if stats.get("final_ba_upgraded") == 0:
         cameras += " (the upgraded camera's adjustment ended implausible or failed)"
+    elif stats.get("final_ba_upgraded") == -1:
+        cameras += " (too few frames for the upgraded camera)"
     return {"final_ba_applied": bool(stats["final_ba_applied"]),
             "final_ba_reprojection_px": f"{float(stats['final_ba_reprojection_before_px']):.2f} -> "
                                         f"{float(stats['mean_reprojection_error_px']):.2f}",

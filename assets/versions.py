@@ -19,9 +19,10 @@ VERSIONS: dict[str, str] = {
     names.FEATURE_MATCHES: "2",  # 2: sequential + retrieval pairs
     # 2: the model sanity check; 3: the bundle-adjustment schedule for video; 4: the final robust bundle adjustment;
     # 5: the fallback features for a model that keeps too few frames (a change to
-    # pipeline.reconstruction.fallback.FALLBACK_PRESETS must bump this too, and so must a default
-    # SfmConfig.final_ba_camera_model)
-    names.SFM_MODEL: "5",
+    # pipeline.reconstruction.fallback.FALLBACK_PRESETS must bump this too, and so must a change of the default
+    # SfmConfig.final_ba_camera_model or final_ba_upgrade_min_frames); 6: the final adjustment refines an OPENCV
+    # camera in models of 10 frames or more
+    names.SFM_MODEL: "6",
     names.GLOBAL_DESCRIPTORS: "1",
     names.ALIGNMENT_FEATURES: "2",  # 2: SIFT without the upsampled octave (ALIGNMENT_FEATURE_OPTIONS)
     names.TRAINING_POINTS: "4",  # 4: hands detected inside each narration segment's window

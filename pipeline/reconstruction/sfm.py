@@ -84,13 +84,18 @@ class SfmConfig:
     final_ba_function_tolerance: float = 0.0
     # the camera model the final adjustment refines ('': the mapper's camera_model; upgraded_camera). Mapping with
     # OPENCV made the sanity check de-register real fox-phone cameras; upgrading only in this adjustment, after the
-    # check, gives better per-video models (0.78x fox-phone's, 0.86x fountain-P11's error) but worse cross-video
-    # edges on the real splits, so it is not the default (docs/benchmarks.md, "An OPENCV camera in the final
-    # adjustment")
-    final_ba_camera_model: str = ""
+    # check, gives better per-video models (0.78x fox-phone's, 0.86x fountain-P11's error) but, in the real splits'
+    # 5-6-frame parts, worse cross-video edges; from final_ba_upgrade_min_frames frames on it is the default since
+    # session 21 (docs/benchmarks.md, "An OPENCV camera in the final adjustment" and "... from 10 frames on")
+    final_ba_camera_model: str = "OPENCV"
     # the upgraded adjustment is kept only where its two focal lengths agree to this fraction: pixels are square, so
     # a larger spread says the extra intrinsics are unconstrained (a video of 5 frames, a weakly textured ring)
     final_ba_max_focal_spread: float = 0.01
+    # the upgrade is tried only in models of at least this many registered frames: the four extra intrinsics of a
+    # short video are weakly constrained (fountain_split's 5- and 6-frame parts aligned 1.36x -> 3.34x the joint
+    # model's error with them); from 10 frames every real per-video model is below pycolmap's error and every split
+    # within issue 10's 2x (fox_overlap's 13-frame parts pay 1.35x -> 1.63x)
+    final_ba_upgrade_min_frames: int = 10
     filter_max_reprojection_px: float = 4.0
     filter_min_triangulation_deg: float = 1.5
 
@@ -312,14 +317,17 @@ def refine_model(rec: pycolmap.Reconstruction, config: SfmConfig) -> tuple[pycol
     lengths and distortion (the principal point stays) with a Cauchy loss of scale ``config.final_ba_loss_px``, then
     COLMAP's point filter; and its figures for the stats (``final_ba_*``). With ``config.final_ba_camera_model`` the
     cameras are first upgraded to that model; where that adjustment is not usable, the cameras' own model is adjusted
-    instead (``final_ba_upgraded`` 0). ``rec`` itself, with ``final_ba_applied`` 0, when Ceres fails or finds no usable
-    solution, when a camera's intrinsics end implausible or when the filter leaves no point. Only ``rec``'s cached
-    point errors are updated (its "before" figure)."""
+    instead (``final_ba_upgraded`` 0), as it is in a model of fewer than ``config.final_ba_upgrade_min_frames``
+    registered frames (``final_ba_upgraded`` -1). ``rec`` itself, with ``final_ba_applied`` 0, when Ceres fails or
+    finds no usable solution, when a camera's intrinsics end implausible or when the filter leaves no point. Only
+    ``rec``'s cached point errors are updated (its "before" figure)."""
     rec.update_point_3d_errors()  # the sanity check's de-registrations leave the cached errors stale
     before = float(rec.compute_mean_reprojection_error())
     stats: dict[str, float] = {}
     refined, filtered = None, 0
-    if config.final_ba_camera_model:
+    if config.final_ba_camera_model and rec.num_reg_images() < config.final_ba_upgrade_min_frames:
+        stats["final_ba_upgraded"] = -1  # too few frames to try
+    elif config.final_ba_camera_model:
         refined, filtered = _adjusted(rec, config, config.final_ba_camera_model)
         stats["final_ba_upgraded"] = int(refined is not None)
     if refined is None:  # no upgrade asked for, or the upgraded adjustment was not usable

@@ -168,6 +168,10 @@ def test_reconstruct_video_records_the_final_adjustment() -> None:
     _assert_true_arc(model, names)
 
 
+#: The final adjustment's OPENCV upgrade, the default's (asked for explicitly: these tests are about the upgrade).
+OPENCV = {"final_ba_camera_model": "OPENCV", "final_ba_upgrade_min_frames": 10}
+
+
 def _lens_with_tangential_distortion(seed: int, focal_y: float = 1272.0) -> tuple[pycolmap.Reconstruction,
                                                                                  dict[str, np.ndarray]]:
     """pycolmap's synthetic scene seen through an OPENCV lens (focal lengths 1280 and ``focal_y``, a radial and two
@@ -209,7 +213,7 @@ def test_the_final_adjustment_on_an_upgraded_camera_fits_the_lens_the_mapper_cou
     for seed in (0, 1, 2):
         rec, truth = _lens_with_tangential_distortion(seed)
         kept, _ = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model=""))
-        upgraded, stats = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model="OPENCV"))
+        upgraded, stats = refine_model(rec, SfmConfig(num_threads=1, **OPENCV))
         assert {c.model.name for c in rec.cameras.values()} == {"SIMPLE_RADIAL"}  # the input is left as it was
         assert {c.model.name for c in upgraded.cameras.values()} == {"OPENCV"}
         assert stats["final_ba_applied"] == stats["final_ba_upgraded"] == 1
@@ -222,11 +226,11 @@ def test_an_upgraded_adjustment_with_implausible_intrinsics_falls_back_to_the_ca
     # focal lengths 3 % apart (no real sensor's pixels are that far from square): over the 1 % bound
     rec, _ = _lens_with_tangential_distortion(1, focal_y=1240.0)
     kept, _ = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model=""))
-    fallen_back, stats = refine_model(rec, SfmConfig(num_threads=1, final_ba_camera_model="OPENCV"))
+    fallen_back, stats = refine_model(rec, SfmConfig(num_threads=1, **OPENCV))
     assert stats["final_ba_applied"] == 1 and stats["final_ba_upgraded"] == 0
     assert {c.model.name for c in fallen_back.cameras.values()} == {"SIMPLE_RADIAL"}
     assert stats["mean_reprojection_error_px"] == pytest.approx(kept.compute_mean_reprojection_error())
-    looser = SfmConfig(num_threads=1, final_ba_camera_model="OPENCV", final_ba_max_focal_spread=0.05)
+    looser = SfmConfig(num_threads=1, **OPENCV, final_ba_max_focal_spread=0.05)
     _, loose = refine_model(rec, looser)
     assert loose["final_ba_upgraded"] == 1  # the same lens within a looser bound
     rec, _ = _lens_with_tangential_distortion(0, focal_y=1240.0)  # and COLMAP's own bound: here k2 ends above 1
@@ -244,9 +248,12 @@ def test_the_asset_metadata_names_the_kept_camera_model() -> None:
         return _final_adjustment_metadata(SfmModel("test/lens", kept, sorted(im.name for im in kept.images.values()),
                                                    stats))
 
-    upgrade = SfmConfig(num_threads=1, final_ba_camera_model="OPENCV")
+    upgrade = SfmConfig(num_threads=1, **OPENCV)
     assert shown(upgrade)["camera_model"] == "OPENCV"
-    assert shown(SfmConfig(num_threads=1))["camera_model"] == "SIMPLE_RADIAL"  # the default: the mapper's camera
+    assert shown(SfmConfig(num_threads=1))["camera_model"] == "OPENCV"  # the default, in 10 frames or more
+    assert shown(SfmConfig(num_threads=1, final_ba_camera_model=""))["camera_model"] == "SIMPLE_RADIAL"  # the mapper's
+    short = SfmConfig(num_threads=1, **{**OPENCV, "final_ba_upgrade_min_frames": 25})  # the scene has 24 frames
+    assert shown(short)["camera_model"] == "SIMPLE_RADIAL (too few frames for the upgraded camera)"
     fallen_back = shown(upgrade, focal_y=1240.0)
     assert fallen_back["camera_model"] == "SIMPLE_RADIAL (the upgraded camera's adjustment ended implausible or failed)"
     assert fallen_back["final_ba_applied"] is True
