@@ -5,8 +5,9 @@
     .venv/bin/python bench/bench_realism.py --real-json store/bench_real_default.json --json out.json
 
 For every realism level it renders one car model of a preset (default ``bench``'s
-``toyota_prius_xw20``: 5 videos, 417 frames) into ``data/bench_realism_<level>``, runs
-``howto3d run --stages videos pairs cars`` into ``store/bench_realism_<level>`` (the default settings)
+``toyota_prius_xw20``: 5 videos, 417 frames) into ``data/bench_realism_<level>`` (another ``--car``:
+``data/bench_realism_<level>_<car>``; an existing root is reused), runs ``howto3d run --stages videos pairs
+cars`` into ``store/bench_realism_<level>[_<car>]`` (the default settings)
 and scores it with the pipeline's own ``eval sfm`` / ``eval align``. Absolute errors in cm do not
 compare across scenes of different size, so every level and every real sequence is also reported
 scale-free: the median camera-centre error as % of the camera-path extent (largest distance
@@ -45,8 +46,13 @@ def video_extents_m(data_root: Path) -> dict[str, float]:
     return extents
 
 
+DEFAULT_CAR = "toyota_prius_xw20"
+
+
 def run_level(level: str, args: argparse.Namespace) -> dict[str, object]:
-    data, store = ROOT / "data" / f"bench_realism_{level}", ROOT / "store" / f"bench_realism_{level}"
+    # one data root and store per car (the default car's keep their plain names): an existing root is reused
+    name = f"bench_realism_{level}" + ("" if args.car == DEFAULT_CAR else f"_{args.car}")
+    data, store = ROOT / "data" / name, ROOT / "store" / name
     t0 = time.perf_counter()
     if not data.is_dir():
         generate(args.preset, args.seed, data, progress=print, cars=[args.car], realism=level)
@@ -95,7 +101,7 @@ def real_rows(path: Path) -> list[dict[str, object]]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--preset", default="bench")
-    parser.add_argument("--car", default="toyota_prius_xw20")
+    parser.add_argument("--car", default=DEFAULT_CAR)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--levels", nargs="+", default=list(REALISM), choices=list(REALISM))
     parser.add_argument("--no-align", action="store_true", help="per-video SfM only")
