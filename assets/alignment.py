@@ -171,8 +171,8 @@ def build_alignment_assets() -> list[AssetsDefinition]:
         stamp = match_fingerprint(data_root.video(car_key, source), data_root.video(car_key, target), stamps.tags)
         a, b = _views(frames, local_features, global_descriptors, sfm_model, alignment_features)
         config = alignment.config()
-        matcher = alignment.cross_matcher(_pair_backend(alignment_features, local_features), flow.device,
-                                          flow.torch_threads)
+        matcher = None if alignment.matcher == "mnn" else alignment.cross_matcher(
+            _pair_backend(alignment_features, local_features), flow.device, flow.torch_threads)
         pairs_table, result, second = pair_matches_3d(a, b, flow.flow(), config, matcher)
         context.log.info(f"{context.partition_key}: {len(pairs_table)} frame pairs, {len(result.table)} 3D matches"
                          + (" (with a second retrieval pass)" if second else ""))
