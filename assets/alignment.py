@@ -88,14 +88,19 @@ def _has_own(cross: VideoFeatures, sfm: VideoFeatures) -> bool:
     return len(cross) == len(sfm) and cross.backend != sfm.backend
 
 
+def _backends(cross: dict[str, VideoFeatures], sfm: dict[str, VideoFeatures]) -> list[str]:
+    """The sorted backend(s) a pair's videos are matched with: their own cross-video features', else the SfM ones'."""
+    return sorted({(cross[k] if _has_own(cross[k], f) else f).backend for k, f in sfm.items()})
+
+
 def _matched_backends(cross: dict[str, VideoFeatures], sfm: dict[str, VideoFeatures]) -> str:
     """The backend(s) a pair's 2D matches were made with, for the asset's metadata."""
-    return ", ".join(sorted({(cross[k] if _has_own(cross[k], f) else f).backend for k, f in sfm.items()}))
+    return ", ".join(_backends(cross, sfm))
 
 
 def _pair_backend(cross: dict[str, VideoFeatures], sfm: dict[str, VideoFeatures]) -> str:
     """The one backend both videos of a pair are matched with (a learned matcher is for one backend)."""
-    backends = sorted({(cross[k] if _has_own(cross[k], f) else f).backend for k, f in sfm.items()})
+    backends = _backends(cross, sfm)
     if len(backends) != 1:
         raise ValueError(f"the two videos' cross-video features differ ({', '.join(backends)}); rebuild them with the "
                          "current settings")

@@ -83,7 +83,8 @@ class Settings:
     # cross-video matcher: mnn (the paper's) or lightglue (needs LightGlue weights for the cross-video features:
     # xfeat, aliked, disk; not sift)
     alignment_matcher: str = "mnn"
-    # RANSAC's inlier test of a video pair's Sim(3): 3d (the paper's 3D distance) or reprojection (pixels)
+    # RANSAC's inlier test of a video pair's Sim(3): 3d (the paper's 3D distance), reprojection (pixels), or
+    # 3d-then-reprojection (the 3D test, and the reprojection test where it finds no edge: verification.fit_edge)
     edge_inliers: str = AlignmentConfig.inlier_metric
     video_pairing: str = "sequential"  # in-video frame pairs: sequential (+ retrieval loop closures) or exhaustive
     pair_window: int = 5  # sequential: each frame is matched with its next pair_window frames ...

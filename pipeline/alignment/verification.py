@@ -117,8 +117,8 @@ def fit_edge(matches: Matches3D, source: str, target: str, rec_a: pycolmap.Recon
         raise ValueError(f"unknown inlier metric {config.inlier_metric!r}; expected one of {INLIER_METRICS}")
     extent = model_extent(rec_b)
 
-    def reprojection() -> InlierTest | None:
-        return reprojection_test(matches, rec_a, rec_b, config.reprojection_px) if len(matches.table) else None
+    def reprojection() -> InlierTest:
+        return reprojection_test(matches, rec_a, rec_b, config.reprojection_px)
 
     in_pixels = replace(config, min_inlier_ratio=max(config.min_inlier_ratio, config.reprojection_min_inlier_ratio))
     if config.inlier_metric == "reprojection":
