@@ -13,12 +13,15 @@ alone are the ablation of the paper's Fig. 3:
   fitted to all MNN matches (MAGSAC, ``epipolar_px``). The offline fields lose most correct matches between
   views 40-60 degrees apart, where the epipolar test still keeps them.
 
-When the field maps almost nothing (fewer than :data:`FIELD_FAILED_FRACTION` of A's pixels: pixelmap's
-round-trip check rejects every pixel of two views of one engine bay filmed a factor of 2 apart in scale),
-``combined`` cannot tell good matches from bad ones by the field and keeps the epipolar inliers instead, as
-``verified`` would, provided they look like a real geometry (enough of them, a large enough share of the
-MNN matches: :func:`_epipolar_fallback`); before, it kept nothing, and such a video pair found "no overlap"
-(the seed sweep's two disconnected brake-fluid videos, docs/benchmarks.md).
+When the field keeps fewer than :data:`FALLBACK_MIN_INLIERS` matches (pixelmap's round-trip check rejects every
+pixel, or all but a few per cent, of two views of one engine bay filmed a factor of 2 apart in scale; a field valid
+on under :data:`FIELD_FAILED_FRACTION` of A's pixels counts as none), ``combined`` cannot tell good matches from
+bad ones by the field and adds the epipolar inliers, as ``verified`` would, provided they look like a real geometry
+(enough of them, a large enough share of the matches: :func:`_epipolar_fallback`). The geometry is fitted on the
+MNN matches that pass Lowe's ratio test (:data:`FALLBACK_RATIO`): on blurred, compressed frames most MNN matches
+are ambiguous, and over all of them no fundamental matrix holds a quarter (docs/benchmarks.md, "The epipolar
+fallback on distinctive matches"). Without the fallback such a video pair found "no overlap" (the seed sweep's
+two disconnected brake-fluid videos and the realistic renders' two, docs/benchmarks.md).
 
 All coordinates follow COLMAP's pixel convention (centre of the top-left pixel at ``(0.5, 0.5)``).
 """
@@ -55,6 +58,10 @@ DEFAULT_TOLERANCE_PX = 8.0
 FIELD_FAILED_FRACTION = 0.01
 FALLBACK_MIN_INLIERS = 15
 FALLBACK_MIN_INLIER_RATIO = 0.25
+#: Lowe's ratio of the matches the fallback's geometry is fitted on. On the realistic renders' zoomed brake-fluid pair
+#: (ford_explorer_5g v01~v04, GT epipolar check): the MNN matches of the overlapping frame pairs hold 9-13 %
+#: epipolar inliers, of frame pairs that share no view 6-8 %; after the ratio test at 0.85, 31-52 % and 18-24 %.
+FALLBACK_RATIO = 0.85
 
 
 @dataclass(frozen=True, eq=False)
@@ -166,22 +173,25 @@ def match_frames(
     matches = _from_indices(feat_a, feat_b, pairs)
     if mode == "local" or len(matches) == 0 or (field is None and mode == "combined"):
         return matches
-    if mode == "combined" and field is not None and field.valid_fraction < FIELD_FAILED_FRACTION:
-        return _epipolar_fallback(matches, epipolar_px)
     keep = np.zeros(len(matches), bool)
-    if field is not None:
+    if field is not None and field.valid_fraction >= FIELD_FAILED_FRACTION:
         target, ok = field.lookup(matches.xy_a)
         keep = ok & (np.linalg.norm(np.nan_to_num(target, nan=np.inf) - matches.xy_b, axis=1) <= tolerance_px)
     if mode == "verified":
         keep |= epipolar_inliers(matches, epipolar_px)
+    elif keep.sum() < FALLBACK_MIN_INLIERS:
+        distinct = matches if matcher is not None or "ratio" in mnn_options else _from_indices(
+            feat_a, feat_b, mutual_nearest_neighbours(feat_a.descriptors, feat_b.descriptors, ratio=FALLBACK_RATIO,
+                                                      **mnn_options))
+        keep |= np.isin(matches.index_a, _epipolar_fallback(distinct, epipolar_px).index_a)
     return matches.subset(keep)
 
 
 def _epipolar_fallback(matches: CrossMatches, epipolar_px: float) -> CrossMatches:
-    """The epipolar inliers of a frame pair whose field failed, when they are a real geometry: at least
-    :data:`FALLBACK_MIN_INLIERS` and :data:`FALLBACK_MIN_INLIER_RATIO` of the MNN matches (a fundamental matrix
-    fitted to the MNN matches of two frames that share no view still finds a few inliers by chance; a field also
-    fails when the frames do not overlap)."""
+    """The epipolar inliers of a frame pair where the field keeps too few matches, when they are a real geometry:
+    at least :data:`FALLBACK_MIN_INLIERS` and :data:`FALLBACK_MIN_INLIER_RATIO` of the matches (a fundamental
+    matrix fitted to the MNN matches of two frames that share no view still finds a few inliers by chance; a field
+    also fails when the frames do not overlap)."""
     inliers = epipolar_inliers(matches, epipolar_px)
     if inliers.sum() < FALLBACK_MIN_INLIERS or inliers.mean() < FALLBACK_MIN_INLIER_RATIO:
         return matches.subset(np.zeros(len(matches), bool))

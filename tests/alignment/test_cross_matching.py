@@ -67,10 +67,12 @@ def test_local_combined_and_flow_modes(synthetic_pair: tuple[Features, Features,
 
 def test_tolerance_and_validity(synthetic_pair: tuple[Features, Features, DenseField, np.ndarray]) -> None:
     feat_a, feat_b, field, _ = synthetic_pair
-    # a field off by 3 px: kept with t = 4, lost with t = 2
+    # a field off by 3 px: kept with t = 4; with t = 2 it keeps under 15, and combined falls back to the epipolar
+    # inliers, as where no pixel of the field is valid
     off = DenseField(field.target + np.float32(3.0 / np.sqrt(2)), field.valid, field.size_b)
     assert len(match_frames(feat_a, feat_b, off, tolerance_px=4.0)) >= 40
-    assert len(match_frames(feat_a, feat_b, off, tolerance_px=2.0)) <= 10
+    no_field = match_frames(feat_a, feat_b, DenseField.invalid((200, 150), field.size_b))
+    assert np.array_equal(match_frames(feat_a, feat_b, off, tolerance_px=2.0).index_a, no_field.index_a)
     # where the field is invalid, combined drops the match and flow has no target
     half = field.valid.copy()
     half[:, 100:] = False
@@ -203,11 +205,18 @@ def test_verified_mode_keeps_epipolar_matches_the_field_misses() -> None:
     failed = DenseField.invalid((400, 300), (400, 300))
     fallback = match_frames(feat_a, feat_b, failed, mode="combined", epipolar_px=1.0)
     assert np.array_equal(fallback.index_a, verified.index_a)
-    # one valid pixel in a hundred is still a field: its verdicts stand
+    # a field valid on a few per cent of the pixels that keeps under 15 matches gets the same fallback (the
+    # realistic renders' zoomed brake-fluid pairs: valid on 1.6-1.9 %, 0 matches kept)
     sparse = failed.valid.copy()
     sparse[::10, ::10] = True
     partial = DenseField(np.where(sparse[..., None], identity.target, np.nan).astype(np.float32), sparse, (400, 300))
-    assert len(match_frames(feat_a, feat_b, partial, mode="combined")) < 30
+    assert np.array_equal(match_frames(feat_a, feat_b, partial, mode="combined", epipolar_px=1.0).index_a,
+                          verified.index_a)
+    # a field that keeps 15 matches or more is a field: its verdicts stand, nothing is added
+    agreeing = _features(np.vstack([kp_b[:100], kp_a[100:] + 3.0]), desc, (400, 300))  # 20 the identity keeps
+    stands = match_frames(feat_a, agreeing, identity, mode="combined", epipolar_px=1.0)
+    assert set(range(100, 120)) <= set(stands.index_a.tolist()) and len(stands) < 60
+    assert np.all(np.linalg.norm(stands.xy_b - stands.xy_a, axis=1) <= DEFAULT_TOLERANCE_PX)
 
     # random matches between frames that share no view: the fallback finds no geometry and keeps nothing
     unrelated = _features(rng.uniform([0, 0], [400, 300], size=(120, 2)), desc, (400, 300))
@@ -233,3 +242,37 @@ def test_lighterglue_as_the_cross_video_matcher_on_a_wide_fountain_pair(real_dat
     assert len(glued) >= LIGHTERGLUE_BOUNDS[0] and f_glued >= LIGHTERGLUE_BOUNDS[1] and f_glued > f_mnn + 0.15
     with pytest.raises(ValueError, match="MNN options"):
         match_frames(feat_a, feat_b, None, mode="local", matcher=matcher, ratio=0.8)
+
+
+def test_fallback_fits_its_geometry_on_distinctive_matches() -> None:
+    # The realistic renders' zoomed pair: of ~400 SIFT MNN matches 15 % are correct, the rest ambiguous
+    # (repeated texture, blur), so a fundamental matrix over all of them keeps under a quarter and the fallback
+    # kept nothing. Lowe's ratio test (0.85) leaves the distinctive matches, mostly correct: the geometry passes.
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(5)
+    k = np.array([[300.0, 0, 200], [0, 300.0, 150], [0, 0, 1]])
+    n_true, n_ambiguous = 60, 300
+    pts = rng.uniform([-1, -1, 4], [1, 1, 6], size=(n_true, 3))
+    rot = Rotation.from_euler("y", 30, degrees=True).as_matrix()
+    centre = np.array([0.0, 0.0, 5.0])
+    def project(x: np.ndarray) -> np.ndarray:
+        uv = x @ k.T
+        return uv[:, :2] / uv[:, 2:]
+    kp_a = np.vstack([project(pts), rng.uniform([0, 0], [400, 300], size=(n_ambiguous, 2))])
+    desc = rng.normal(size=(n_true + n_ambiguous, 64))
+    # B: the true points where they project, and every ambiguous descriptor twice, at two random places
+    twins = desc[n_true:] + 0.05 * rng.normal(size=(n_ambiguous, 64))
+    kp_b = np.vstack([project((pts - centre) @ rot.T + centre), rng.uniform([0, 0], [400, 300], size=(n_ambiguous, 2)),
+                      rng.uniform([0, 0], [400, 300], size=(n_ambiguous, 2))])
+    feat_a = _features(kp_a, desc, (400, 300))
+    feat_b = _features(kp_b, np.vstack([desc[:n_true], desc[n_true:] + 0.05 * rng.normal(size=(n_ambiguous, 64)),
+                                        twins]), (400, 300))
+    failed = DenseField.invalid((400, 300), (400, 300))
+    local = match_frames(feat_a, feat_b, None, mode="local")
+    assert len(local) > 300  # the ambiguous ones match too, at a random one of their two places
+    kept = match_frames(feat_a, feat_b, failed, mode="combined", epipolar_px=1.0)
+    assert (kept.index_a < n_true).sum() >= 55 and (kept.index_a >= n_true).sum() <= 3
+    # the ratio test asked for explicitly is not applied twice; without it the MNN set has no geometry to keep
+    raw = match_frames(feat_a, feat_b, failed, mode="combined", epipolar_px=1.0, ratio=1.0)
+    assert len(raw) == 0
