@@ -220,7 +220,8 @@ def dc_cell(videos: list[VideoSource], n: int, frames: int, data: Path, store: P
 def cost_models(rows: list[dict]) -> dict[str, dict[str, float]]:
     """Stated cost models, fitted on the measured cells (least squares), per frame count N.
 
-    divide and conquer: ``T(n) = a n + b n(n-1)/2 + c``: one chain per video, one alignment per video pair,
+    divide and conquer: ``T(n) = a n + b P + c``: one chain per video, one alignment per aligned video pair (``P``
+    the cell's pair runs: n(n-1)/2, or about ``k n`` with a pair budget, ``pairs_per_video`` of the largest cell),
     a per-car fan-in; fitted on the wall times without the grounding model (the runs' own seconds say which
     term is which). joint: ``T(F) = f F + m P(F)``, ``F = nN`` frames, ``P = F(F-1)/2`` exhaustive pairs:
     features per frame, matching plus two-view verification per pair (mapping, superlinear in F, is folded
@@ -229,9 +230,14 @@ def cost_models(rows: list[dict]) -> dict[str, dict[str, float]]:
     for frames in sorted({r["frames"] for r in rows}):
         cells = [r for r in rows if r["frames"] == frames]
         n = np.array([r["videos"] for r in cells], float)
-        design = np.stack([n, n * (n - 1) / 2, np.ones_like(n)], axis=1)
+        pairs = np.array([r["pair_runs"] for r in cells], float)
+        design = np.stack([n, pairs, np.ones_like(n)], axis=1)
         coef = np.linalg.lstsq(design, np.array([r["dc_align_s"] for r in cells]), rcond=None)[0]
-        models[f"dc_{frames}"] = {"per_video_s": coef[0], "per_pair_s": coef[1], "per_car_s": coef[2]}
+        largest = max(cells, key=lambda r: r["videos"])
+        budgeted = bool(largest.get("dc_pair_budget")) and largest["pair_runs"] < largest["videos"] * (
+            largest["videos"] - 1) / 2
+        models[f"dc_{frames}"] = {"per_video_s": coef[0], "per_pair_s": coef[1], "per_car_s": coef[2],
+                                  "pairs_per_video": largest["pair_runs"] / largest["videos"] if budgeted else 0.0}
     joint = [r for r in rows if "joint_s" in r]
     if len(joint) >= 2:
         f = np.array([r["total_frames"] for r in joint], float)
@@ -242,7 +248,9 @@ def cost_models(rows: list[dict]) -> dict[str, dict[str, float]]:
 
 
 def predict_dc(model: dict[str, float], n: int) -> float:
-    return model["per_video_s"] * n + model["per_pair_s"] * n * (n - 1) / 2 + model["per_car_s"]
+    """The fitted time of n videos: every pair aligned, or with a pair budget ``pairs_per_video`` pairs per video."""
+    pairs = model.get("pairs_per_video", 0.0) * n or n * (n - 1) / 2
+    return model["per_video_s"] * n + model["per_pair_s"] * pairs + model["per_car_s"]
 
 
 def predict_joint(model: dict[str, float], frames: int) -> float:
@@ -294,7 +302,9 @@ def extrapolate(models: dict[str, dict[str, float]], frames: int) -> dict:
                catalogue_1000={"dc_s": catalogue[0], "joint_s": catalogue[1]})
     out["lines"] = [
         f"model dc (N={frames}): {dc['per_video_s']:.1f} s/video + {dc['per_pair_s']:.1f} s/video pair + "
-        f"{dc['per_car_s']:.1f} s/car; joint: {joint['per_frame_s']:.2f} s/frame + {1000 * joint['per_pair_s']:.1f} "
+        f"{dc['per_car_s']:.1f} s/car"
+        + (f" ({dc['pairs_per_video']:.2f} pairs/video under the pair budget)" if dc.get("pairs_per_video") else "")
+        + f"; joint: {joint['per_frame_s']:.2f} s/frame + {1000 * joint['per_pair_s']:.1f} "
         "ms/frame pair",
         f"100 videos x {frames} frames, one car: dc {one_car[0] / 3600:.1f} h, joint {one_car[1] / 3600:.0f} h "
         f"({one_car[1] / one_car[0]:.0f}x)",
