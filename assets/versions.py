@@ -26,8 +26,9 @@ VERSIONS: dict[str, str] = {
     names.GLOBAL_DESCRIPTORS: "1",
     names.ALIGNMENT_FEATURES: "2",  # 2: SIFT without the upsampled octave (ALIGNMENT_FEATURE_OPTIONS)
     names.TRAINING_POINTS: "4",  # 4: hands detected inside each narration segment's window
-    names.MATCHES_3D: "4",  # 2: epipolar fallback where the dense field failed; 3: SIFT alignment features (default);
-    # 4: the fallback wherever the field keeps under 15 matches, fitted on ratio-tested matches
+    # 2: epipolar fallback where the dense field failed; 3: SIFT alignment features (default); 4: the fallback
+    # wherever the field keeps under 15 matches, fitted on ratio-tested matches
+    names.MATCHES_3D: "4",
     # 3: edge verification; 4: a reprojection-scored RANSAC where the 3D one finds no edge (inlier_metric)
     names.SIMILARITY_EDGE: "4",
     names.SFM_REPORT: "1",
