@@ -24,11 +24,9 @@ from dagster import (
     AssetKey,
     AssetsDefinition,
     DagsterLogManager,
-    DagsterRunStatus,
     Failure,
     MetadataValue,
     Output,
-    RunsFilter,
     asset,
 )
 
@@ -72,6 +70,7 @@ from resources.models import (
     SupervisionResource,
     TextEncoderResource,
     limit_torch_threads,
+    runs_in_progress,
 )
 
 from .checks import check_results, check_specs
@@ -198,8 +197,7 @@ def build_grounding_model_asset() -> AssetsDefinition:
     def grounding_model(context: AssetExecutionContext, grounding_settings: GroundingSettings,
                         grounding_data: dict[str, GroundingData],
                         ) -> Iterator[Output[GroundingModels] | AssetCheckResult]:
-        started = context.instance.get_runs_count(RunsFilter(statuses=[DagsterRunStatus.STARTED]))
-        limit_torch_threads(grounding_settings.threads(started))
+        limit_torch_threads(grounding_settings.threads(runs_in_progress(context.instance)))
         available = {d.car: d for d in grounding_data.values()}
         cars = context.instance.get_dynamic_partitions(CARS.name)
         missing = sorted(c for c in cars if c not in available)

@@ -51,6 +51,7 @@ from resources.models import (
     MatcherResource,
     ReconstructionSettings,
     StampsResource,
+    runs_in_progress,
 )
 
 from .checks import check_results, check_specs
@@ -171,7 +172,7 @@ def build_video_assets() -> list[AssetsDefinition]:
         pairs = settings.frame_pairs(global_descriptors.descriptors) if fallback else None  # as feature_matches
         model = _fail_cleanly(source.label, lambda: reconstruct_with_fallback(
             source.label, frames.names, local_features.features, feature_matches.pairs, images,
-            settings.sfm_config(), fallback, pairs, progress=context.log.info))
+            settings.sfm_config(runs_in_progress(context.instance)), fallback, pairs, progress=context.log.info))
         assert isinstance(model, SfmModel)
         s = model.stats
         context.log.info(f"{source.label}: registered {s['registered']}/{s['frames']} frames, "

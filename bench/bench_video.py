@@ -19,7 +19,12 @@ COLMAP has both cores, as a user's single video) into a fresh store, and is scor
               ../shared/data/real.
 Reported per set and configuration: command wall time, per-video seconds, frame pairs matched, the SfM step's
 seconds (verification + mapping + sanity check, from the stored models), registered frames and the median
-camera-centre error (eval's units: cm; fox's arbitrary unit x 100) and their after / before ratios.
+camera-centre error (eval's units: cm; fox's arbitrary unit x 100) and their ratios to the set's first row.
+``--against CHECKOUT`` measures a code change: each configuration also runs with the code of CHECKOUT (a git worktree
+of an earlier commit), right before this code's run:
+
+    git worktree add /tmp/base HEAD~1
+    .venv/bin/python bench/bench_video.py --only demo1 demo60 --configs after --against /tmp/base
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import os
 import shlex
 import shutil
 import subprocess
@@ -91,13 +97,18 @@ def set_source(name: str, demo: Path, real: Path, scratch: Path) -> tuple[Path, 
     return real, name, ["--num-frames", "1000"]
 
 
-def run_config(data: Path, store: Path, car: str, flags: list[str]) -> dict[str, object]:
+def run_config(data: Path, store: Path, car: str, flags: list[str], code: Path | None = None,
+               workers: int = 1) -> dict[str, object]:
+    """One configuration into a fresh ``store``; ``code``: a checkout of other code to run instead (its
+    folder first on PYTHONPATH, so ``howto3d`` imports that code's packages)."""
     shutil.rmtree(store, ignore_errors=True)
     cmd = [HOWTO3D, "run", "--data", str(data), "--store", str(store), "--car", car, "--stages", "videos",
-           "--workers", "1", "--keep-going", *flags]
-    log(shlex.join(cmd))
+           "--workers", str(workers), "--keep-going", *flags]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(code), os.environ.get("PYTHONPATH")]))
+           } if code else None
+    log(("PYTHONPATH=" + str(code) + " " if code else "") + shlex.join(cmd))
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, stdout=sys.stderr, stderr=sys.stderr, check=False)
+    proc = subprocess.run(cmd, stdout=sys.stderr, stderr=sys.stderr, check=False, env=env)
     wall = time.perf_counter() - t0
     sfm = subprocess.run([HOWTO3D, "eval", "sfm", "--data", str(data), "--store", str(store), "--json"],
                          capture_output=True, text=True, check=False)
@@ -132,7 +143,7 @@ def report(results: dict[str, dict[str, dict[str, object]]]) -> str:
               "median err", "max err", "time ratio", "error ratio"]
     rows = []
     for name, by_config in results.items():
-        base = summary(by_config["before"]) if "before" in by_config else None
+        base = summary(next(iter(by_config.values()))) if len(by_config) > 1 else None  # the first row
         for config, result in by_config.items():
             s = summary(result)
             rows.append([name, config, f"{s['wall_s']:.0f}", f"{s['per_video_s']:.1f}", f"{s['pairs']:.0f}",
@@ -151,6 +162,11 @@ def main() -> None:
     ap.add_argument("--real", type=Path, default=ROOT / "data" / "bench_real", help="real data root to build")
     ap.add_argument("--src", type=Path, default=ROOT.parent / "shared" / "data" / "real")
     ap.add_argument("--store", type=Path, default=ROOT / "store" / "bench_video", help="stores go here (wiped)")
+    ap.add_argument("--against", type=Path, metavar="CHECKOUT",
+                    help="a checkout of earlier code (git worktree add CHECKOUT REV): every configuration runs with "
+                         "it first ('<config> @ base'), then with this code, one after the other")
+    ap.add_argument("--workers", type=int, default=1,
+                    help="howto3d run --workers (default 1: one process, COLMAP on every core)")
     ap.add_argument("--json", help="also write the results to this file")
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -161,8 +177,13 @@ def main() -> None:
     results: dict[str, dict[str, dict[str, object]]] = {}
     for name in args.only:
         data, car, flags = set_source(name, demo, args.real.resolve(), args.store.resolve())
-        results[name] = {c: run_config(data, args.store.resolve() / f"{name}_{c}", car, flags + CONFIGS[c])
-                         for c in args.configs}
+        results[name] = {}
+        for c in args.configs:
+            if args.against:
+                results[name][f"{c} @ base"] = run_config(data, args.store.resolve() / f"{name}_{c}_base", car,
+                                                          flags + CONFIGS[c], args.against.resolve(), args.workers)
+            results[name][c] = run_config(data, args.store.resolve() / f"{name}_{c}", car, flags + CONFIGS[c],
+                                          workers=args.workers)
     table = report(results)
     if args.json:
         Path(args.json).write_text(json.dumps({"results": results, "wall_s": time.perf_counter() - t0}, indent=1,

@@ -16,15 +16,19 @@ partitions: Dagster has no "this car's videos" mapping); a shared step gets ever
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
 from dagster import ConfigurableIOManager, InputContext, IOManager, OutputContext
+from pydantic import PrivateAttr
 
 from pipeline.common.artifacts import Artifact, load_artifact, save_artifact
 from pipeline.common.store import (
     CAR_SEPARATOR,
+    FRAMES,
     MANIFEST,
     UNPARTITIONED,
     Store,
@@ -139,10 +143,16 @@ class StoreIOManager(_KeyedIOManager, ConfigurableIOManager):
     """Artifacts of the store at ``store_root`` in open formats (layout: pipeline.common.store).
 
     ``store_root`` may be any path every worker can reach (local disk, NFS/EFS, a FUSE-mounted
-    bucket): nothing is kept in process memory between steps.
+    bucket): every step reads what it needs from there. The one exception is a read cache of the
+    ``cached_assets`` (the sampled frames, which five steps of a video's chain read: 300 PNG decodes, 2 s of
+    a 60-frame video): the steps of one run in one process share the decoded artifact, read-only, for as long
+    as its manifest is the one on disk (a rewrite by any process, being atomic, gives a new manifest file).
     """
 
     store_root: str
+    cached_assets: list[str] = [FRAMES]
+    cache_entries: int = 4  # a pair run reads two videos' frames
+    _cache: OrderedDict = PrivateAttr(default_factory=OrderedDict)
 
     def folder(self, key: tuple[str, ...]) -> Path:
         return Store(self.store_root).key_folder(key)
@@ -153,10 +163,32 @@ class StoreIOManager(_KeyedIOManager, ConfigurableIOManager):
         with_io_retries(lambda: save_artifact(obj, self.folder(key)))  # atomic: a retry never sees half a write
 
     def _read(self, key: tuple[str, ...]) -> Any:
-        return with_io_retries(lambda: load_artifact(self.folder(key)))
+        if key[1] not in self.cached_assets:
+            return with_io_retries(lambda: load_artifact(self.folder(key)))
+        manifest = with_io_retries(lambda: (self.folder(key) / MANIFEST).stat())
+        identity = (manifest.st_ino, manifest.st_mtime_ns, manifest.st_size)
+        hit = self._cache.get(key)
+        if hit is not None and hit[0] == identity:
+            self._cache.move_to_end(key)
+            return hit[1]
+        value = read_only(with_io_retries(lambda: load_artifact(self.folder(key))))
+        self._cache[key] = (identity, value)
+        while len(self._cache) > max(self.cache_entries, 0):
+            self._cache.popitem(last=False)
+        return value
 
     def _exists(self, key: tuple[str, ...]) -> bool:
         return (self.folder(key) / MANIFEST).is_file()
+
+
+def read_only(value: T) -> T:
+    """``value`` with its array attributes (and lists of arrays) made read-only: a cached artifact is shared by
+    the steps that read it, so a step writing into it would change what the next one reads."""
+    for attribute in vars(value).values() if hasattr(value, "__dict__") else ():
+        for array in attribute if isinstance(attribute, list) else [attribute]:
+            if isinstance(array, np.ndarray):
+                array.setflags(write=False)
+    return value
 
 
 class InMemoryIOManager(_KeyedIOManager, IOManager):

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from dagster import ConfigurableResource, IOManager
+from dagster import ConfigurableResource, DagsterInstance, DagsterRunStatus, IOManager, RunsFilter
 from pydantic import PrivateAttr
 
 from pipeline.alignment.config import ALIGNMENT_FEATURE_OPTIONS, AlignmentConfig
@@ -121,6 +121,9 @@ class ReconstructionSettings(ConfigurableResource):
     seed: int = Settings.seed
     min_model_size: int = SfmConfig.min_model_size
     num_threads: int = SfmConfig.num_threads
+    # COLMAP's threads while this run is the only one in progress (0: num_threads regardless): a lone run (one
+    # video added with the default --workers, the last of a batch) gets every core instead of its worker's share
+    alone_threads: int = 0
     scratch_root: str = ""  # STORE/tmp in the code location ('' = the system temp folder)
     video_pairing: str = Settings.video_pairing
     pair_window: int = Settings.pair_window
@@ -132,8 +135,10 @@ class ReconstructionSettings(ConfigurableResource):
         return FrameSamplingConfig(num_frames=self.num_frames, strategy=self.sampling,
                                    max_long_side=self.max_long_side, seed=self.seed)
 
-    def sfm_config(self) -> SfmConfig:
-        return SfmConfig(min_model_size=self.min_model_size, num_threads=self.num_threads,
+    def sfm_config(self, runs_in_progress: int = 0) -> SfmConfig:
+        """The SfM options; ``runs_in_progress`` (0: unknown) picks the threads (``alone_threads`` when 1)."""
+        threads = self.alone_threads if self.alone_threads and runs_in_progress == 1 else self.num_threads
+        return SfmConfig(min_model_size=self.min_model_size, num_threads=threads,
                          random_seed=self.seed, scratch_root=self.scratch_root or None, mapper=self.mapper,
                          ba_schedule=self.ba_schedule)
 
@@ -345,6 +350,11 @@ def sfm_threads(workers: int) -> int:
     return -1 if workers <= 1 else max(1, (os.cpu_count() or 1) // workers)
 
 
+def runs_in_progress(instance: DagsterInstance) -> int:
+    """How many runs of the store's Dagster instance are executing now (this one included)."""
+    return instance.get_runs_count(RunsFilter(statuses=[DagsterRunStatus.STARTED]))
+
+
 class StampsResource(ConfigurableResource):
     """The settings tag of every asset whose stamp depends on settings (:func:`stamp_tags`): the assets record
     their stamps with it and the planners compare against it, so both always use the same settings."""
@@ -378,6 +388,7 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
                                            max_long_side=settings.max_long_side, seed=settings.seed,
                                            scratch_root=str(Store(settings.store_root).scratch),
                                            num_threads=sfm_threads(settings.workers),
+                                           alone_threads=-1 if settings.executor == "local" else 0,
                                            video_pairing=settings.video_pairing, pair_window=settings.pair_window,
                                            pair_retrieval=settings.pair_retrieval, mapper=settings.mapper,
                                            ba_schedule=settings.ba_schedule),

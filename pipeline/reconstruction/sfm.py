@@ -76,9 +76,11 @@ class SfmConfig:
     mapper_attempts: int = 3
     # the last bundle adjustment of the kept model (refine_model): Cauchy loss scale in pixels (0: none), its
     # iterations, and the reprojection error / triangulation angle above / below which points are dropped after it
-    # (COLMAP's mapper's own filter values)
+    # (COLMAP's mapper's own filter values). 25 iterations reach what 50 did (median camera error within 2 % on six
+    # demo, real and realistic videos at two seeds each) in half the time: 12 % of a 60-frame video's chain
+    # (docs/benchmarks.md, "The final adjustment at 25 iterations")
     final_ba_loss_px: float = 0.5
-    final_ba_iterations: int = 50
+    final_ba_iterations: int = 25
     # Ceres' relative cost decrease below which the final adjustment stops before its iterations are spent (0: never,
     # COLMAP's setting for its own adjustments)
     final_ba_function_tolerance: float = 0.0

@@ -14,7 +14,10 @@ from pipeline.alignment.global_descriptors import GlobalDescriptors
 from pipeline.alignment.similarity import Sim3, SimilarityEdge
 from pipeline.common.artifacts import LEGACY_TYPES, MANIFEST, artifact_type
 from pipeline.common.report import ReportTable
-from pipeline.common.store import SFM_REPORT, SIMILARITY_EDGE, UNPARTITIONED, Store, pair_key, split_pair
+from pipeline.common.store import FRAMES, SFM_REPORT, SIMILARITY_EDGE, UNPARTITIONED, Store, pair_key, split_pair
+from pipeline.reconstruction.frames import FrameSet
+from resources.io_managers import StoreIOManager
+from resources.models import ReconstructionSettings
 
 
 def _make_legacy(folder: Path) -> None:
@@ -60,3 +63,34 @@ def test_artifacts_with_old_manifests_load(tmp_path: Path) -> None:
     assert back.accepted and back.num_inliers == 80 and np.allclose(back.sim.apply(np.zeros((1, 3))), [[1, 2, 3]])
     loaded = store.load("car", "global_descriptors", "a")
     assert loaded.names == desc.names and np.array_equal(loaded.descriptors, desc.descriptors)
+
+
+def _frames(value: int) -> FrameSet:
+    image = np.full((24, 32, 3), value, np.uint8)
+    return FrameSet("car/v1", ["f0", "f1"], [0.0, 1.0], [image, image.copy()], [1.0, 1.0], [1.0, 1.0])
+
+
+def test_store_io_manager_shares_decoded_frames_until_they_are_rewritten(tmp_path: Path) -> None:
+    """The frames are read by five steps of a video's chain: decoded once per process, handed out read-only, and
+    read again as soon as any writer (atomically) replaces them; other assets are read from disk every time."""
+    io = StoreIOManager(store_root=str(tmp_path))
+    key = ("car", FRAMES, "v1")
+    io._write(key, _frames(10))
+    first = io._read(key)
+    assert io._read(key) is first and int(first.images[0][0, 0, 0]) == 10
+    with pytest.raises(ValueError, match="read-only"):
+        first.images[1][0, 0, 0] = 99  # a step writing into shared pictures would change the next step's input
+    Store(tmp_path).save(_frames(20), "car", FRAMES, "v1")  # as another process re-materialising them would
+    second = io._read(key)
+    assert second is not first and int(second.images[0][0, 0, 0]) == 20
+    table_key = ("car", SFM_REPORT, UNPARTITIONED)
+    io._write(table_key, ReportTable("sfm_report", pd.DataFrame({"video": ["v1"]})))
+    assert io._read(table_key) is not io._read(table_key)
+
+
+def test_colmap_takes_every_core_only_while_its_run_is_alone() -> None:
+    settings = ReconstructionSettings(num_threads=1, alone_threads=-1)
+    assert settings.sfm_config(runs_in_progress=1).num_threads == -1
+    assert settings.sfm_config(runs_in_progress=2).num_threads == 1
+    assert settings.sfm_config().num_threads == 1  # unknown: the worker's share
+    assert ReconstructionSettings(num_threads=1).sfm_config(runs_in_progress=1).num_threads == 1  # e.g. Dask
