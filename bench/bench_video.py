@@ -100,7 +100,8 @@ def set_source(name: str, demo: Path, real: Path, scratch: Path) -> tuple[Path, 
 def run_config(data: Path, store: Path, car: str, flags: list[str], code: Path | None = None,
                workers: int = 1) -> dict[str, object]:
     """One configuration into a fresh ``store``; ``code``: a checkout of other code to run instead (its
-    folder first on PYTHONPATH, so ``howto3d`` imports that code's packages)."""
+    folder first on PYTHONPATH and the working directory, so that ``howto3d`` and the worker processes its fork
+    server starts, whose module path begins with the working directory, all import that code's packages)."""
     shutil.rmtree(store, ignore_errors=True)
     cmd = [HOWTO3D, "run", "--data", str(data), "--store", str(store), "--car", car, "--stages", "videos",
            "--workers", str(workers), "--keep-going", *flags]
@@ -108,7 +109,7 @@ def run_config(data: Path, store: Path, car: str, flags: list[str], code: Path |
            } if code else None
     log(("PYTHONPATH=" + str(code) + " " if code else "") + shlex.join(cmd))
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, stdout=sys.stderr, stderr=sys.stderr, check=False, env=env)
+    proc = subprocess.run(cmd, stdout=sys.stderr, stderr=sys.stderr, check=False, env=env, cwd=code)
     wall = time.perf_counter() - t0
     sfm = subprocess.run([HOWTO3D, "eval", "sfm", "--data", str(data), "--store", str(store), "--json"],
                          capture_output=True, text=True, check=False)
