@@ -11,6 +11,7 @@ import contextlib
 import multiprocessing
 import os
 import queue
+import sys
 import time
 from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor, wait
@@ -318,12 +319,35 @@ def _worker_context() -> multiprocessing.context.BaseContext:
     return ctx
 
 
+@contextlib.contextmanager
+def parent_module_path() -> Iterator[None]:
+    """While the fork server starts: this process's module path as its PYTHONPATH, and no working directory in front.
+
+    CPython's fork server imports the preloaded modules with a module path of its own, which begins with the working
+    directory (it is handed the parent's ``sys.path`` and ignores it), so a command run from inside another checkout,
+    or from a folder with a package named like one of ours, had workers running other code than the parent."""
+    saved = {name: os.environ.get(name) for name in ("PYTHONPATH", "PYTHONSAFEPATH")}
+    os.environ["PYTHONPATH"] = os.pathsep.join(entry or os.getcwd() for entry in sys.path)
+    os.environ["PYTHONSAFEPATH"] = "1"
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
 def _run_parallel(config: Settings, runs: list[PlannedRun], out: Printer, workers: int) -> list[RunOutcome]:
     ctx = _worker_context()
-    with ctx.Manager() as manager:  # a manager's queue: a worker dying mid-write cannot wedge the others
+    environ = dict(os.environ)  # the workers' environment: the command's own, not the fork server's
+    with parent_module_path():
+        manager = ctx.Manager()  # starts the fork server (once per process) and the manager through it
+    with manager:  # a manager's queue: a worker dying mid-write cannot wedge the others
         lines = manager.Queue()
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
-                                 initargs=(config, lines, dict(os.environ), os.getcwd())) as pool:
+                                 initargs=(config, lines, environ, os.getcwd())) as pool:
             futures = [pool.submit(_worker_run, f"[{i}/{len(runs)}]", run) for i, run in enumerate(runs, 1)]
             pending = set(futures)
             while pending:

@@ -5,11 +5,15 @@ compared with an in-process run of the same settings."""
 from __future__ import annotations
 
 import hashlib
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 from dagster import AssetKey, AssetRecordsFilter, DagsterEventType, DagsterInstance
 
+import resources
 from howto3d.runner import run_pipeline, store_instance
 from pipeline.common.data_root import scan_data_root
 from pipeline.common.store import SFM_MODEL, Store
@@ -129,3 +133,31 @@ def test_the_code_location_runs_ui_runs_on_the_configured_executor(tiny_data: Pa
     local = build_definitions(tiny_run_settings(tiny_data, tmp_path, workers=3))
     executor = local.resolve_job_def(CAR_JOB).executor_def
     assert executor.name == "multiprocess" and executor.apply_config_mapping({}).value["config"]["max_concurrent"] == 3
+
+
+WORKER_IMPORTS = """
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from howto3d import runner
+
+if __name__ == "__main__":
+    with runner.parent_module_path():
+        manager = runner._worker_context().Manager()  # starts the fork server, as _run_parallel does
+    with manager, ProcessPoolExecutor(1, mp_context=runner._worker_context()) as pool:
+        print(pool.submit(eval, "__import__('resources').__file__").result())
+"""
+
+
+def test_worker_processes_import_the_parents_code_from_any_working_directory(tmp_path: Path) -> None:
+    """A command run from a folder holding a package named like one of ours (another checkout, a user's
+    ``resources/``) runs its workers with its own code: the fork server would otherwise import the folder's."""
+    decoy = tmp_path / "elsewhere"
+    (decoy / "resources").mkdir(parents=True)
+    (decoy / "resources" / "__init__.py").write_text("")
+    script = tmp_path / "command.py"  # run as a console script is: its own folder first on the path, not the cwd
+    script.write_text(WORKER_IMPORTS)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONSAFEPATH")}
+    result = subprocess.run([sys.executable, str(script)], cwd=decoy, env=env, capture_output=True, text=True,
+                            timeout=300, check=True)
+    imported = Path(result.stdout.strip().splitlines()[-1])
+    assert imported.resolve() == (Path(resources.__file__)).resolve(), result.stderr[-2000:]
