@@ -76,7 +76,7 @@ class SfmConfig:
     mapper_attempts: int = 3
     # the last bundle adjustment of the kept model (refine_model): Cauchy loss scale in pixels (0: none), its
     # iterations, and the reprojection error / triangulation angle above / below which points are dropped after it
-    # (COLMAP's mapper's own filter values). 25 iterations reach what 50 did (median camera error within 2 % on six
+    # (COLMAP's mapper's own filter values). 25 iterations reach what 50 did (median camera error within 3 % on six
     # demo, real and realistic videos at two seeds each) in half the time: 12 % of a 60-frame video's chain
     # (docs/benchmarks.md, "The final adjustment at 25 iterations")
     final_ba_loss_px: float = 0.5
