@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import multiprocessing.forkserver
 import os
 import queue
 import sys
@@ -314,8 +315,12 @@ WORKER_PRELOAD = ("torch", "pycolmap", "cv2", "dagster", "assets.definitions", "
 
 
 def _worker_context() -> multiprocessing.context.BaseContext:
+    """The fork-server context of the worker processes, its server started (once per process) with this process's
+    module path (:func:`parent_module_path`)."""
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload(list(WORKER_PRELOAD))
+    with parent_module_path():
+        multiprocessing.forkserver.ensure_running()
     return ctx
 
 
@@ -341,13 +346,10 @@ def parent_module_path() -> Iterator[None]:
 
 def _run_parallel(config: Settings, runs: list[PlannedRun], out: Printer, workers: int) -> list[RunOutcome]:
     ctx = _worker_context()
-    environ = dict(os.environ)  # the workers' environment: the command's own, not the fork server's
-    with parent_module_path():
-        manager = ctx.Manager()  # starts the fork server (once per process) and the manager through it
-    with manager:  # a manager's queue: a worker dying mid-write cannot wedge the others
+    with ctx.Manager() as manager:  # a manager's queue: a worker dying mid-write cannot wedge the others
         lines = manager.Queue()
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,
-                                 initargs=(config, lines, environ, os.getcwd())) as pool:
+                                 initargs=(config, lines, dict(os.environ), os.getcwd())) as pool:
             futures = [pool.submit(_worker_run, f"[{i}/{len(runs)}]", run) for i, run in enumerate(runs, 1)]
             pending = set(futures)
             while pending:

@@ -136,14 +136,11 @@ def test_the_code_location_runs_ui_runs_on_the_configured_executor(tiny_data: Pa
 
 
 WORKER_IMPORTS = """
-import sys
 from concurrent.futures import ProcessPoolExecutor
 from howto3d import runner
 
 if __name__ == "__main__":
-    with runner.parent_module_path():
-        manager = runner._worker_context().Manager()  # starts the fork server, as _run_parallel does
-    with manager, ProcessPoolExecutor(1, mp_context=runner._worker_context()) as pool:
+    with ProcessPoolExecutor(1, mp_context=runner._worker_context()) as pool:  # the workers' context, as a run's
         print(pool.submit(eval, "__import__('resources').__file__").result())
 """
 
