@@ -11,7 +11,7 @@ alone, so adding a video runs only that video (and the per-car assets that depen
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import combinations
 
 import numpy as np
@@ -72,6 +72,10 @@ NO_TAGS: Tags = {}
 STAMP_BASELINE = {FRAMES: "1", LOCAL_FEATURES: "1", FEATURE_MATCHES: "1", GLOBAL_DESCRIPTORS: "1",
                   ALIGNMENT_FEATURES: "1"}
 CHAIN_STEPS = (FRAMES, LOCAL_FEATURES, FEATURE_MATCHES)  # the per-video steps before sfm_model, in order
+# A video's assets that only the pairs read: a run with a worker to spare materialises them in a second process,
+# beside the rest of its chain (side_lanes, howto3d.runner)
+SIDE_ASSETS = (ALIGNMENT_FEATURES,)
+SIDE_LANE = "side"  # PlannedRun.lane, and the run tag LANE_TAG, of such a part
 
 
 @dataclass(frozen=True)
@@ -83,6 +87,7 @@ class PlannedRun:
     reason: str
     run_key: str
     kind: str = "video"  # "video": video_key is a video key; "pair": an ``a~b`` pair key
+    lane: str = ""  # SIDE_LANE: a part of a video's run materialised beside the rest of it (side_lanes)
 
     def asset_keys(self) -> list[AssetKey]:
         return [AssetKey(name) for name in self.asset_names]
@@ -94,6 +99,18 @@ class PlannedRun:
     @property
     def partition_key(self) -> str:
         return partition_key(self.car_key, self.video_key)
+
+
+def side_lanes(run: PlannedRun) -> tuple[PlannedRun | None, PlannedRun, PlannedRun] | None:
+    """A video's run as its frames (None when they are up to date), the :data:`SIDE_ASSETS` that read only the
+    frames, and the rest of its chain, to run as: the frames, then the other two at once; None where the run has
+    no side assets or nothing beside them."""
+    side = tuple(name for name in run.asset_names if name in SIDE_ASSETS)
+    rest = tuple(name for name in run.asset_names if name not in side and name != FRAMES)
+    if run.kind != "video" or not side or not rest:
+        return None
+    frames = replace(run, asset_names=(FRAMES,)) if FRAMES in run.asset_names else None
+    return frames, replace(run, asset_names=side, lane=SIDE_LANE), replace(run, asset_names=rest)
 
 
 @dataclass

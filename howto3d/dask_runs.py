@@ -66,9 +66,9 @@ class DaskRuns:
         self.config, self.instance, self.out = config, instance, out
 
     def one(self, job_name: str, label: str, partition_key: str | None = None, asset_selection: list | None = None,
-            stage: str = "car") -> RunOutcome:
+            stage: str = "car", lane: str = "") -> RunOutcome:
         token = uuid.uuid4().hex
-        tags = {**launch_tags(label, stage), TOKEN_TAG: token}
+        tags = {**launch_tags(label, stage, lane), TOKEN_TAG: token}
         if partition_key is not None:
             tags["dagster/partition"] = partition_key
         recon = reconstructable_job(self.config, job_name)

@@ -13,8 +13,9 @@ import multiprocessing.forkserver
 import os
 import queue
 import sys
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Protocol
@@ -31,6 +32,7 @@ from assets.registration import (
     latest_ids,
     plan_pairs,
     plan_registration,
+    side_lanes,
     stale_merged_models,
     stored_descriptors,
 )
@@ -108,12 +110,13 @@ def store_instance(store_root: str | Path, settings: Settings | None = None) -> 
 
 
 def _execute(defs: Definitions, instance: DagsterInstance, job_name: str, label: str, out: Printer,
-             partition_key: str | None = None, asset_selection: list | None = None, stage: str = "car") -> RunOutcome:
+             partition_key: str | None = None, asset_selection: list | None = None, stage: str = "car",
+             lane: str = "") -> RunOutcome:
     job = defs.resolve_job_def(job_name).with_logger_defs({"progress": progress_logger(label, out)})
     t0 = time.perf_counter()
     result = job.execute_in_process(instance=instance, partition_key=partition_key, asset_selection=asset_selection,
                                     raise_on_error=False, run_config={"loggers": {"progress": {}}},
-                                    tags=launch_tags(label, stage))
+                                    tags=launch_tags(label, stage, lane))
     return run_outcome(label, job_name, result.success, result.all_events, time.perf_counter() - t0)
 
 
@@ -252,7 +255,7 @@ class Engine(Protocol):
     """Executes one Dagster run of a job (optionally one partition and a subset of its assets)."""
 
     def one(self, job_name: str, label: str, partition_key: str | None = None, asset_selection: list | None = None,
-            stage: str = "car") -> RunOutcome: ...
+            stage: str = "car", lane: str = "") -> RunOutcome: ...
 
 
 class LocalRuns:
@@ -263,8 +266,9 @@ class LocalRuns:
         self.defs = build_definitions(config)
 
     def one(self, job_name: str, label: str, partition_key: str | None = None, asset_selection: list | None = None,
-            stage: str = "car") -> RunOutcome:
-        return _execute(self.defs, self.instance, job_name, label, self.out, partition_key, asset_selection, stage)
+            stage: str = "car", lane: str = "") -> RunOutcome:
+        return _execute(self.defs, self.instance, job_name, label, self.out, partition_key, asset_selection, stage,
+                        lane)
 
 
 def make_engine(config: Settings, instance: DagsterInstance, out: Printer) -> Engine:
@@ -282,12 +286,86 @@ def _run_many(engine: Engine, config: Settings, runs: list[PlannedRun], out: Pri
     workers = min(config.workers, len(runs))
     if workers > 1:
         return _run_parallel(config, runs, out, workers)
+    lanes = side_lanes(runs[0]) if len(runs) == 1 and config.workers > 1 and config.executor == "local" else None
+    if lanes is not None:
+        return [_run_beside(engine, config, runs[0], lanes, out)]
     return [_run_one(engine, run, f"[{i}/{len(runs)}]", out) for i, run in enumerate(runs, 1)]
+
+
+def _run_beside(engine: Engine, config: Settings, run: PlannedRun,
+                lanes: tuple[PlannedRun | None, PlannedRun, PlannedRun], out: Printer) -> RunOutcome:
+    """A lone video's run with a worker to spare: its frames here, then its side lane (the cross-video features,
+    which only the pairs read) in a worker process while the rest of its chain runs here; one outcome for the
+    parts. A failure of the frames stops it there, as it stops the single run."""
+    frames, side, rest = lanes
+    out(f"[1/1] {run.label}: {run.reason}")
+    t0 = time.perf_counter()
+    with _side_worker(config, out) as submit:  # its fork server imports on the idle core while the frames decode
+        outcomes = [_run_part(engine, frames)] if frames is not None else []
+        if all(o.success for o in outcomes):
+            beside = submit(side)
+            outcomes.append(_run_part(engine, rest))
+            outcomes.append(_outcome(beside, side))
+    failures = {step: why for outcome in outcomes for step, why in outcome.failures.items()}
+    return RunOutcome(run.label, run.job_name, all(o.success for o in outcomes), time.perf_counter() - t0, failures)
+
+
+@contextlib.contextmanager
+def _side_worker(config: Settings, out: Printer) -> Iterator[Callable[[PlannedRun], Future]]:
+    """``submit(part)``: the part's future outcome from one worker process. The process is started in a thread,
+    because the first fork waits for the fork server's imports (3 s), and the parts run here meanwhile; the
+    thread only forwards parts, outcomes and progress lines (Dagster runs in this thread alone)."""
+    ctx = _worker_context()
+    parts: queue.SimpleQueue[tuple[PlannedRun, Future] | None] = queue.SimpleQueue()
+    environ, cwd = dict(os.environ), os.getcwd()  # the worker's, as this thread's now
+
+    def serve() -> None:
+        try:
+            with ctx.Manager() as manager:
+                lines = manager.Queue()
+                with ProcessPoolExecutor(1, mp_context=ctx, initializer=_worker_init,
+                                         initargs=(config, lines, environ, cwd)) as pool:
+                    while (item := parts.get()) is not None:
+                        part, result = item
+                        future = pool.submit(_worker_part, part)
+                        while wait([future], timeout=0.2).not_done:
+                            _drain(lines, out)
+                        _drain(lines, out)
+                        _settle(result, future)
+        except Exception as exc:  # no worker: every part submitted fails with the reason
+            while (item := parts.get()) is not None:
+                item[1].set_exception(exc)
+
+    thread = threading.Thread(target=serve, name="howto3d-side-lane", daemon=True)
+    thread.start()
+
+    def submit(part: PlannedRun) -> Future:
+        result: Future = Future()
+        parts.put((part, result))
+        return result
+
+    try:
+        yield submit
+    finally:
+        parts.put(None)
+        thread.join()
+
+
+def _settle(result: Future, done: Future) -> None:
+    exc = done.exception()
+    if exc is None:
+        result.set_result(done.result())
+    else:
+        result.set_exception(exc)
 
 
 def _run_one(engine: Engine, run: PlannedRun, counter: str, out: Printer) -> RunOutcome:
     out(f"{counter} {run.label}: {run.reason}")
-    return engine.one(run.job_name, run.label, run.partition_key, run.asset_keys(), run.kind)
+    return _run_part(engine, run)
+
+
+def _run_part(engine: Engine, run: PlannedRun) -> RunOutcome:
+    return engine.one(run.job_name, run.label, run.partition_key, run.asset_keys(), run.kind, run.lane)
 
 
 # Worker processes of a parallel ``howto3d run``: each builds its own engine and instance once (models load
@@ -307,6 +385,10 @@ def _worker_init(config: Settings, lines: object, environ: dict[str, str], cwd: 
 
 def _worker_run(counter: str, run: PlannedRun) -> RunOutcome:
     return _run_one(_WORKER["engine"], run, counter, _WORKER["out"])  # type: ignore[arg-type]
+
+
+def _worker_part(run: PlannedRun) -> RunOutcome:
+    return _run_part(_WORKER["engine"], run)  # type: ignore[arg-type]
 
 
 # Worker processes are forked from a fork server that imports these once (a plain fork would copy the parent's

@@ -24,6 +24,7 @@ from dagster import DagsterInstance, DagsterRunStatus, RunsFilter
 from assets.partitions import STAGE_TAG
 from pipeline.common.scratch import host_name, pid_alive, stale_scratch
 from pipeline.common.store import Store
+from resources.models import LANE_TAG
 
 PID_TAG, HOST_TAG = "howto3d/pid", "howto3d/host"
 LOCK_FILE = ".lock"
@@ -34,10 +35,11 @@ def run_tags() -> dict[str, str]:
     return {PID_TAG: str(os.getpid()), HOST_TAG: host_name()}
 
 
-def launch_tags(label: str, stage: str) -> dict[str, str]:
+def launch_tags(label: str, stage: str, lane: str = "") -> dict[str, str]:
     """The tags of every run ``howto3d run`` launches, whichever engine executes it: what it is (the UI lists
-    it), its stage (the run queue's limits key on it) and the launching process (:func:`run_tags`)."""
-    return {"howto3d/video": label, STAGE_TAG: stage, **run_tags()}
+    it), its stage (the run queue's limits key on it), its lane where it runs beside the rest of its video's chain,
+    and the launching process (:func:`run_tags`)."""
+    return {"howto3d/video": label, STAGE_TAG: stage, **({LANE_TAG: lane} if lane else {}), **run_tags()}
 
 
 @contextlib.contextmanager

@@ -350,9 +350,15 @@ def sfm_threads(workers: int) -> int:
     return -1 if workers <= 1 else max(1, (os.cpu_count() or 1) // workers)
 
 
+# run tag of a part of a video's run that runs beside the rest of it (assets.registration.side_lanes, howto3d.runner)
+LANE_TAG = "howto3d/lane"
+
+
 def runs_in_progress(instance: DagsterInstance) -> int:
-    """How many runs of the store's Dagster instance are executing now (this one included)."""
-    return instance.get_runs_count(RunsFilter(statuses=[DagsterRunStatus.STARTED]))
+    """How many runs of the store's Dagster instance are executing now (this one included), leaving out the side
+    lanes of a video's run (``LANE_TAG``): one of those holds one core for a short while beside its own chain."""
+    started = instance.get_runs(RunsFilter(statuses=[DagsterRunStatus.STARTED]))
+    return sum(1 for run in started if LANE_TAG not in run.tags)
 
 
 class StampsResource(ConfigurableResource):

@@ -335,7 +335,8 @@ class _XFeatStarMatcher:
         if key in self._cache:
             self._cache.move_to_end(key)
             return self._cache[key]
-        tensor = self._torch.from_numpy(image).to(self._device).permute(2, 0, 1)[None].float().div_(255.0)
+        # float in numpy: the frames may be read-only (the store's shared copy), which torch warns about wrapping
+        tensor = self._torch.from_numpy(image.astype(np.float32)).to(self._device).permute(2, 0, 1)[None].div_(255.0)
         out = self._model.detectAndComputeDense(tensor, top_k=self.top_k)
         self._cache[key] = out
         while len(self._cache) > self.cache_size:

@@ -300,8 +300,9 @@ class _TorchExtractor(_BaseExtractor):
 
     def _tensor(self, rgb: np.ndarray) -> Any:
         """``(h, w, 3)`` uint8 -> ``(1, 3, h, w)`` float32 tensor in [0, 1] on the extractor's device."""
-        torch = self._torch
-        return torch.from_numpy(rgb).to(self._device).permute(2, 0, 1)[None].float().div_(255.0)
+        # converted to float here, not in torch: the frames may be the store's read-only shared copy, which torch
+        # warns about wrapping (the values are the same: uint8 -> float32 is exact either way)
+        return self._torch.from_numpy(rgb.astype(np.float32)).to(self._device).permute(2, 0, 1)[None].div_(255.0)
 
     def _load(self, path: Path) -> Any:
         return self._torch.load(str(path), map_location=self._device, weights_only=True)

@@ -8,18 +8,21 @@ import hashlib
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 from dagster import AssetKey, AssetRecordsFilter, DagsterEventType, DagsterInstance
 
 import resources
+from assets.registration import PlannedRun, side_lanes
 from howto3d.runner import run_pipeline, store_instance
-from pipeline.common.data_root import scan_data_root
+from pipeline.common.data_root import link_video, scan_data_root
 from pipeline.common.store import SFM_MODEL, Store
 from pipeline.evaluation.groundtruth import load_ground_truth
 from pipeline.evaluation.sfm import score_model
 from pipeline.settings import Settings
+from resources.models import LANE_TAG, runs_in_progress
 from tests.conftest import tiny_run_settings
 from tests.services import dask_cluster, postgres_server
 
@@ -158,3 +161,58 @@ def test_worker_processes_import_the_parents_code_from_any_working_directory(tmp
                             timeout=300, check=True)
     imported = Path(result.stdout.strip().splitlines()[-1])
     assert imported.resolve() == (Path(resources.__file__)).resolve(), result.stderr[-2000:]
+
+
+def test_a_lone_video_runs_its_cross_video_features_beside_its_chain(tiny_data: Path, tmp_path: Path) -> None:
+    """With a worker to spare, one video's run is its frames, then its cross-video features in a worker process
+    beside the rest of its chain here: the same artifacts as one run, and its SfM still counts as the only run."""
+    video = scan_data_root(tiny_data)[0]
+    data = tmp_path / "one_video"
+    link_video(video.path, data / video.car_model)
+    one = tiny_run_settings(data, tmp_path / "one_process")
+    beside = tiny_run_settings(data, tmp_path / "beside", workers=2)
+    for config in (one, beside):
+        outcomes = run_pipeline(config, out=lambda _s: None, stages=("videos",))
+        assert [(o.label, o.success) for o in outcomes] == [(video.label, True)], [o.failures for o in outcomes]
+    instance = store_instance(beside.store_root)
+    selected = {tuple(sorted(key.to_user_string() for key in run.asset_selection or ())): run
+                for run in instance.get_runs()}
+    assert set(selected) == {("frames",), ("alignment_features",),
+                             ("feature_matches", "global_descriptors", "local_features", "narration", "sfm_model",
+                              "training_points")}
+    side = selected[("alignment_features",)]
+    assert side.tags[LANE_TAG] == "side" and all(LANE_TAG not in r.tags for r in selected.values() if r is not side)
+    step_pids = {run.run_id: {record.event_log_entry.dagster_event.pid for record in instance.get_records_for_run(
+        run.run_id, of_type=DagsterEventType.STEP_START).records} for run in selected.values()}
+    assert step_pids[side.run_id] != {os.getpid()}  # in a worker process, the rest here
+    assert all(pids == {os.getpid()} for run_id, pids in step_pids.items() if run_id != side.run_id)
+    _assert_same_results(one, beside)
+    assert _digests(beside.store_root, ("alignment_features",)) == _digests(one.store_root, ("alignment_features",))
+
+
+def test_the_runs_in_progress_leave_out_side_lanes() -> None:
+    from dagster import DagsterRunStatus
+    from dagster._core.test_utils import create_run_for_test
+
+    with DagsterInstance.ephemeral() as instance:
+        create_run_for_test(instance, status=DagsterRunStatus.STARTED, tags={"howto3d/video": "car/a"})
+        assert runs_in_progress(instance) == 1
+        create_run_for_test(instance, status=DagsterRunStatus.STARTED, tags={LANE_TAG: "side"})
+        create_run_for_test(instance, status=DagsterRunStatus.SUCCESS, tags={"howto3d/video": "car/b"})
+        assert runs_in_progress(instance) == 1  # the chain's SfM still gets every core
+        create_run_for_test(instance, status=DagsterRunStatus.STARTED, tags={"howto3d/video": "car/c"})
+        assert runs_in_progress(instance) == 2
+
+
+def test_a_video_run_splits_into_its_frames_its_side_lane_and_the_rest() -> None:
+    run = PlannedRun("car", "v", "car/v", ("frames", "narration", "local_features", "alignment_features",
+                                           "sfm_model"), "new video", "")
+    frames, side, rest = side_lanes(run)  # type: ignore[misc]
+    assert frames is not None and frames.asset_names == ("frames",) and frames.lane == ""
+    assert side.asset_names == ("alignment_features",) and side.lane == "side"
+    assert rest.asset_names == ("narration", "local_features", "sfm_model") and rest.lane == ""
+    up_to_date_frames = side_lanes(replace(run, asset_names=("alignment_features", "sfm_model")))
+    assert up_to_date_frames is not None and up_to_date_frames[0] is None
+    assert side_lanes(replace(run, asset_names=("frames", "alignment_features"))) is None  # nothing beside it
+    assert side_lanes(replace(run, asset_names=("frames", "sfm_model"))) is None  # no side lane
+    assert side_lanes(replace(run, kind="pair", asset_names=("matches_3d", "similarity_edge"))) is None
