@@ -34,13 +34,23 @@ def scratch_dir(prefix: str, root: str | Path | None = None) -> tempfile.Tempora
 
 
 def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` of this host runs. A zombie does not: a killed worker process whose parent died too
+    stays one until init reaps it, which in a container without an init may be never."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:  # exists, owned by another user
-        return True
-    return True
+        pass
+    return not _zombie(pid)
+
+
+def _zombie(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:  # gone since, or no /proc (macOS): os.kill's answer stands
+        return False
+    return stat.rpartition(")")[2].split()[:1] == ["Z"]  # the state follows the command name in parentheses
 
 
 def stale_scratch(root: str | Path) -> list[Path]:

@@ -20,7 +20,7 @@ from assets.definitions import build_definitions
 from assets.partitions import VIDEOS, partition_key
 from howto3d.runner import run_pipeline, store_instance
 from pipeline.common.data_root import scan_data_root
-from pipeline.common.scratch import owned_prefix, stale_scratch
+from pipeline.common.scratch import owned_prefix, pid_alive, stale_scratch
 from pipeline.common.store import Store
 from pipeline.evaluation.groundtruth import load_ground_truth
 from pipeline.evaluation.sfm import score_model
@@ -94,7 +94,12 @@ def test_killed_run_is_marked_failed_and_a_waiting_run_finishes_only_what_is_mis
     assert "removed 1 temporary folder(s) left by killed runs" in out
     instance = store_instance(store)
     runs = instance.get_runs(RunsFilter(tags={"howto3d/video": video.label}))
-    assert sorted(r.status.value for r in runs) == ["FAILURE", "SUCCESS"]
+    # the first command split its lone video's run (frames, then its cross-video features in a worker beside the
+    # rest of the chain, docs/orchestration.md): each run its kill left STARTED is marked failed, the others finished
+    statuses = [r.status.value for r in runs]
+    assert set(statuses) == {"FAILURE", "SUCCESS"} and statuses.count("FAILURE") == out.count("marked run"), out
+    assert any(r.status.value == "FAILURE" and "sfm_model" in {k.to_user_string() for k in r.asset_selection or ()}
+               for r in runs)
     car = video.car_key
     # the waiting run redid only the killed step and what follows it
     for asset, count in {"frames": 1, "local_features": 1, "feature_matches": 1, "sfm_model": 1}.items():
@@ -172,3 +177,20 @@ def test_the_store_instance_queues_runs_within_the_configured_limit(tmp_path: Pa
     yaml.write_text(yaml.read_text().replace(MANAGED_HEADER, "").replace("max_concurrent_runs: 1",
                                                                          "max_concurrent_runs: 7"))
     assert store_instance(fewer.store_root, fewer).get_concurrency_config().run_queue_config.max_concurrent_runs == 7
+
+
+def test_a_killed_process_not_yet_reaped_counts_as_gone() -> None:
+    """A zombie (killed, its parent not yet waiting for it) runs nothing: the sweep must mark its runs failed."""
+    child = subprocess.Popen(["sleep", "30"])
+    try:
+        assert pid_alive(child.pid)
+        child.kill()
+        deadline = time.monotonic() + 10
+        while pid_alive(child.pid) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not pid_alive(child.pid)
+        assert Path(f"/proc/{child.pid}/stat").read_text().rpartition(")")[2].split()[0] == "Z"  # still unreaped
+    finally:
+        child.kill()
+        child.wait()
+    assert pid_alive(os.getpid())
