@@ -52,6 +52,7 @@ from resources.models import (
     ReconstructionSettings,
     StampsResource,
     runs_in_progress,
+    torch_threads,
 )
 
 from .checks import check_results, check_specs
@@ -141,7 +142,10 @@ def build_video_assets() -> list[AssetsDefinition]:
         t0 = time.perf_counter()
         _check_same_frames(local_features.video, "local features", local_features.names, global_descriptors.names)
         wanted = settings.frame_pairs(global_descriptors.descriptors)
-        pairs = match_pairs(local_features.features, matcher.matcher(), wanted)
+        backend = matcher.matcher()
+        # every core while nothing else runs: a side lane still extracting takes one of them (its runs count here)
+        with torch_threads(matcher.threads(runs_in_progress(context.instance, lanes=True))):
+            pairs = match_pairs(local_features.features, backend, wanted)
         result = VideoMatches(local_features.video, matcher.name, pairs)
         sizes = [len(m) for m in pairs.values()] or [0]
         context.log.info(f"{local_features.video}: {len(pairs)} of {len(wanted)} {settings.video_pairing} pairs "

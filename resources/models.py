@@ -7,8 +7,9 @@ code location; the resources' own defaults are the settings' defaults.
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,22 @@ def limit_torch_threads(threads: int) -> None:
         import torch
 
         torch.set_num_threads(threads)
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """torch's intra-op threads at ``threads`` for the block (-1: every core; 0: as they are), then as they were."""
+    if threads == 0:
+        yield
+        return
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads((os.cpu_count() or 1) if threads < 0 else threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 class DataRootResource(ConfigurableResource):
@@ -107,6 +124,14 @@ class MatcherResource(_ModelResource):
 
     name: str = Settings.matcher
     features: str = Settings.features
+    # torch's threads for mnn matching while its run is the only one in progress (0: torch_threads regardless). Mutual
+    # nearest neighbours come out the same on any number of threads (tests/reconstruction/test_matching.py), unlike
+    # a network's output (XFeat's differs in the sixth digit), so only they take the idle cores
+    alone_threads: int = 0
+
+    def threads(self, runs_in_progress: int) -> int:
+        """torch's threads for matching now (0: leave them), from the runs in progress (0: unknown)."""
+        return self.alone_threads if self.name == "mnn" and runs_in_progress == 1 else 0
 
     def matcher(self) -> Matcher:
         return self._cached(lambda: create_matcher(self.name, features=self.features, device=self.device))
@@ -354,11 +379,11 @@ def sfm_threads(workers: int) -> int:
 LANE_TAG = "howto3d/lane"
 
 
-def runs_in_progress(instance: DagsterInstance) -> int:
-    """How many runs of the store's Dagster instance are executing now (this one included), leaving out the side
-    lanes of a video's run (``LANE_TAG``): one of those holds one core for a short while beside its own chain."""
+def runs_in_progress(instance: DagsterInstance, lanes: bool = False) -> int:
+    """How many runs of the store's Dagster instance are executing now (this one included); the side lanes of a
+    video's run (``LANE_TAG``: one core for a short while beside its own chain) only with ``lanes``."""
     started = instance.get_runs(RunsFilter(statuses=[DagsterRunStatus.STARTED]))
-    return sum(1 for run in started if LANE_TAG not in run.tags)
+    return sum(1 for run in started if lanes or LANE_TAG not in run.tags)
 
 
 class StampsResource(ConfigurableResource):
@@ -389,7 +414,8 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
                                       subtitle_language=settings.subtitle_language),
         "features": LocalFeaturesResource(backend=settings.features, max_keypoints=settings.max_keypoints,
                                           fallback_features=sfm_fallback(settings)),
-        "matcher": MatcherResource(name=settings.matcher, features=settings.features),
+        "matcher": MatcherResource(name=settings.matcher, features=settings.features,
+                                   alone_threads=-1 if settings.executor == "local" else 0),
         "settings": ReconstructionSettings(num_frames=settings.num_frames, sampling=settings.sampling,
                                            max_long_side=settings.max_long_side, seed=settings.seed,
                                            scratch_root=str(Store(settings.store_root).scratch),

@@ -17,7 +17,7 @@ from pipeline.common.report import ReportTable
 from pipeline.common.store import FRAMES, SFM_REPORT, SIMILARITY_EDGE, UNPARTITIONED, Store, pair_key, split_pair
 from pipeline.reconstruction.frames import FrameSet
 from resources.io_managers import StoreIOManager
-from resources.models import ReconstructionSettings
+from resources.models import MatcherResource, ReconstructionSettings
 
 
 def _make_legacy(folder: Path) -> None:
@@ -94,3 +94,12 @@ def test_colmap_takes_every_core_only_while_its_run_is_alone() -> None:
     assert settings.sfm_config(runs_in_progress=2).num_threads == 1
     assert settings.sfm_config().num_threads == 1  # unknown: the worker's share
     assert ReconstructionSettings(num_threads=1).sfm_config(runs_in_progress=1).num_threads == 1  # e.g. Dask
+
+
+def test_mnn_matching_takes_every_core_only_while_its_run_is_alone() -> None:
+    matcher = MatcherResource(alone_threads=-1)
+    assert matcher.threads(runs_in_progress=1) == -1
+    assert matcher.threads(runs_in_progress=2) == 0 and matcher.threads(runs_in_progress=0) == 0  # the worker's share
+    assert MatcherResource().threads(runs_in_progress=1) == 0  # e.g. Dask
+    # a network's output depends on the threads: LightGlue keeps one per worker
+    assert MatcherResource(name="lightglue", alone_threads=-1).threads(runs_in_progress=1) == 0

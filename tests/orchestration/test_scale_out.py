@@ -200,6 +200,7 @@ def test_the_runs_in_progress_leave_out_side_lanes() -> None:
         create_run_for_test(instance, status=DagsterRunStatus.STARTED, tags={LANE_TAG: "side"})
         create_run_for_test(instance, status=DagsterRunStatus.SUCCESS, tags={"howto3d/video": "car/b"})
         assert runs_in_progress(instance) == 1  # the chain's SfM still gets every core
+        assert runs_in_progress(instance, lanes=True) == 2  # the matching does not while the lane runs
         create_run_for_test(instance, status=DagsterRunStatus.STARTED, tags={"howto3d/video": "car/c"})
         assert runs_in_progress(instance) == 2
 

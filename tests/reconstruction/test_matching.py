@@ -220,6 +220,31 @@ def test_mnn_full_size_runs() -> None:
     np.testing.assert_array_equal(m[:, 1], 4095 - np.arange(4096))
 
 
+def test_mnn_matches_do_not_depend_on_torch_threads() -> None:
+    """A lone run matches on every core (resources.models.MatcherResource.alone_threads): only sound while the
+    matches are the same on one thread as on several. Real-looking sizes: 2048 x 64 XFeat-like descriptors, where
+    a second descriptor set is the first with noise, so many nearest neighbours are close calls."""
+    import torch
+
+    from resources.models import torch_threads
+
+    rng = np.random.default_rng(5)
+    pairs = []
+    for _ in range(6):
+        a = _unit(rng.normal(size=(2048, 64)).astype(np.float32))
+        pairs.append((a, _unit((a + rng.normal(scale=0.6, size=a.shape)).astype(np.float32))))
+    before = torch.get_num_threads()
+    with torch_threads(1):
+        one = [mutual_nearest_neighbours(a, b) for a, b in pairs]
+    with torch_threads(4):
+        assert torch.get_num_threads() == 4
+        several = [mutual_nearest_neighbours(a, b) for a, b in pairs]
+    assert torch.get_num_threads() == before  # restored
+    assert all(len(m) > 500 for m in one)
+    for m1, m4 in zip(one, several, strict=True):
+        np.testing.assert_array_equal(m1, m4)
+
+
 # ------------------------------------------------------------------------------------------------ matchers
 
 
