@@ -44,6 +44,7 @@ from pipeline.common.store import (
     pair_key,
 )
 from pipeline.settings import settings_tag
+from resources.models import SIDE_LANE
 
 from .partitions import (
     CAR_JOB,
@@ -75,7 +76,6 @@ CHAIN_STEPS = (FRAMES, LOCAL_FEATURES, FEATURE_MATCHES)  # the per-video steps b
 # A video's assets that only the pairs read: a run with a worker to spare materialises them in a second process,
 # beside the rest of its chain (side_lanes, howto3d.runner)
 SIDE_ASSETS = (ALIGNMENT_FEATURES,)
-SIDE_LANE = "side"  # PlannedRun.lane, and the run tag LANE_TAG, of such a part
 
 
 @dataclass(frozen=True)

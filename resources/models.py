@@ -375,15 +375,19 @@ def sfm_threads(workers: int) -> int:
     return -1 if workers <= 1 else max(1, (os.cpu_count() or 1) // workers)
 
 
-# run tag of a part of a video's run that runs beside the rest of it (assets.registration.side_lanes, howto3d.runner)
-LANE_TAG = "howto3d/lane"
+# run tag, and its value, of a part of a video's run that runs beside the rest of it (assets.registration.side_lanes,
+# howto3d.runner)
+LANE_TAG, SIDE_LANE = "howto3d/lane", "side"
 
 
 def runs_in_progress(instance: DagsterInstance, lanes: bool = False) -> int:
     """How many runs of the store's Dagster instance are executing now (this one included); the side lanes of a
     video's run (``LANE_TAG``: one core for a short while beside its own chain) only with ``lanes``."""
-    started = instance.get_runs(RunsFilter(statuses=[DagsterRunStatus.STARTED]))
-    return sum(1 for run in started if lanes or LANE_TAG not in run.tags)
+    started = instance.get_runs_count(RunsFilter(statuses=[DagsterRunStatus.STARTED]))
+    if lanes:
+        return started
+    return started - instance.get_runs_count(RunsFilter(statuses=[DagsterRunStatus.STARTED],
+                                                        tags={LANE_TAG: SIDE_LANE}))
 
 
 class StampsResource(ConfigurableResource):
