@@ -34,10 +34,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from queue import Empty
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -58,7 +62,7 @@ from pipeline.reconstruction.local_features import create_extractor
 from pipeline.reconstruction.matching import create_matcher, match_exhaustive
 from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, reconstruct_video
 from pipeline.settings import STAGES, Settings
-from resources.models import limit_torch_threads
+from resources.models import limit_torch_threads, torch_threads
 from synthetic import generate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,8 +81,12 @@ def _prefixed(gt: GroundTruth, video: str) -> GroundTruth:
     return GroundTruth(gt.units, {f"{video}/{n}": f for n, f in gt.frames.items()}, gt.objects, gt.keypoints, gt.extra)
 
 
-def joint_baseline(data: Path, car: str, store: Path, config: Settings) -> tuple[float, dict]:
-    """One model of every sampled frame (frames taken from the divide-and-conquer store)."""
+def joint_baseline(data: Path, car: str, store: Path, config: Settings, threads: int = 0,
+                   stage: Callable[[str, float], None] | None = None) -> tuple[float, dict]:
+    """One model of every sampled frame (frames taken from the divide-and-conquer store); torch on ``threads``
+    (0: as set, -1: every core, as a user's own joint run would); ``stage(name, seconds)`` when each of features,
+    matching and SfM starts, with the seconds spent so far."""
+    say = stage or (lambda _name, _s: None)
     videos = [v for v in scan_data_root(data, car=car) if v.ground_truth is not None]
     names, images, truths = [], [], {}
     for v in videos:
@@ -87,14 +95,21 @@ def joint_baseline(data: Path, car: str, store: Path, config: Settings) -> tuple
         images += frames.images
         truths[v.video_key] = _prefixed(load_ground_truth(v.ground_truth), v.video_key)
     t0 = time.perf_counter()
-    extractor = create_extractor(config.features, max_keypoints=config.max_keypoints)
-    features = [extractor.extract(im) for im in images]
-    t_feat = time.perf_counter() - t0
-    pairs = match_exhaustive(features, create_matcher(config.matcher, config.features))
+    with torch_threads(threads):
+        say("features", 0.0)
+        extractor = create_extractor(config.features, max_keypoints=config.max_keypoints)
+        features = [extractor.extract(im) for im in images]
+        t_feat = time.perf_counter() - t0
+        say("matching", t_feat)
+        total = len(features) * (len(features) - 1) // 2
+        pairs = match_exhaustive(features, create_matcher(config.matcher, config.features),
+                                 progress=_matching_progress(total, t0))
     t_match = time.perf_counter() - t0 - t_feat
+    say("sfm", t_feat + t_match)
     try:
         model = reconstruct_video(f"{car} (joint)", names, features, pairs, dict(zip(names, images, strict=True)),
-                                  SfmConfig(min_registered_fraction=0.0, random_seed=config.seed))
+                                  SfmConfig(min_registered_fraction=0.0, random_seed=config.seed),
+                                  progress=lambda msg: print(f"joint: {msg}", flush=True))
         rec = model.reconstruction
         (store.parent / "joint_model").mkdir(parents=True, exist_ok=True)
         rec.write(str(store.parent / "joint_model"))  # for inspection (COLMAP binary)
@@ -109,6 +124,55 @@ def joint_baseline(data: Path, car: str, store: Path, config: Settings) -> tuple
         return seconds, result
     result.update(registered_fraction=rec.num_reg_images() / len(names), **score_joint(rec, truths))
     return seconds, result
+
+
+def _matching_progress(total: int, t0: float) -> Callable[[int, int], None]:
+    """A line at every tenth of the joint side's frame pairs, with the seconds so far."""
+    step = max(1, total // 10)
+
+    def report(done: int, _total: int) -> None:
+        if done % step == 0 or done == total:
+            print(f"joint: matched {done}/{total} frame pairs at {time.perf_counter() - t0:.0f} s", flush=True)
+    return report
+
+
+def joint_with_timeout(data: Path, car: str, store: Path, config: Settings, timeout_s: float,
+                       threads: int = -1) -> tuple[float, dict] | dict:
+    """:func:`joint_baseline` in a child process, stopped after ``timeout_s`` seconds: its ``(seconds, result)``,
+    or, where it was stopped, what it reached (``stopped_s``, the stage it was in and when each stage started):
+    a measured lower bound for a cell whose joint side would take hours."""
+    ctx = mp.get_context("spawn")  # a clean process: torch's and COLMAP's threads of this one are not forked
+    queue = ctx.Queue()
+    child = ctx.Process(target=_joint_child, args=(queue, data, car, store, config, threads), daemon=True)
+    child.start()
+    deadline, started = time.perf_counter() + timeout_s, None  # the clock starts with its features, as the result's
+    stages: dict[str, float] = {}
+    while True:
+        left = deadline - time.perf_counter()
+        try:
+            kind, payload = queue.get(timeout=max(left, 0.01))
+        except Empty:
+            if left > 0 and child.is_alive():
+                continue
+            child.kill()
+            child.join()
+            stopped = time.perf_counter() - (started or deadline - timeout_s)
+            reached = max(stages, key=stages.get) if stages else "starting"
+            print(f"joint: stopped after {stopped:.0f} s in its {reached} stage (started at {stages})", flush=True)
+            return {"stopped_s": stopped, "stage": reached, "stage_started_s": stages}
+        if kind == "stage":
+            stages[payload[0]] = payload[1]
+            if started is None:
+                started = time.perf_counter()
+                deadline = started + timeout_s
+        else:
+            child.join()
+            return payload
+
+
+def _joint_child(queue: Any, data: Path, car: str, store: Path, config: Settings, threads: int) -> None:
+    queue.put(("done", joint_baseline(data, car, store, config, threads,
+                                      stage=lambda name, s: queue.put(("stage", (name, s))))))
 
 
 def score_joint(rec: pycolmap.Reconstruction, truths: dict[str, GroundTruth]) -> dict[str, object]:
@@ -177,11 +241,14 @@ def dc_pairs_matched(store: Path, videos: list[VideoSource]) -> int:
 
 
 def scaling_cell(videos: list[VideoSource], n: int, frames: int, work: Path, joint_max_pairs: int,
-                 budgets: tuple[int, ...] = (0,)) -> dict:
+                 budgets: tuple[int, ...] = (0,), joint_timeout_s: float = 0.0,
+                 joint_timeout_ratio: float = 0.0) -> dict:
     """Both sides on the first ``n`` videos at ``frames`` sampled frames each (the joint side only where its
     exhaustive matching stays under ``joint_max_pairs``); divide and conquer once per pair budget in ``budgets``
     (0: every video pair, the paper's), the first budget's figures the row's ``dc_*``, the others' keyed
-    ``budget_K``."""
+    ``budget_K``. With ``joint_timeout_s`` the joint side runs in a child process on every core and is stopped
+    after that long (``joint_stopped_s``: a lower bound of its time), or with ``joint_timeout_ratio`` after that
+    many times the cell's divide-and-conquer time (the ratio is then at least that)."""
     cell = work / f"{n}x{frames}"
     data, store = subset_root(videos, n, cell), cell / "store"
     row = dc_cell(videos, n, frames, data, store, budgets[0])
@@ -193,7 +260,15 @@ def scaling_cell(videos: list[VideoSource], n: int, frames: int, work: Path, joi
     exhaustive = (n * frames) * (n * frames - 1) // 2
     row["joint_pairs_exhaustive"] = exhaustive
     if exhaustive <= joint_max_pairs:
-        joint_s, joint = joint_baseline(data, car, store, config)
+        timeout = joint_timeout_s or joint_timeout_ratio * row["dc_align_s"]
+        timed = (joint_with_timeout(data, car, store, config, timeout) if timeout > 0
+                 else joint_baseline(data, car, store, config))
+        if isinstance(timed, dict):  # stopped: what it reached
+            row.update(joint_stopped_s=timed["stopped_s"], joint_stage=timed["stage"],
+                       joint_stage_started_s=timed["stage_started_s"])
+            print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
+            return row
+        joint_s, joint = timed
         row.update(joint_s=joint_s, joint_registered=joint["registered_fraction"], joint_pck8=joint["pck"][7],
                    joint_pairs=joint["pairs_matched"], joint_features_s=joint["seconds_features"],
                    joint_matching_s=joint["seconds_matching"], joint_sfm_s=joint["seconds_sfm"],
@@ -258,11 +333,12 @@ def predict_joint(model: dict[str, float], frames: int) -> float:
 
 
 def scaling(work: Path, counts: list[int], frame_counts: list[int], joint_max_pairs: int,
-            budgets: tuple[int, ...] = (0,)) -> dict:
+            budgets: tuple[int, ...] = (0,), joint_timeout_s: float = 0.0, joint_timeout_ratio: float = 0.0) -> dict:
     videos = scaling_videos()
     if max(counts) > len(videos):
         raise SystemExit(f"the scale preset has {len(videos)} videos; asked for {max(counts)}")
-    rows = [scaling_cell(videos, n, frames, work, joint_max_pairs, budgets) for frames in frame_counts
+    rows = [scaling_cell(videos, n, frames, work, joint_max_pairs, budgets, joint_timeout_s, joint_timeout_ratio)
+            for frames in frame_counts
             for n in counts]
     for r in rows:
         for budget in budgets[1:]:
@@ -273,13 +349,13 @@ def scaling(work: Path, counts: list[int], frame_counts: list[int], joint_max_pa
     models = cost_models(rows)
     table = []
     for r in rows:
-        joint_s = r.get("joint_s")
-        modelled = joint_s is None and "joint" in models
-        joint_time = predict_joint(models["joint"], r["total_frames"]) if modelled else joint_s
+        joint_s, stopped = r.get("joint_s"), r.get("joint_stopped_s")
+        modelled = joint_s is None and stopped is None and "joint" in models
+        joint_time = predict_joint(models["joint"], r["total_frames"]) if modelled else (joint_s or stopped)
         table.append({"n x N": f"{r['videos']} x {r['frames']}", "dc s": r["dc_align_s"],
                       "dc pairs": r["dc_pairs"], "dc reg": r["dc_registered"], "dc pck@8": r["dc_pck8"],
                       "joint s": joint_time if joint_time is not None else float("nan"),
-                      "joint": "measured" if joint_s is not None else ("modelled" if modelled else "not run"),
+                      "joint": _joint_kind(joint_s, stopped, modelled),
                       "joint pairs": r["joint_pairs_exhaustive"], "joint reg": r.get("joint_registered", float("nan")),
                       "joint pck@8": r.get("joint_pck8", float("nan")),
                       "joint / dc": (joint_time / r["dc_align_s"]) if joint_time is not None else float("nan")})
@@ -288,6 +364,15 @@ def scaling(work: Path, counts: list[int], frame_counts: list[int], joint_max_pa
     for line in extrapolated["lines"]:
         print(line)
     return {"cells": rows, "models": models, "table": table, "extrapolated": extrapolated}
+
+
+def _joint_kind(joint_s: float | None, stopped_s: float | None, modelled: bool) -> str:
+    """How a row's joint time was found: measured, stopped (its time and ratio then lower bounds), or modelled."""
+    if joint_s is not None:
+        return "measured"
+    if stopped_s is not None:
+        return "stopped (>=)"
+    return "modelled" if modelled else "not run"
 
 
 def extrapolate(models: dict[str, dict[str, float]], frames: int) -> dict:
@@ -375,6 +460,11 @@ def main() -> None:
     ap.add_argument("--frames", type=int, nargs="+", default=[30, 60])
     ap.add_argument("--joint-max-pairs", type=int, default=12000,
                     help="run the joint side only up to this many exhaustive frame pairs (above: modelled)")
+    ap.add_argument("--joint-timeout", type=float, default=0.0, metavar="S",
+                    help="--scaling: run the joint side in a child process on every core and stop it after S seconds "
+                         "(its time is then a measured lower bound; 0: in this process, one torch thread, no limit)")
+    ap.add_argument("--joint-timeout-ratio", type=float, default=0.0, metavar="R",
+                    help="--scaling: as --joint-timeout, with S = R x the cell's divide-and-conquer time")
     ap.add_argument("--incremental", type=int, nargs="+", metavar="N",
                     help="add one video to N done ones, against a full rebuild (scale preset, first --frames)")
     ap.add_argument("--pair-budget", type=int, default=0, metavar="K",
@@ -396,7 +486,8 @@ def main() -> None:
                 if not args.pair_budget:
                     ap.error("--budget-only needs --pair-budget K")
                 budgets = (args.pair_budget,)
-            result["scaling"] = scaling(work, args.videos, args.frames, args.joint_max_pairs, budgets)
+            result["scaling"] = scaling(work, args.videos, args.frames, args.joint_max_pairs, budgets,
+                                        args.joint_timeout, args.joint_timeout_ratio)
         if args.incremental:
             result["incremental"] = incremental(work, args.incremental, args.frames[0], args.pair_budget,
                                                 args.grounding_warm_start)
