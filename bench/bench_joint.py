@@ -150,16 +150,18 @@ def joint_with_timeout(data: Path, car: str, store: Path, config: Settings, time
     while True:
         left = deadline - time.perf_counter()
         try:
-            kind, payload = queue.get(timeout=max(left, 0.01))
+            kind, payload = queue.get(timeout=min(max(left, 0.01), 5.0))  # and see to a child that died
         except Empty:
             if left > 0 and child.is_alive():
                 continue
+            died = None if child.is_alive() else child.exitcode  # before its time: out of memory, a crash
             child.kill()
             child.join()
             stopped = time.perf_counter() - (started or deadline - timeout_s)
             reached = max(stages, key=stages.get) if stages else "starting"
-            print(f"joint: stopped after {stopped:.0f} s in its {reached} stage (started at {stages})", flush=True)
-            return {"stopped_s": stopped, "stage": reached, "stage_started_s": stages}
+            how = "stopped" if died is None else f"died (exit code {died})"
+            print(f"joint: {how} after {stopped:.0f} s in its {reached} stage (started at {stages})", flush=True)
+            return {"stopped_s": stopped, "stage": reached, "stage_started_s": stages, "died": died}
         if kind == "stage":
             stages[payload[0]] = payload[1]
             if started is None:
@@ -265,7 +267,7 @@ def scaling_cell(videos: list[VideoSource], n: int, frames: int, work: Path, joi
                  else joint_baseline(data, car, store, config))
         if isinstance(timed, dict):  # stopped: what it reached
             row.update(joint_stopped_s=timed["stopped_s"], joint_stage=timed["stage"],
-                       joint_stage_started_s=timed["stage_started_s"])
+                       joint_stage_started_s=timed["stage_started_s"], joint_died=timed["died"])
             print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
             return row
         joint_s, joint = timed
@@ -349,7 +351,7 @@ def scaling(work: Path, counts: list[int], frame_counts: list[int], joint_max_pa
     models = cost_models(rows)
     table = []
     for r in rows:
-        joint_s, stopped = r.get("joint_s"), r.get("joint_stopped_s")
+        joint_s, stopped = r.get("joint_s"), (None if r.get("joint_died") is not None else r.get("joint_stopped_s"))
         modelled = joint_s is None and stopped is None and "joint" in models
         joint_time = predict_joint(models["joint"], r["total_frames"]) if modelled else (joint_s or stopped)
         table.append({"n x N": f"{r['videos']} x {r['frames']}", "dc s": r["dc_align_s"],

@@ -16,6 +16,7 @@ known cameras.
 from __future__ import annotations
 
 import json
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,6 +50,24 @@ __all__ = [
 ]
 
 _EMPTY = np.zeros((0, 2), np.int64)
+
+# Each thread's scratch for the (chunk, M) score matrices of mutual_nearest_neighbours, reused across calls. A fresh
+# 8 MB matrix per chunk fragmented glibc's heap once its dynamic mmap threshold rose: 0.2-2.2 MB of resident memory
+# per matched pair on 2 torch threads, so a joint model's 180k pairs ran out of 24 GB; reused, the matches are
+# identical at the same speed (docs/benchmarks.md, "Session 25").
+_SCRATCH = threading.local()
+
+
+def _score_buffer(rows: int, cols: int, device: Any) -> Any:
+    """A contiguous ``(rows, cols)`` float32 view of this thread's scratch on ``device``, grown as needed; its
+    values are whatever a previous call left there."""
+    import torch
+
+    buffers = _SCRATCH.__dict__.setdefault("buffers", {})
+    flat = buffers.get(device)
+    if flat is None or flat.numel() < rows * cols:
+        flat = buffers[device] = torch.empty(rows * cols, dtype=torch.float32, device=device)
+    return flat[: rows * cols].view(rows, cols)
 
 #: Default settings per matcher. ``mnn`` is the paper's matcher; ``lightglue`` needs shipped weights.
 MATCHER_PRESETS: dict[str, dict[str, Any]] = {
@@ -153,10 +172,11 @@ def mutual_nearest_neighbours(
         col_best = torch.full((m,), -float("inf"), dtype=torch.float32, device=dev)  # best score per column
         for start in range(0, n, chunk):
             stop = min(n, start + chunk)
+            score = _score_buffer(stop - start, m, dev)
             if unit:
-                score = ta[start:stop] @ tb.T
+                torch.mm(ta[start:stop], tb.T, out=score)
             else:
-                score = torch.addmm(-sq_b[None, :], ta[start:stop], tb.T, alpha=2.0).sub_(sq_a[start:stop, None])
+                torch.addmm(-sq_b[None, :], ta[start:stop], tb.T, alpha=2.0, out=score).sub_(sq_a[start:stop, None])
             if want_second:
                 top = torch.topk(score, 2, dim=1, largest=True, sorted=True)
                 best[start:stop], nn_ab[start:stop] = top.values[:, 0], top.indices[:, 0]
