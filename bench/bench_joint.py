@@ -2,6 +2,8 @@
 
     python bench/bench_joint.py --data data/demo --car honda_civic_8g --work /tmp/joint
     python bench/bench_joint.py --scaling --work /tmp/scaling        # n = 2, 5, 10 videos x N = 30, 60 frames
+    python bench/bench_joint.py --scaling --videos 10 --frames 60 --pair-budget 2 --budget-only \
+        --joint-max-pairs 200000 --joint-timeout-ratio 11 --work /tmp/s25   # the 10 x 60 joint side measured
     python bench/bench_joint.py --incremental 4 9 --work /tmp/incr   # add one video to n done ones
     python bench/bench_joint.py --incremental 9 --pair-budget 2 --grounding-warm-start 10 --work /tmp/incr_budget
 
@@ -9,6 +11,9 @@
 both sides on its first n videos at N sampled frames each; the joint side only where its exhaustive
 matching stays under ``--joint-max-pairs`` frame pairs (above, it would take hours on 2 cores), and the
 curve is extrapolated from stated cost models fitted on the measured cells (:func:`cost_models`).
+``--joint-timeout S`` / ``--joint-timeout-ratio R`` run a cell's joint side in a child process on every core and
+stop it after S seconds (or R x the cell's divide-and-conquer time): its time is then measured, or a measured
+lower bound where it was stopped.
 ``--incremental`` times, for each n, a full run of n videos, then the run after one more video arrives
 (its own chain, its n pairs, the per-car and shared assets), against a full rebuild of all n + 1;
 ``--pair-budget K`` runs all of that with ``howto3d run --pair-budget K`` and adds a rebuild that aligns every

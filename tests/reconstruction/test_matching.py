@@ -174,6 +174,25 @@ def test_mnn_chunking_matches_brute_force() -> None:
         np.testing.assert_array_equal(mutual_nearest_neighbours(a, b, chunk_size=chunk), expected)
 
 
+def test_mnn_reused_scratch_gives_each_call_its_own_answer() -> None:
+    """Calls of growing and shrinking sizes, unit and unnormalised rows, in a row and from two threads at once: each
+    thread reuses its one score scratch (matching's _score_buffer), so no call may see another's scores."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(7)
+    cases = []
+    for n, m, unit in ((300, 400, True), (40, 30, True), (350, 500, False), (120, 400, True), (7, 600, False)):
+        a, b = rng.normal(size=(n, 16)).astype(np.float32), rng.normal(size=(m, 16)).astype(np.float32)
+        cases.append((_unit(a), _unit(b)) if unit else (a, b))
+    expected = [_brute_force_mnn(a, b) for a, b in cases]
+    for (a, b), want in zip(cases, expected, strict=True):
+        np.testing.assert_array_equal(mutual_nearest_neighbours(a, b, chunk_size=64), want)
+    with ThreadPoolExecutor(2) as pool:  # the two threads interleave their calls
+        got = list(pool.map(lambda case: mutual_nearest_neighbours(*case, chunk_size=32), cases * 4))
+    for result, want in zip(got, expected * 4, strict=True):
+        np.testing.assert_array_equal(result, want)
+
+
 def test_mnn_unnormalised_descriptors_use_l2() -> None:
     """Rows of different norms: nearest neighbours in L2, not by dot product."""
     rng = np.random.default_rng(6)
