@@ -115,15 +115,17 @@ def joint_baseline(data: Path, car: str, store: Path, config: Settings, threads:
         model = reconstruct_video(f"{car} (joint)", names, features, pairs, dict(zip(names, images, strict=True)),
                                   SfmConfig(min_registered_fraction=0.0, random_seed=config.seed),
                                   progress=lambda msg: print(f"joint: {msg}", flush=True))
-        rec = model.reconstruction
+        rec, steps = model.reconstruction, {k: v for k, v in model.stats.items() if k.endswith("_seconds")}
+        print(f"joint: SfM steps {({k: round(v) for k, v in steps.items()})}", flush=True)
         (store.parent / "joint_model").mkdir(parents=True, exist_ok=True)
         rec.write(str(store.parent / "joint_model"))  # for inspection (COLMAP binary)
     except ReconstructionError as exc:
         print(f"joint reconstruction failed: {exc}")
-        rec = None
+        rec, steps = None, {}
     seconds = time.perf_counter() - t0
     result: dict[str, object] = {"frames": len(names), "pairs_matched": len(pairs), "seconds_features": t_feat,
-                                 "seconds_matching": t_match, "seconds_sfm": seconds - t_feat - t_match}
+                                 "seconds_matching": t_match, "seconds_sfm": seconds - t_feat - t_match,
+                                 "sfm_step_seconds": steps}
     if rec is None:
         result.update(registered_fraction=0.0, pck=np.zeros(30).tolist(), videos_in_model=0)
         return seconds, result

@@ -301,12 +301,17 @@ def _reconstruct_once(video: str, names: Sequence[str], features: Sequence[Featu
         db_path = tmp_path / "database.db"
         pairs = build_database(db_path, names, features, matches, config)
         pycolmap.verify_matches(str(db_path), str(pairs), _verification_options(config))
-        say(f"{video}: verified {usable} pairs in {time.perf_counter() - t0:.1f} s, mapping")
+        verified = time.perf_counter() - t0
+        say(f"{video}: verified {usable} pairs in {verified:.1f} s, mapping")
         (tmp_path / "images").mkdir()
         models = run_mapper(db_path, tmp_path / "images", tmp_path / "sparse", config, len(names))
+    mapped = time.perf_counter() - t0
     model = _keep_largest(video, list(models.values()), names, images, config)
     if config.sanity_check:
         model = _sane(model, features, matches, config, say)
+    # where the step's time goes, for profiles (the database build counts with the verification)
+    model.stats.update(verify_seconds=verified, mapping_seconds=mapped - verified,
+                       sanity_check_seconds=time.perf_counter() - t0 - mapped)
     if config.final_ba_loss_px > 0:
         t1 = time.perf_counter()
         model.reconstruction, figures = refine_model(model.reconstruction, config)
