@@ -106,9 +106,8 @@ def joint_baseline(data: Path, car: str, store: Path, config: Settings, threads:
         features = [extractor.extract(im) for im in images]
         t_feat = time.perf_counter() - t0
         say("matching", t_feat)
-        total = len(features) * (len(features) - 1) // 2
         pairs = match_exhaustive(features, create_matcher(config.matcher, config.features),
-                                 progress=_matching_progress(total, t0))
+                                 progress=_matching_progress(t0))
     t_match = time.perf_counter() - t0 - t_feat
     say("sfm", t_feat + t_match)
     try:
@@ -133,12 +132,10 @@ def joint_baseline(data: Path, car: str, store: Path, config: Settings, threads:
     return seconds, result
 
 
-def _matching_progress(total: int, t0: float) -> Callable[[int, int], None]:
-    """A line at every tenth of the joint side's frame pairs, with the seconds so far."""
-    step = max(1, total // 10)
-
-    def report(done: int, _total: int) -> None:
-        if done % step == 0 or done == total:
+def _matching_progress(t0: float) -> Callable[[int, int], None]:
+    """A line at every tenth of the joint side's frame pairs, with the seconds since ``t0``."""
+    def report(done: int, total: int) -> None:
+        if done % max(1, total // 10) == 0 or done == total:
             print(f"joint: matched {done}/{total} frame pairs at {time.perf_counter() - t0:.0f} s", flush=True)
     return report
 
@@ -275,13 +272,12 @@ def scaling_cell(videos: list[VideoSource], n: int, frames: int, work: Path, joi
         if isinstance(timed, dict):  # stopped: what it reached
             row.update(joint_stopped_s=timed["stopped_s"], joint_stage=timed["stage"],
                        joint_stage_started_s=timed["stage_started_s"], joint_died=timed["died"])
-            print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
-            return row
-        joint_s, joint = timed
-        row.update(joint_s=joint_s, joint_registered=joint["registered_fraction"], joint_pck8=joint["pck"][7],
-                   joint_pairs=joint["pairs_matched"], joint_features_s=joint["seconds_features"],
-                   joint_matching_s=joint["seconds_matching"], joint_sfm_s=joint["seconds_sfm"],
-                   joint_videos_in_model=joint["videos_in_model"])
+        else:
+            joint_s, joint = timed
+            row.update(joint_s=joint_s, joint_registered=joint["registered_fraction"], joint_pck8=joint["pck"][7],
+                       joint_pairs=joint["pairs_matched"], joint_features_s=joint["seconds_features"],
+                       joint_matching_s=joint["seconds_matching"], joint_sfm_s=joint["seconds_sfm"],
+                       joint_videos_in_model=joint["videos_in_model"])
     print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
     return row
 

@@ -305,13 +305,15 @@ def _reconstruct_once(video: str, names: Sequence[str], features: Sequence[Featu
         say(f"{video}: verified {usable} pairs in {verified:.1f} s, mapping")
         (tmp_path / "images").mkdir()
         models = run_mapper(db_path, tmp_path / "images", tmp_path / "sparse", config, len(names))
-    mapped = time.perf_counter() - t0
     model = _keep_largest(video, list(models.values()), names, images, config)
+    mapped = time.perf_counter() - t0
+    # where the step's time goes, for profiles (the database build counts with the verification); _sane keeps no
+    # earlier stats, so they are recorded after it
+    steps = {"verify_seconds": verified, "mapping_seconds": mapped - verified}
     if config.sanity_check:
         model = _sane(model, features, matches, config, say)
-    # where the step's time goes, for profiles (the database build counts with the verification)
-    model.stats.update(verify_seconds=verified, mapping_seconds=mapped - verified,
-                       sanity_check_seconds=time.perf_counter() - t0 - mapped)
+        steps["sanity_check_seconds"] = time.perf_counter() - t0 - mapped
+    model.stats.update(steps)
     if config.final_ba_loss_px > 0:
         t1 = time.perf_counter()
         model.reconstruction, figures = refine_model(model.reconstruction, config)
