@@ -103,8 +103,9 @@ def run_config(data: Path, store: Path, car: str, flags: list[str], code: Path |
     folder first on PYTHONPATH and the working directory, so that ``howto3d`` and the worker processes its fork
     server starts, whose module path begins with the working directory, all import that code's packages)."""
     shutil.rmtree(store, ignore_errors=True)
-    cmd = [HOWTO3D, "run", "--data", str(data), "--store", str(store), "--car", car, "--stages", "videos",
-           "--workers", str(workers), "--keep-going", *flags]
+    # `python -m howto3d.cli` rather than the console script: it runs the checkout's own entry point, whichever
+    cmd = [sys.executable, "-m", "howto3d.cli", "run", "--data", str(data), "--store", str(store), "--car", car,
+           "--stages", "videos", "--workers", str(workers), "--keep-going", *flags]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(code), os.environ.get("PYTHONPATH")]))
            } if code else None
     log(("PYTHONPATH=" + str(code) + " " if code else "") + shlex.join(cmd))

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import math
 import os
 import sys
+import threading
 from pathlib import Path
 
 import pandas as pd
@@ -70,6 +72,9 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     config = _config(args)  # bad settings fail here, before Dagster and torch are imported
+    from howto3d.workers import start_worker_server
+
+    start_worker_server(config)  # the workers' fork server imports on another core while this process does
     from howto3d.runner import reconstruction_summary, run_pipeline
 
     outcomes = run_pipeline(config, car=args.car, force=args.force, stages=tuple(args.stages))
@@ -475,5 +480,22 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def entry() -> None:
+    """The ``howto3d`` program: :func:`main`, then a prompt exit.
+
+    A command that ran the pipeline holds torch, COLMAP, MediaPipe and Dagster, and Python's own teardown of them
+    (collecting every object, then the native libraries' destructors) took 1.6-1.9 s after the work was done. Nothing
+    there is ours to finish: every artifact is written atomically and closed, and the exit handlers (logging,
+    multiprocessing, Dagster's) still run; so the process leaves without the teardown."""
+    code = main()
+    for thread in threading.enumerate():  # what Python's exit would wait for
+        if thread is not threading.current_thread() and not thread.daemon:
+            thread.join()
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

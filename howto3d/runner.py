@@ -8,11 +8,8 @@ progress line is printed for every step.
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
-import multiprocessing.forkserver
 import os
 import queue
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -38,6 +35,7 @@ from assets.registration import (
 )
 from howto3d.progress import Printer, RunOutcome, progress_logger, run_outcome
 from howto3d.safety import launch_tags, store_lock, sweep_dead_runs, sweep_scratch
+from howto3d.workers import worker_context
 from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.data_root import VideoSource, car_models, scan_data_root, scan_report
 from pipeline.common.store import GROUNDING_DATA, NARRATION, SFM_MODEL, Store
@@ -315,7 +313,7 @@ def _side_worker(config: Settings, out: Printer) -> Iterator[Callable[[PlannedRu
     """``submit(part)``: the part's future outcome from one worker process. The process is started in a thread,
     because the first fork waits for the fork server's imports (3 s), and the parts run here meanwhile; the
     thread only forwards parts, outcomes and progress lines (Dagster runs in this thread alone)."""
-    ctx = _worker_context()
+    ctx = worker_context()
     parts: queue.SimpleQueue[tuple[PlannedRun, Future] | None] = queue.SimpleQueue()
     environ, cwd = dict(os.environ), os.getcwd()  # the worker's, as this thread's now
 
@@ -325,6 +323,7 @@ def _side_worker(config: Settings, out: Printer) -> Iterator[Callable[[PlannedRu
                 lines = manager.Queue()
                 with ProcessPoolExecutor(1, mp_context=ctx, initializer=_worker_init,
                                          initargs=(config, lines, environ, cwd)) as pool:
+                    pool.submit(int)  # the pool forks its worker on a first task: now, while the frames decode
                     while (item := parts.get()) is not None:
                         part, result = item
                         future = pool.submit(_worker_part, part)
@@ -391,43 +390,8 @@ def _worker_part(run: PlannedRun) -> RunOutcome:
     return _run_part(_WORKER["engine"], run)  # type: ignore[arg-type]
 
 
-# Worker processes are forked from a fork server that imports these once (a plain fork would copy the parent's
-# torch threads and SQLite connections; a spawned worker re-imports them, about 10 s of CPU each on 2 cores).
-WORKER_PRELOAD = ("torch", "pycolmap", "cv2", "dagster", "assets.definitions", "howto3d.runner")
-
-
-def _worker_context() -> multiprocessing.context.BaseContext:
-    """The fork-server context of the worker processes, its server started (once per process) with this process's
-    module path (:func:`parent_module_path`)."""
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(list(WORKER_PRELOAD))
-    with parent_module_path():
-        multiprocessing.forkserver.ensure_running()
-    return ctx
-
-
-@contextlib.contextmanager
-def parent_module_path() -> Iterator[None]:
-    """While the fork server starts: this process's module path as its PYTHONPATH, and no working directory in front.
-
-    CPython's fork server imports the preloaded modules with a module path of its own, which begins with the working
-    directory (it is handed the parent's ``sys.path`` and ignores it), so a command run from inside another checkout,
-    or from a folder with a package named like one of ours, had workers running other code than the parent."""
-    saved = {name: os.environ.get(name) for name in ("PYTHONPATH", "PYTHONSAFEPATH")}
-    os.environ["PYTHONPATH"] = os.pathsep.join(entry or os.getcwd() for entry in sys.path)
-    os.environ["PYTHONSAFEPATH"] = "1"
-    try:
-        yield
-    finally:
-        for name, value in saved.items():
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
-
-
 def _run_parallel(config: Settings, runs: list[PlannedRun], out: Printer, workers: int) -> list[RunOutcome]:
-    ctx = _worker_context()
+    ctx = worker_context()
     with ctx.Manager() as manager:  # a manager's queue: a worker dying mid-write cannot wedge the others
         lines = manager.Queue()
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init,

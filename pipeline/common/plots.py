@@ -9,16 +9,29 @@ from __future__ import annotations
 import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.pictures import PALETTE, top_view_axes
 
+if TYPE_CHECKING:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
 FORMATS = {".png": "png", ".svg": "svg"}
 BASELINES = ("chance", "majority")  # drawn dashed, grey-ish: what a curve must beat
+
+
+def _figure(figsize: tuple[float, float], dpi: int) -> tuple[Figure, FigureCanvasAgg]:
+    """A figure on its own Agg canvas. matplotlib is imported here, not with the module: it costs every process
+    that imports the asset graph about 0.4 s (with pyparsing), and most of them never draw."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, dpi=dpi, layout="constrained")
+    return fig, FigureCanvasAgg(fig)
 
 
 def plot_curves(path: Path, x: Sequence[float], curves: Mapping[str, Sequence[float]], title: str, xlabel: str,
@@ -28,8 +41,7 @@ def plot_curves(path: Path, x: Sequence[float], curves: Mapping[str, Sequence[fl
     fmt = FORMATS.get(path.suffix.lower())
     if fmt is None:
         raise ValueError(f"{path}: plots are written as {' or '.join(FORMATS)}")
-    fig = Figure(figsize=(6.4, 4.2), dpi=120, layout="constrained")
-    FigureCanvasAgg(fig)
+    fig, _ = _figure((6.4, 4.2), dpi=120)
     ax = fig.add_subplot()
     for name, ys in curves.items():
         baseline = name in BASELINES
@@ -53,8 +65,7 @@ def top_view_image(points: np.ndarray, colours: np.ndarray, cameras: Mapping[str
     everything = np.concatenate([np.asarray(points, float).reshape(-1, 3), *centres])
     basis = top_view_axes(points if len(points) >= 3 else everything)
     origin = np.median(everything, axis=0) if len(everything) else np.zeros(3)
-    fig = Figure(figsize=(size_px / 100, size_px / 100), dpi=100, layout="constrained")
-    canvas = FigureCanvasAgg(fig)
+    fig, canvas = _figure((size_px / 100, size_px / 100), dpi=100)
     ax = fig.add_subplot()
     if len(points):
         xy = (np.asarray(points, float) - origin) @ basis[:2].T

@@ -90,6 +90,7 @@ def test_killed_run_is_marked_failed_and_a_waiting_run_finishes_only_what_is_mis
         if locals().get("second") is not None and second.poll() is None:
             second.kill()
     assert second.returncode == 0, out
+    assert out.rstrip().splitlines()[-1].startswith(video.label), out  # the summary's last row came through the pipe
     assert "marked run" in out and "failed: its process" in out
     assert "removed 1 temporary folder(s) left by killed runs" in out
     instance = store_instance(store)

@@ -140,10 +140,10 @@ def test_the_code_location_runs_ui_runs_on_the_configured_executor(tiny_data: Pa
 
 WORKER_IMPORTS = """
 from concurrent.futures import ProcessPoolExecutor
-from howto3d import runner
+from howto3d import workers
 
 if __name__ == "__main__":
-    with ProcessPoolExecutor(1, mp_context=runner._worker_context()) as pool:  # the workers' context, as a run's
+    with ProcessPoolExecutor(1, mp_context=workers.worker_context()) as pool:  # the workers' context, as a run's
         print(pool.submit(eval, "__import__('resources').__file__").result())
 """
 

@@ -1,0 +1,65 @@
+"""The fork server that ``howto3d run``'s worker processes are forked from (no Dagster or torch import here).
+
+Worker processes are forked from a fork server that imports :data:`WORKER_PRELOAD` once: a plain fork would copy
+the parent's torch threads and SQLite connections, and a spawned worker re-imports them (about 10 s of CPU each on
+2 cores). :func:`start_worker_server` starts that server as the command starts, so its imports (about 3 s) run on an
+idle core while the command imports and plans, and a lone video's side lane starts as soon as its frames are done.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import multiprocessing.context
+import multiprocessing.forkserver
+import os
+import sys
+from collections.abc import Iterator
+
+from pipeline.settings import Settings
+
+WORKER_PRELOAD = ("torch", "pycolmap", "cv2", "dagster", "assets.definitions", "howto3d.runner")
+
+
+def uses_workers(config: Settings) -> bool:
+    """Whether ``howto3d run`` with these settings may fork worker processes (a pool, or a lone video's side
+    lane): the local executor with two workers or more."""
+    return config.executor == "local" and config.workers > 1
+
+
+def start_worker_server(config: Settings) -> None:
+    """Start the fork server now where this command may use workers: it imports while the command does.
+
+    Returns at once: the server imports in its own process, and the first fork waits for it."""
+    if uses_workers(config):
+        worker_context()
+
+
+def worker_context() -> multiprocessing.context.BaseContext:
+    """The fork-server context of the worker processes, its server started (once per process) with this process's
+    module path (:func:`parent_module_path`)."""
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(list(WORKER_PRELOAD))
+    with parent_module_path():
+        multiprocessing.forkserver.ensure_running()
+    return ctx
+
+
+@contextlib.contextmanager
+def parent_module_path() -> Iterator[None]:
+    """While the fork server starts: this process's module path as its PYTHONPATH, and no working directory in front.
+
+    CPython's fork server imports the preloaded modules with a module path of its own, which begins with the working
+    directory (it is handed the parent's ``sys.path`` and ignores it), so a command run from inside another checkout,
+    or from a folder with a package named like one of ours, had workers running other code than the parent."""
+    saved = {name: os.environ.get(name) for name in ("PYTHONPATH", "PYTHONSAFEPATH")}
+    os.environ["PYTHONPATH"] = os.pathsep.join(entry or os.getcwd() for entry in sys.path)
+    os.environ["PYTHONSAFEPATH"] = "1"
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
