@@ -34,7 +34,8 @@ VERSIONS: dict[str, str] = {
     names.SIMILARITY_EDGE: "4",
     names.SFM_REPORT: "1",
     names.ALIGNMENT_GRAPH: "2",
-    names.MERGED_MODEL: "2",  # 2: bundle-adjusted with cross-video tracks (pipeline.alignment.joint_refinement)
+    # 2: bundle-adjusted with cross-video tracks (pipeline.alignment.joint_refinement); 3: 10 Ceres iterations
+    names.MERGED_MODEL: "3",
     names.GROUNDING_DATA: "1",
     names.PHRASE_LOCATIONS: "1",
     names.GROUNDING_MODEL: "1",

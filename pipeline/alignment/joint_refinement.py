@@ -41,9 +41,11 @@ class RefinementConfig:
     inlier_threshold: float = AlignmentConfig.inlier_threshold  # ... and a RANSAC inlier under the edge (x extent)
     loss_scale_px: float = 1.0  # Cauchy loss scale of the bundle adjustment
     max_error_px: float = 4.0  # points reprojecting worse than this after the adjustment are removed
-    # Ceres iterations: from the merged starting point 20 reach what 100 do (demo car, 120 frames: 0.347 against
-    # 0.346 cm median camera error, 8.5 s against 31 s; real splits within 0.01 cm / 0.01 %)
-    max_iterations: int = 20
+    # Ceres iterations: from the merged starting point 20 reached what 100 do (demo car, 120 frames: 0.347 against
+    # 0.346 cm median camera error, 8.5 s against 31 s; real splits within 0.01 cm / 0.01 %), and 10 what 20 do
+    # (session 26: median camera error equal or lower on the demo cars, a `real` bench car, the 10 x 60 cell and
+    # the three real splits; 0.54-0.71x the time; docs/benchmarks.md "The merged model's refinement at 10 iterations")
+    max_iterations: int = 10
 
 
 @dataclass
