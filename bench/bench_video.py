@@ -25,6 +25,9 @@ of an earlier commit), right before this code's run:
 
     git worktree add /tmp/base HEAD~1
     .venv/bin/python bench/bench_video.py --only demo1 demo60 --configs after --against /tmp/base
+
+``--repeat K`` runs each configuration K times, alternating with CHECKOUT's runs (rows ``#1`` ... ``#K``): on a shared
+machine one pair of runs is not enough to see a 10 % change.
 """
 
 from __future__ import annotations
@@ -169,6 +172,8 @@ def main() -> None:
                          "it first ('<config> @ base'), then with this code, one after the other")
     ap.add_argument("--workers", type=int, default=1,
                     help="howto3d run --workers (default 1: one process, COLMAP on every core)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="run each configuration this many times, interleaved with --against's (default 1)")
     ap.add_argument("--json", help="also write the results to this file")
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -181,11 +186,14 @@ def main() -> None:
         data, car, flags = set_source(name, demo, args.real.resolve(), args.store.resolve())
         results[name] = {}
         for c in args.configs:
-            if args.against:
-                results[name][f"{c} @ base"] = run_config(data, args.store.resolve() / f"{name}_{c}_base", car,
-                                                          flags + CONFIGS[c], args.against.resolve(), args.workers)
-            results[name][c] = run_config(data, args.store.resolve() / f"{name}_{c}", car, flags + CONFIGS[c],
-                                          workers=args.workers)
+            for k in range(1, args.repeat + 1):  # interleaved: base, this, base, this, ...
+                run = f" #{k}" if args.repeat > 1 else ""
+                if args.against:
+                    results[name][f"{c} @ base{run}"] = run_config(
+                        data, args.store.resolve() / f"{name}_{c}_base", car, flags + CONFIGS[c],
+                        args.against.resolve(), args.workers)
+                results[name][f"{c}{run}"] = run_config(data, args.store.resolve() / f"{name}_{c}", car,
+                                                        flags + CONFIGS[c], workers=args.workers)
     table = report(results)
     if args.json:
         Path(args.json).write_text(json.dumps({"results": results, "wall_s": time.perf_counter() - t0}, indent=1,
