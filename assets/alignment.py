@@ -30,7 +30,7 @@ from pipeline.alignment.alignment_graph import AlignmentEdge, AlignmentGraphArti
 from pipeline.alignment.global_descriptors import GlobalDescriptors, describe_images
 from pipeline.alignment.joint_refinement import RefinementReport, graph_tracks, refine_merged
 from pipeline.alignment.matches_3d import Matches3D, VideoView
-from pipeline.alignment.merged_model import MergedModel, merge_models, sim3_table, top_view_by_video
+from pipeline.alignment.merged_model import MergedModel, merge_models, sim3_table
 from pipeline.alignment.second_chance import pair_matches_3d
 from pipeline.alignment.similarity import EDGE_SUMMARY_COLUMNS, SimilarityEdge, edges_table
 from pipeline.alignment.verification import fit_edge
@@ -263,12 +263,12 @@ def build_car_alignment_assets() -> list[AssetsDefinition]:
         context.log.info(f"{car_key}: merged model refinement: {report.reason or 'done'}, {report.cross_tracks} "
                          f"cross-video tracks, reprojection {report.reprojection_before_px:.2f} -> "
                          f"{report.reprojection_after_px:.2f} px")
-        table = sim3_table(graph.reference or "", graph.to_reference, graph.paths)
-        return Output(MergedModel(car_key, rec, table), metadata={
+        merged = MergedModel(car_key, rec, sim3_table(graph.reference or "", graph.to_reference, graph.paths))
+        return Output(merged, metadata={
             "reference": graph.reference or "(none)", "videos": len(graph.to_reference),
             "images": rec.num_images(), "points3D": rec.num_points3D(), "refine_merged": alignment.refine_merged,
             **report.to_metadata(), "seconds": time.perf_counter() - t0, FINGERPRINT: merged_fingerprint(stamps.tags),
-            "top_view": MetadataValue.md(png_markdown(top_view_by_video(rec), "merged top view"))})
+            "top_view": MetadataValue.md(png_markdown(merged.top_view, "merged top view"))})
 
     return [alignment_graph, merged_model]
 

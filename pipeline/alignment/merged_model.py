@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -97,12 +98,18 @@ class MergedModel:
     reconstruction: pycolmap.Reconstruction
     sim3: pd.DataFrame
 
+    @cached_property
+    def top_view(self) -> np.ndarray:
+        """:func:`top_view_by_video` of the model, (H, W, 3) uint8, drawn once (the file and the asset's metadata
+        show the same picture; drawing it takes about a second for 600 images)."""
+        return top_view_by_video(self.reconstruction)
+
     def save(self, folder: Path) -> None:
         (folder / "model").mkdir()
         self.reconstruction.write(str(folder / "model"))
         self.reconstruction.export_PLY(str(folder / "points.ply"))
         write_parquet(folder / "sim3.parquet", self.sim3)
-        write_png(folder / "top_view.png", top_view_by_video(self.reconstruction))
+        write_png(folder / "top_view.png", self.top_view)
         write_json(folder / "meta.json", {"car": self.car})
 
     @classmethod
