@@ -318,6 +318,8 @@ def _side_worker(config: Settings, out: Printer) -> Iterator[Callable[[PlannedRu
     environ, cwd = dict(os.environ), os.getcwd()  # the worker's, as this thread's now
 
     def serve() -> None:
+        in_hand: list[tuple[PlannedRun, Future]] = []
+        ended = False  # the end of the parts was taken: nothing more is waiting
         try:
             with ctx.Manager() as manager:
                 lines = manager.Queue()
@@ -325,14 +327,18 @@ def _side_worker(config: Settings, out: Printer) -> Iterator[Callable[[PlannedRu
                                          initargs=(config, lines, environ, cwd)) as pool:
                     pool.submit(int)  # the pool forks its worker on a first task: now, while the frames decode
                     while (item := parts.get()) is not None:
-                        part, result = item
-                        future = pool.submit(_worker_part, part)
+                        in_hand[:] = [item]
+                        future = pool.submit(_worker_part, item[0])  # raises at once if the worker failed to start
                         while wait([future], timeout=0.2).not_done:
                             _drain(lines, out)
                         _drain(lines, out)
-                        _settle(result, future)
-        except Exception as exc:  # no worker: every part submitted fails with the reason
-            while (item := parts.get()) is not None:
+                        _settle(item[1], future)
+                        in_hand.clear()
+                    ended = True
+        except Exception as exc:  # no worker: the part in hand and every part submitted after it fail with the reason
+            for _, result in in_hand:
+                result.set_exception(exc)
+            while not ended and (item := parts.get()) is not None:
                 item[1].set_exception(exc)
 
     thread = threading.Thread(target=serve, name="howto3d-side-lane", daemon=True)

@@ -217,3 +217,20 @@ def test_a_video_run_splits_into_its_frames_its_side_lane_and_the_rest() -> None
     assert side_lanes(replace(run, asset_names=("frames", "alignment_features"))) is None  # nothing beside it
     assert side_lanes(replace(run, asset_names=("frames", "sfm_model"))) is None  # no side lane
     assert side_lanes(replace(run, kind="pair", asset_names=("matches_3d", "similarity_edge"))) is None
+
+
+def test_a_side_lane_whose_worker_cannot_start_fails_its_parts_instead_of_waiting(tmp_path: Path) -> None:
+    """The side lane's worker is forked before any part is handed to it; where it cannot start (here its store
+    cannot be opened), each part's outcome is that error, and the lane closes."""
+    from howto3d.runner import _side_worker
+
+    unopenable = tmp_path / "a_file"
+    unopenable.write_text("not a store")
+    config = tiny_run_settings(tmp_path / "data", unopenable, workers=2)
+    part = PlannedRun("car", "video", "car/video", ("alignment_features",), "test", "")
+    with _side_worker(config, print) as submit:
+        first, second = submit(part), submit(part)
+        for outcome in (first, second):
+            with pytest.raises(Exception) as failure:
+                outcome.result(timeout=240)
+            assert not isinstance(failure.value, TimeoutError)
