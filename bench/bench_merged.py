@@ -27,7 +27,7 @@ import pandas as pd
 from howto3d.tables import format_table
 from pipeline.alignment.joint_refinement import RefinementConfig, graph_tracks, refine_merged
 from pipeline.common.data_root import scan_data_root
-from pipeline.common.store import ALIGNMENT_GRAPH, MATCHES_3D, SFM_MODEL, SIMILARITY_EDGE, Store
+from pipeline.common.store import ALIGNMENT_GRAPH, MATCHES_3D, SFM_MODEL, SIMILARITY_EDGE, Store, pair_key
 from pipeline.evaluation.align import merged_camera_errors
 from pipeline.evaluation.groundtruth import load_ground_truth
 
@@ -47,10 +47,10 @@ def stored_inputs(store: Store, car: str, videos: list[str]) -> tuple[object, di
     graph = store.load(car, ALIGNMENT_GRAPH).graph
     models = {v: m.reconstruction for v in videos if (m := store.load_if_present(car, SFM_MODEL, v)) is not None}
     matches, edges = {}, {}
-    for edge in graph.edges:
-        for key in (f"{edge.source}~{edge.target}", f"{edge.target}~{edge.source}"):
-            if (found := store.load_if_present(car, MATCHES_3D, key)) is not None:
-                matches[key], edges[key] = found, store.load(car, SIMILARITY_EDGE, key)
+    for edge in graph.edges:  # an edge's source and target are its pair partition's, in order
+        key = pair_key(edge.source, edge.target)
+        if (found := store.load_if_present(car, MATCHES_3D, key)) is not None:
+            matches[key], edges[key] = found, store.load(car, SIMILARITY_EDGE, key)
     return graph, models, graph_tracks([(e.source, e.target) for e in graph.edges], matches, edges, models)
 
 

@@ -35,7 +35,7 @@ from assets.registration import (
 )
 from howto3d.progress import Printer, RunOutcome, progress_logger, run_outcome
 from howto3d.safety import launch_tags, store_lock, sweep_dead_runs, sweep_scratch
-from howto3d.workers import worker_context
+from howto3d.workers import uses_workers, worker_context
 from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.data_root import VideoSource, car_models, scan_data_root, scan_report
 from pipeline.common.store import GROUNDING_DATA, NARRATION, SFM_MODEL, Store
@@ -284,7 +284,7 @@ def _run_many(engine: Engine, config: Settings, runs: list[PlannedRun], out: Pri
     workers = min(config.workers, len(runs))
     if workers > 1:
         return _run_parallel(config, runs, out, workers)
-    lanes = side_lanes(runs[0]) if len(runs) == 1 and config.workers > 1 and config.executor == "local" else None
+    lanes = side_lanes(runs[0]) if len(runs) == 1 and uses_workers(config) else None
     if lanes is not None:
         return [_run_beside(engine, config, runs[0], lanes, out)]
     return [_run_one(engine, run, f"[{i}/{len(runs)}]", out) for i, run in enumerate(runs, 1)]
