@@ -27,7 +27,7 @@ from dagster import (
 )
 
 from pipeline.alignment.global_descriptors import GlobalDescriptors
-from pipeline.common.pictures import draw_keypoints, draw_top_view, png_markdown
+from pipeline.common.pictures import draw_keypoints, png_markdown
 from pipeline.common.report import ReportTable
 from pipeline.common.store import (
     FEATURE_MATCHES,
@@ -194,7 +194,7 @@ def build_video_assets() -> list[AssetsDefinition]:
             "sanity_removed": MetadataValue.md("\n".join(f"- {n}: {why}" for n, why in sorted(model.removed.items()))
                                                or "(none: every registered camera agrees with its two-view "
                                                   "geometries)"),
-            "top_view": MetadataValue.md(png_markdown(draw_top_view(model.reconstruction), "top view")),
+            "top_view": MetadataValue.md(png_markdown(model.top_view(), "top view")),
         })
         yield from check_results(SFM_MODEL, model_gates(model))
 

@@ -116,9 +116,21 @@ class SfmModel:
     # they are; pipeline.reconstruction.fallback); each registered image's points2D hold them all either way
     keypoints: str = ""
 
+    # the last top_view(): (the reconstruction it was drawn from, the picture)
+    _top_view: tuple[pycolmap.Reconstruction, np.ndarray] | None = field(default=None, init=False, repr=False,
+                                                                          compare=False)
+
     @property
     def registered_names(self) -> list[str]:
         return sorted(im.name for im in self.reconstruction.images.values() if im.has_pose)
+
+    def top_view(self) -> np.ndarray:
+        """:func:`draw_top_view` of the model, (H, W, 3) uint8, drawn once per reconstruction object: the stored
+        ``top_view.png`` and the asset's metadata show the same picture (each drawing took 0.15-0.2 s of a 30-frame
+        video's chain). Draw it once the model is final: a reconstruction changed in place is not drawn again."""
+        if self._top_view is None or self._top_view[0] is not self.reconstruction:
+            self._top_view = (self.reconstruction, draw_top_view(self.reconstruction))
+        return self._top_view[1]
 
     def save(self, folder: Path) -> None:
         (folder / "model").mkdir()
@@ -129,7 +141,7 @@ class SfmModel:
                                            "keypoints": self.keypoints})
         write_parquet(folder / "discarded_models.parquet",
                       pd.DataFrame(self.discarded, columns=["images", "points3D"]))
-        write_png(folder / "top_view.png", draw_top_view(self.reconstruction))
+        write_png(folder / "top_view.png", self.top_view())
 
     @classmethod
     def load(cls, folder: Path) -> SfmModel:

@@ -257,3 +257,29 @@ def test_the_asset_metadata_names_the_kept_camera_model() -> None:
     fallen_back = shown(upgrade, focal_y=1240.0)
     assert fallen_back["camera_model"] == "SIMPLE_RADIAL (the upgraded camera's adjustment ended implausible or failed)"
     assert fallen_back["final_ba_applied"] is True
+
+
+def test_the_top_view_is_drawn_once_for_the_file_and_again_for_another_reconstruction(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """The stored top_view.png is the picture the asset's metadata shows, drawn once; a model given another
+    reconstruction (as the final adjustment does) is drawn again."""
+    from pipeline.common.artifacts import read_png
+
+    drawn: list[pycolmap.Reconstruction] = []
+    real = sfm.draw_top_view
+
+    def counting(rec: pycolmap.Reconstruction) -> np.ndarray:
+        drawn.append(rec)
+        return real(rec)
+
+    monkeypatch.setattr(sfm, "draw_top_view", counting)
+    rec, _ = _lens_with_tangential_distortion(0)
+    model = SfmModel("test/lens", rec, sorted(im.name for im in rec.images.values()))
+    shown = model.top_view()
+    model.save(tmp_path)
+    assert drawn == [rec]
+    assert np.array_equal(read_png(tmp_path / "top_view.png"), shown)
+    assert shown.ndim == 3 and shown.shape[2] == 3 and shown.std() > 0  # a picture, not a blank
+    model.reconstruction = pycolmap.Reconstruction(rec)
+    model.top_view()
+    assert len(drawn) == 2 and drawn[1] is model.reconstruction
