@@ -318,7 +318,7 @@ def _side_worker(config: Settings, out: Printer) -> Iterator[Callable[[PlannedRu
     environ, cwd = dict(os.environ), os.getcwd()  # the worker's, as this thread's now
 
     def serve() -> None:
-        in_hand: list[tuple[PlannedRun, Future]] = []
+        in_hand: Future | None = None  # the outcome of the part the worker has
         ended = False  # the end of the parts was taken: nothing more is waiting
         try:
             with ctx.Manager() as manager:
@@ -327,17 +327,17 @@ def _side_worker(config: Settings, out: Printer) -> Iterator[Callable[[PlannedRu
                                          initargs=(config, lines, environ, cwd)) as pool:
                     pool.submit(int)  # the pool forks its worker on a first task: now, while the frames decode
                     while (item := parts.get()) is not None:
-                        in_hand[:] = [item]
+                        in_hand = item[1]
                         future = pool.submit(_worker_part, item[0])  # raises at once if the worker failed to start
                         while wait([future], timeout=0.2).not_done:
                             _drain(lines, out)
                         _drain(lines, out)
                         _settle(item[1], future)
-                        in_hand.clear()
+                        in_hand = None
                     ended = True
         except Exception as exc:  # no worker: the part in hand and every part submitted after it fail with the reason
-            for _, result in in_hand:
-                result.set_exception(exc)
+            if in_hand is not None:
+                in_hand.set_exception(exc)
             while not ended and (item := parts.get()) is not None:
                 item[1].set_exception(exc)
 
