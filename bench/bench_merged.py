@@ -16,13 +16,13 @@ on both parts (cm for fountain, % of the camera path for fox).
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import sys
 import time
 from pathlib import Path
 from types import ModuleType
 
 import pandas as pd
+from bench_video import load_bench_real  # this folder: the script's own
 
 from howto3d.tables import format_table
 from pipeline.alignment.joint_refinement import RefinementConfig, graph_tracks, refine_merged
@@ -30,16 +30,6 @@ from pipeline.common.data_root import scan_data_root
 from pipeline.common.store import ALIGNMENT_GRAPH, MATCHES_3D, SFM_MODEL, SIMILARITY_EDGE, Store, pair_key
 from pipeline.evaluation.align import merged_camera_errors
 from pipeline.evaluation.groundtruth import load_ground_truth
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def load_bench_real() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("bench_real", ROOT / "bench" / "bench_real.py")
-    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
-    sys.modules["bench_real"] = module
-    spec.loader.exec_module(module)  # type: ignore[union-attr]
-    return module
 
 
 def stored_inputs(store: Store, car: str, videos: list[str]) -> tuple[object, dict, dict]:
