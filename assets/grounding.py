@@ -13,6 +13,7 @@ model, for each supervision backend (see docs/orchestration.md for why it is not
 
 import time
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -46,7 +47,6 @@ from pipeline.common.store import (
 )
 from pipeline.evaluation.quality import grounding_data_gates, grounding_model_gates
 from pipeline.grounding.back_projection import model_points
-from pipeline.grounding.model import GroundingModels, train_backend
 from pipeline.grounding.narration import Narration
 from pipeline.grounding.training_pairs import (
     GroundingData,
@@ -77,6 +77,9 @@ from .checks import check_results, check_specs
 from .partitions import CARS, GROUNDING_GROUP, GROUNDING_KEY, PHRASE_KEY, VIDEOS, split_partition
 from .registration import FINGERPRINT, training_fingerprint
 from .versions import VERSIONS
+
+if TYPE_CHECKING:  # torch is imported when the model is trained, not with the asset graph
+    from pipeline.grounding.model import GroundingModels
 
 
 def _status_md(table: pd.DataFrame) -> str:
@@ -196,13 +199,15 @@ def build_grounding_model_asset() -> AssetsDefinition:
            description="Shared text encoder B + one linear head C per car model, one model per supervision backend.")
     def grounding_model(context: AssetExecutionContext, grounding_settings: GroundingSettings,
                         grounding_data: dict[str, GroundingData],
-                        ) -> Iterator[Output[GroundingModels] | AssetCheckResult]:
+                        ) -> Iterator[Output | AssetCheckResult]:  # Output[GroundingModels]: torch on use
         limit_torch_threads(grounding_settings.threads(runs_in_progress(context.instance)))
         available = {d.car: d for d in grounding_data.values()}
         cars = context.instance.get_dynamic_partitions(CARS.name)
         missing = sorted(c for c in cars if c not in available)
         if not available:
             raise Failure(description="no car model has grounding data yet", metadata={"missing": ", ".join(missing)})
+        from pipeline.grounding.model import GroundingModels, train_backend
+
         config = grounding_settings.train_config()
         previous = _previous_models(grounding_settings, context.log)
         trained, meta = {}, {}
@@ -230,7 +235,7 @@ def build_grounding_model_asset() -> AssetsDefinition:
     return grounding_model
 
 
-def _previous_models(settings: GroundingSettings, log: DagsterLogManager) -> GroundingModels | None:
+def _previous_models(settings: GroundingSettings, log: DagsterLogManager) -> "GroundingModels | None":
     """The store's previous grounding model for a warm start; an unreadable one is a warning, not a failure
     (training from scratch is always possible)."""
     try:

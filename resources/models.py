@@ -12,7 +12,7 @@ import os
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from dagster import ConfigurableResource, DagsterInstance, DagsterRunStatus, IOManager, RunsFilter
@@ -26,7 +26,6 @@ from pipeline.common.data_root import DEFAULT_LANGUAGE, VideoSource, find_video
 from pipeline.common.store import Store, split_partition
 from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.hand_windows import HandDetection, HandWindowConfig, hand_window_detections
-from pipeline.grounding.model import GroundingModels, TextEncoder
 from pipeline.grounding.narration import Narration
 from pipeline.grounding.supervision import FINGERTIPS, PER_VIDEO_BACKENDS, FrameLocator, HandLocator, create_locator
 from pipeline.reconstruction.fallback import Fallback, FallbackConfig
@@ -36,6 +35,9 @@ from pipeline.reconstruction.matching import Matcher, create_matcher, video_pair
 from pipeline.reconstruction.sfm import SfmConfig, SfmModel
 from pipeline.settings import DEFAULTS, Settings, settings_tag
 from resources.io_managers import StoreIOManager
+
+if TYPE_CHECKING:  # torch is imported where a model is used, not with the asset graph
+    from pipeline.grounding.model import GroundingModels, TextEncoder
 
 
 def limit_torch_threads(threads: int) -> None:
@@ -295,6 +297,8 @@ class TextEncoderResource(_ModelResource):
     """The frozen text encoder B used to compare narrations (``phrase_mil``)."""
 
     def encoder(self) -> TextEncoder:
+        from pipeline.grounding.model import TextEncoder
+
         return self._cached(TextEncoder)
 
 

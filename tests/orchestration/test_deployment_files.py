@@ -8,6 +8,7 @@ import importlib.metadata
 import json
 import re
 import shlex
+import subprocess
 import sys
 from dataclasses import fields
 from pathlib import Path
@@ -227,6 +228,16 @@ def test_every_module_named_imports_and_has_defs(location_env: None) -> None:
         assert isinstance(defs, Definitions)
     workspace = yaml.safe_load((REPO / "workspace.yaml").read_text())  # the dev workspace names the same module
     assert workspace["load_from"][0]["python_module"]["module_name"] in modules
+
+
+def test_the_code_location_loads_without_the_model_libraries(location_env: None) -> None:
+    """The code server, every run's process and a `howto3d run` with nothing to do load the asset graph; the
+    model libraries (torch alone about 1.3 s) are imported by the steps that use them."""
+    probe = ("import sys, assets.location, howto3d.runner, howto3d.cli; "
+             "print(' '.join(m for m in ('torch', 'transformers', 'mediapipe', 'matplotlib') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=120,
+                          check=True)
+    assert done.stdout.strip() == "", f"imported with the asset graph: {done.stdout.strip()}"
 
 
 def test_grpc_workspace_points_at_the_code_server() -> None:
