@@ -57,10 +57,10 @@ def main() -> int:
         walls: dict[str, float] = {}
         cpu: dict[str, float] = {}
         for stages in [[s] for s in args.stages] if args.per_stage else [args.stages]:
-            label, t0, cpu0 = " + ".join(stages), time.perf_counter(), _busy_cpu_seconds()
+            label, t0, cpu0 = " + ".join(stages), time.perf_counter(), busy_cpu_seconds()
             subprocess.run(cmd + stages, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
             walls[label] = round(time.perf_counter() - t0, 1)
-            cpu[label] = _busy_cpu_seconds() - cpu0
+            cpu[label] = busy_cpu_seconds() - cpu0
         _, summary = evaluate_sfm(data, store)
         wall = sum(walls.values())
         rows.append({"executor": executor, "workers": n, "wall_s": round(wall, 1),
@@ -80,7 +80,7 @@ def main() -> int:
     return 0
 
 
-def _busy_cpu_seconds() -> float:
+def busy_cpu_seconds() -> float:
     """The machine's busy CPU seconds since boot, all cores (``/proc/stat``; NaN where there is none). Worker
     processes forked by a fork server are not children of the command, so its rusage would miss them."""
     try:
