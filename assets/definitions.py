@@ -24,7 +24,7 @@ from dagster import (
     multiprocess_executor,
 )
 
-from pipeline.settings import Settings
+from pipeline.settings import PRELOADED_MODULES, Settings
 from resources.models import build_resources, stamp_tags
 
 from .alignment import build_alignment_assets, build_car_alignment_assets
@@ -69,9 +69,11 @@ def build_definitions(config: Settings, io_manager: IOManager | None = None) -> 
 
 
 def build_executor(config: Settings) -> ExecutorDefinition:
-    """How a run's steps execute: ``workers`` processes on this machine (with one worker, in the run's own
-    process: a process per step would only add its start-up, about 10 s of imports), or tasks on a Dask
-    cluster (the configured scheduler, else a local cluster of ``workers`` single-threaded worker processes)."""
+    """How a run's steps execute: ``workers`` processes on this machine, each forked from a fork server that has
+    imported :data:`PRELOADED_MODULES` once per run (Dagster's default spawns every step's process, which imports
+    them again: about 3 s of a 30-frame video's steps of 3-15 s); with one worker, in the run's own process; or
+    tasks on a Dask cluster (the configured scheduler, else a local cluster of ``workers`` single-threaded worker
+    processes)."""
     if config.executor == "dask":
         from resources.dask_executor import dask_step_executor
 
@@ -79,7 +81,8 @@ def build_executor(config: Settings) -> ExecutorDefinition:
         return dask_step_executor.configured({**address, "local_workers": config.workers})
     if config.workers <= 1:
         return in_process_executor
-    return multiprocess_executor.configured({"max_concurrent": config.workers})
+    return multiprocess_executor.configured({"max_concurrent": config.workers, "start_method": {
+        "forkserver": {"preload_modules": list(PRELOADED_MODULES)}}})
 
 
 def load_definitions() -> Definitions:

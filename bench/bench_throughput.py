@@ -120,8 +120,9 @@ def run_pipeline_command(data: Path, store: Path, car: str | None, num_frames: i
             "peak_process": peak_what}
 
 
-def step_seconds(store: Path) -> dict[str, list[float]]:
-    """Step key -> the durations of its successful runs, from the store's Dagster instance."""
+def step_seconds(store: Path, run_ids: list[str] | None = None) -> dict[str, list[float]]:
+    """Step key -> the durations of its successful runs (those of ``run_ids``, default every run), from the store's
+    Dagster instance."""
     from dagster import DagsterEventType
 
     from howto3d.runner import store_instance
@@ -129,6 +130,8 @@ def step_seconds(store: Path) -> dict[str, list[float]]:
     instance = store_instance(store)
     seconds: dict[str, list[float]] = collections.defaultdict(list)
     for run in instance.get_runs():
+        if run_ids is not None and run.run_id not in run_ids:
+            continue
         for record in instance.get_records_for_run(run.run_id, of_type=DagsterEventType.STEP_SUCCESS).records:
             event = record.event_log_entry.dagster_event
             seconds[event.step_key].append(event.event_specific_data.duration_ms / 1000)

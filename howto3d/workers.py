@@ -16,9 +16,9 @@ import os
 import sys
 from collections.abc import Iterator
 
-from pipeline.settings import Settings
+from pipeline.settings import PRELOADED_MODULES, Settings
 
-WORKER_PRELOAD = ("torch", "pycolmap", "cv2", "dagster", "assets.definitions", "howto3d.runner")
+WORKER_PRELOAD = (*PRELOADED_MODULES, "howto3d.runner")
 
 
 def uses_workers(config: Settings) -> bool:

@@ -44,6 +44,9 @@ from pipeline.reconstruction.sfm import BA_SCHEDULES, MAPPERS
 
 STAGES = ("videos", "pairs", "cars", "grounding")  # what `howto3d run --stages` can limit the work to
 EXECUTORS = ("local", "dask")
+# What every worker process imports, once, in the fork server it is forked from (howto3d run's workers, and the steps
+# of a UI run on the multiprocess executor): torch alone takes about 1.3 s, the whole set about 3 s a process
+PRELOADED_MODULES = ("torch", "pycolmap", "cv2", "dagster", "assets.definitions")
 DAGSTER_STORAGES = ("sqlite", "postgres")
 SETTINGS_FILE = "howto3d.toml"  # in the store root: the settings the store was built with
 

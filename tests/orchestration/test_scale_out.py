@@ -15,13 +15,14 @@ import pytest
 from dagster import AssetKey, AssetRecordsFilter, DagsterEventType, DagsterInstance
 
 import resources
+from assets.partitions import VIDEOS
 from assets.registration import PlannedRun, side_lanes
 from howto3d.runner import run_pipeline, store_instance
 from pipeline.common.data_root import link_video, scan_data_root
-from pipeline.common.store import SFM_MODEL, Store
+from pipeline.common.store import SFM_MODEL, VIDEO_ASSETS, Store
 from pipeline.evaluation.groundtruth import load_ground_truth
 from pipeline.evaluation.sfm import score_model
-from pipeline.settings import Settings
+from pipeline.settings import PRELOADED_MODULES, Settings, record_settings
 from resources.models import LANE_TAG, runs_in_progress
 from tests.conftest import tiny_run_settings
 from tests.services import dask_cluster, postgres_server
@@ -135,7 +136,44 @@ def test_the_code_location_runs_ui_runs_on_the_configured_executor(tiny_data: Pa
                                                                   "local_workers": 3}}
     local = build_definitions(tiny_run_settings(tiny_data, tmp_path, workers=3))
     executor = local.resolve_job_def(CAR_JOB).executor_def
-    assert executor.name == "multiprocess" and executor.apply_config_mapping({}).value["config"]["max_concurrent"] == 3
+    config = executor.apply_config_mapping({}).value["config"]
+    assert executor.name == "multiprocess" and config["max_concurrent"] == 3
+    assert config["start_method"] == {"forkserver": {"preload_modules": list(PRELOADED_MODULES)}}
+
+
+def test_a_ui_run_on_the_multiprocess_executor_gives_the_in_process_results(tiny_run: Settings,
+                                                                          tmp_path: Path) -> None:
+    """What the UI launches with two workers: Dagster's multiprocess executor, each step in a process of its own
+    forked from the run's preloaded fork server; the artifacts are the in-process run's."""
+    config = tiny_run_settings(Path(tiny_run.data_root), tmp_path / "store", workers=2)
+    record_settings(config)
+    video = scan_data_root(config.data_root)[0]
+    partition = f"{video.car_key}/{video.video_key}"
+    instance = store_instance(config.store_root, config)
+    instance.add_dynamic_partitions(VIDEOS.name, [partition])
+    env = {**os.environ, "DAGSTER_HOME": str(Store(config.store_root).dagster_home),
+           "HOWTO3D_STORE": config.store_root}
+    dagster = Path(sys.executable).parent / "dagster"
+    done = subprocess.run([str(dagster), "asset", "materialize", "-m", "assets.location", "--select",
+                           ",".join(VIDEO_ASSETS), "--partition", partition], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    [run] = instance.get_runs()
+    assert run.is_success
+    events = [r.event_log_entry.dagster_event for r in instance.get_records_for_run(run.run_id).records]
+    step_pids = {e.step_key: e.pid for e in events if e and e.event_type == DagsterEventType.STEP_START}
+    run_events = (DagsterEventType.RUN_START, DagsterEventType.RUN_SUCCESS)
+    run_pids = {e.pid for e in events if e and e.event_type in run_events}
+    assert set(step_pids) == set(VIDEO_ASSETS) and len(set(step_pids.values())) == len(VIDEO_ASSETS), step_pids
+    assert run_pids and not run_pids & set(step_pids.values()), (run_pids, step_pids)
+    ref, got = (_digests(c.store_root, DETERMINISTIC) for c in (tiny_run, config))
+    ref = {k: v for k, v in ref.items() if f"/{video.video_key}/" in k}
+    assert len(ref) > 5 and got == ref
+    gt = load_ground_truth(video.ground_truth)
+    rows = [score_model(video.label, m.reconstruction, m.frame_names, gt) for m in
+            (Store(c.store_root).load(video.car_key, SFM_MODEL, video.video_key) for c in (tiny_run, config))]
+    assert rows[1]["registered"] == rows[0]["registered"] >= 7, rows
+    assert rows[1]["median_centre_error_cm"] < max(1.0, 2 * rows[0]["median_centre_error_cm"]), rows
 
 
 WORKER_IMPORTS = """
