@@ -46,7 +46,10 @@ STAGES = ("videos", "pairs", "cars", "grounding")  # what `howto3d run --stages`
 EXECUTORS = ("local", "dask")
 # What every worker process imports, once, in the fork server it is forked from (howto3d run's workers, and the steps
 # of a UI run on the multiprocess executor): torch alone takes about 1.3 s, the whole set about 3 s a process
-PRELOADED_MODULES = ("torch", "pycolmap", "cv2", "dagster", "assets.definitions")
+PRELOADED_MODULES = ("torch", "pycolmap", "cv2", "dagster", "assets.definitions",
+                     # the instance's SQLite storages (SQLAlchemy, Alembic: 0.9 s of each process's first instance);
+                     # a fork server leaves out a module it cannot import, so a renamed one costs time, not a failure
+                     "dagster._core.storage.sqlite_storage")
 DAGSTER_STORAGES = ("sqlite", "postgres")
 SETTINGS_FILE = "howto3d.toml"  # in the store root: the settings the store was built with
 
