@@ -59,10 +59,11 @@ class PeakMemory:
 
     def _sample(self) -> None:
         while not self._stop.wait(self.interval_s):
-            for pid in _descendants(self.pid):
-                kb, name = _high_water_kb(pid)
+            processes = _processes()
+            for pid in _descendants(self.pid, processes):
+                kb = processes[pid][1]
                 if kb > self.peak_kb.get(pid, (0, ""))[0]:
-                    self.peak_kb[pid] = (kb, name)
+                    self.peak_kb[pid] = (kb, _command_line(pid))
 
     def stop(self) -> tuple[float, str]:
         """(GB, what) of the largest process seen."""
@@ -74,33 +75,40 @@ class PeakMemory:
         return kb / MB, name
 
 
-def _descendants(root: int) -> list[int]:
-    children: dict[int, list[int]] = collections.defaultdict(list)
+def _processes() -> dict[int, tuple[int, int]]:
+    """pid -> (parent pid, VmHWM kB) of every process, from one read of each ``/proc/PID/status``."""
+    found = {}
     for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                ppid = int(next(line for line in (entry / "status").read_text().splitlines()
-                                if line.startswith("PPid:")).split()[1])
-            except (OSError, StopIteration, ValueError):
-                continue
-            children[ppid].append(int(entry.name))
-    found, todo = [], [root]
-    while todo:
-        pid = todo.pop()
-        found.append(pid)
-        todo += children.get(pid, [])
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = dict(line.split(":", 1) for line in (entry / "status").read_text().splitlines() if ":" in line)
+            found[int(entry.name)] = (int(fields["PPid"]), int(fields.get("VmHWM", "0 kB").split()[0]))
+        except (OSError, KeyError, ValueError):
+            continue
     return found
 
 
-def _high_water_kb(pid: int) -> tuple[int, str]:
+def _descendants(root: int, processes: dict[int, tuple[int, int]]) -> list[int]:
+    """``root`` and every process below it that is still alive."""
+    children: dict[int, list[int]] = collections.defaultdict(list)
+    for pid, (ppid, _kb) in processes.items():
+        children[ppid].append(pid)
+    found, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        if pid in processes:
+            found.append(pid)
+            todo += children.get(pid, [])
+    return found
+
+
+def _command_line(pid: int) -> str:
     try:
-        status = Path(f"/proc/{pid}/status").read_text().splitlines()
-        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        parts = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
     except OSError:
-        return 0, ""
-    fields = dict(line.split(":", 1) for line in status if ":" in line)
-    kb = int(fields.get("VmHWM", "0 kB").split()[0])
-    return kb, " ".join(part.decode(errors="replace") for part in cmdline[:3])[:80]
+        return ""
+    return " ".join(part.decode(errors="replace") for part in parts[:3])[:80]
 
 
 def run_pipeline_command(data: Path, store: Path, car: str | None, num_frames: int,

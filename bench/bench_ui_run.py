@@ -26,7 +26,9 @@ from pathlib import Path
 
 import pandas as pd
 from bench_throughput import step_seconds  # this folder: the script's own
+from bench_video import checkout_env
 
+from howto3d.evaluate import evaluate_sfm
 from howto3d.runner import store_instance
 from howto3d.tables import format_table
 from pipeline.common.data_root import link_video, scan_data_root
@@ -50,10 +52,8 @@ def reference_store(source: Path, work: Path, num_frames: int) -> tuple[Path, Pa
 def ui_run(data: Path, reference: Path, store: Path, partition: str, code: Path | None) -> dict[str, object]:
     shutil.rmtree(store, ignore_errors=True)
     shutil.copytree(reference, store)
-    env = {**os.environ, "DAGSTER_HOME": str(Store(store).dagster_home), "HOWTO3D_STORE": str(store),
-           "HOWTO3D_DATA": str(data)}
-    if code:
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(code), os.environ.get("PYTHONPATH")]))
+    env = {**(checkout_env(code) if code else os.environ), "DAGSTER_HOME": str(Store(store).dagster_home),
+           "HOWTO3D_STORE": str(store), "HOWTO3D_DATA": str(data)}
     cmd = [str(BIN / "dagster"), "asset", "materialize", "-m", "assets.location", "--select", ",".join(VIDEO_ASSETS),
            "--partition", partition]
     t0 = time.perf_counter()
@@ -61,9 +61,7 @@ def ui_run(data: Path, reference: Path, store: Path, partition: str, code: Path 
     wall = time.perf_counter() - t0
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed:\n{done.stderr[-3000:]}")
-    sfm = subprocess.run([str(BIN / "howto3d"), "eval", "sfm", "--data", str(data), "--store", str(store), "--json"],
-                         capture_output=True, text=True, check=True)
-    summary = json.loads(sfm.stdout[sfm.stdout.index("{"):])["summary"]
+    _, summary = evaluate_sfm(data, store)
     [newest] = store_instance(store).get_runs(limit=1)
     steps = {step: round(sum(s), 2) for step, s in step_seconds(store, [newest.run_id]).items()}
     return {"code": str(code or "this"), "wall_s": round(wall, 1), **steps,

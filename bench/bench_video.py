@@ -100,6 +100,11 @@ def set_source(name: str, demo: Path, real: Path, scratch: Path) -> tuple[Path, 
     return real, name, ["--num-frames", "1000"]
 
 
+def checkout_env(code: Path) -> dict[str, str]:
+    """This process's environment with the checkout ``code`` first on PYTHONPATH (run it with ``cwd=code`` too)."""
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(code), os.environ.get("PYTHONPATH")]))}
+
+
 def run_config(data: Path, store: Path, car: str, flags: list[str], code: Path | None = None,
                workers: int = 1) -> dict[str, object]:
     """One configuration into a fresh ``store``; ``code``: a checkout of other code to run instead (its
@@ -109,8 +114,7 @@ def run_config(data: Path, store: Path, car: str, flags: list[str], code: Path |
     # `python -m howto3d.cli` rather than the console script: it runs the checkout's own entry point, whichever
     cmd = [sys.executable, "-m", "howto3d.cli", "run", "--data", str(data), "--store", str(store), "--car", car,
            "--stages", "videos", "--workers", str(workers), "--keep-going", *flags]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(code), os.environ.get("PYTHONPATH")]))
-           } if code else None
+    env = checkout_env(code) if code else None
     log(("PYTHONPATH=" + str(code) + " " if code else "") + shlex.join(cmd))
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, stdout=sys.stderr, stderr=sys.stderr, check=False, env=env, cwd=code)

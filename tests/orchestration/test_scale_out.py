@@ -18,7 +18,7 @@ import resources
 from assets.partitions import VIDEOS
 from assets.registration import PlannedRun, side_lanes
 from howto3d.runner import run_pipeline, store_instance
-from pipeline.common.data_root import link_video, scan_data_root
+from pipeline.common.data_root import VideoSource, link_video, scan_data_root
 from pipeline.common.store import SFM_MODEL, VIDEO_ASSETS, Store
 from pipeline.evaluation.groundtruth import load_ground_truth
 from pipeline.evaluation.sfm import score_model
@@ -50,14 +50,19 @@ def _assert_same_results(reference: Settings, other: Settings) -> None:
     ref, got = _digests(reference.store_root, DETERMINISTIC), _digests(other.store_root, DETERMINISTIC)
     assert len(ref) > 20 and got == ref
     for video in scan_data_root(reference.data_root):
-        gt = load_ground_truth(video.ground_truth)
-        rows = []
-        for config in (reference, other):
-            model = Store(config.store_root).load(video.car_key, SFM_MODEL, video.video_key)
-            rows.append(score_model(video.label, model.reconstruction, model.frame_names, gt))
-        assert rows[1]["registered"] == rows[0]["registered"] >= 7, rows
-        assert rows[1]["median_rotation_error_deg"] < max(0.5, 2 * rows[0]["median_rotation_error_deg"]), rows
-        assert rows[1]["median_centre_error_cm"] < max(1.0, 2 * rows[0]["median_centre_error_cm"]), rows
+        _assert_model_as_good(reference, other, video)
+
+
+def _assert_model_as_good(reference: Settings, other: Settings, video: VideoSource) -> None:
+    """The video's model in ``other`` registers as many frames as in ``reference``, with poses as good."""
+    gt = load_ground_truth(video.ground_truth)
+    rows = []
+    for config in (reference, other):
+        model = Store(config.store_root).load(video.car_key, SFM_MODEL, video.video_key)
+        rows.append(score_model(video.label, model.reconstruction, model.frame_names, gt))
+    assert rows[1]["registered"] == rows[0]["registered"] >= 7, rows
+    assert rows[1]["median_rotation_error_deg"] < max(0.5, 2 * rows[0]["median_rotation_error_deg"]), rows
+    assert rows[1]["median_centre_error_cm"] < max(1.0, 2 * rows[0]["median_centre_error_cm"]), rows
 
 
 def test_a_dask_cluster_runs_every_step_with_the_in_process_results(tiny_run: Settings, tmp_path: Path) -> None:
@@ -169,11 +174,7 @@ def test_a_ui_run_on_the_multiprocess_executor_gives_the_in_process_results(tiny
     ref, got = (_digests(c.store_root, DETERMINISTIC) for c in (tiny_run, config))
     ref = {k: v for k, v in ref.items() if f"/{video.video_key}/" in k}
     assert len(ref) > 5 and got == ref
-    gt = load_ground_truth(video.ground_truth)
-    rows = [score_model(video.label, m.reconstruction, m.frame_names, gt) for m in
-            (Store(c.store_root).load(video.car_key, SFM_MODEL, video.video_key) for c in (tiny_run, config))]
-    assert rows[1]["registered"] == rows[0]["registered"] >= 7, rows
-    assert rows[1]["median_centre_error_cm"] < max(1.0, 2 * rows[0]["median_centre_error_cm"]), rows
+    _assert_model_as_good(tiny_run, config, video)
 
 
 WORKER_IMPORTS = """
