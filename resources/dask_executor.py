@@ -18,6 +18,9 @@ succeed is not run (its inputs do not exist); the run then fails on the upstream
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -73,10 +76,42 @@ def local_cluster(workers: int):  # noqa: ANN201 (a dask.distributed.LocalCluste
     return dd.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
 
 
+# glibc's mallopt parameters (malloc.h), and the values its own dynamic thresholds grow to on a 64-bit machine
+# (DEFAULT_MMAP_THRESHOLD_MAX, and twice that for the trim threshold)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_MMAP_THRESHOLD, _TRIM_THRESHOLD = 32 * 1024 * 1024, 64 * 1024 * 1024
+
+
+def undo_dask_malloc_trim() -> bool:
+    """Give this process glibc's usual handling of large allocations back where Dask took it away; True if it did.
+
+    Dask's nanny starts every worker with ``MALLOC_TRIM_THRESHOLD_=65536`` (``distributed.nanny.pre-spawn-environ``) so
+    that freed memory goes back to the OS. Setting that variable also turns off glibc's dynamic mmap threshold: every
+    allocation above 128 KiB becomes a fresh mapping, faulted in page by page and unmapped again when freed. torch's
+    intermediate tensors then cost about 3x: the descriptor network's pass over 30 frames took 4.5 s on such a worker
+    against 1.5 s in a plain process (``bench/bench_dask_worker.py``). The thresholds are set where glibc's own
+    adjustment takes them, so the step runs as it runs in a local process. Nothing changes where the variable is not
+    set (a ``--no-nanny`` worker, a local run) or the C library is not glibc.
+    """
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ or not _glibc():
+        return False
+    libc = ctypes.CDLL(ctypes.util.find_library("c"))
+    return bool(libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)) and bool(libc.mallopt(_M_TRIM_THRESHOLD,
+                                                                                         _TRIM_THRESHOLD))
+
+
+def _glibc() -> bool:
+    try:
+        return (os.confstr("CS_GNU_LIBC_VERSION") or "").startswith("glibc")
+    except (ValueError, OSError):  # not a GNU C library
+        return False
+
+
 def run_step(task: StepTask, upstream: list[StepEvents]) -> StepEvents:
     """On a Dask worker: execute one step of the run against the run's instance."""
     if not all(u.succeeded for u in upstream):
         return StepEvents(task.step_key, [])
+    undo_dask_malloc_trim()
     with DagsterInstance.from_ref(task.instance_ref) as instance:
         job = task.job.get_subset(op_selection=task.run.resolved_op_selection,
                                   asset_selection=task.run.asset_selection)
