@@ -113,7 +113,10 @@ services:
     <<: *howto3d
     profiles: ["dask"]
     # one single-threaded process per container (Dagster is not thread-safe); scale with --scale
-    command: ["dask", "worker", "tcp://dask-scheduler:8786", "--nthreads", "1", "--nworkers", "1"]
+    # the preload imports torch, COLMAP and the asset graph as the worker starts, and undoes the nanny's
+    # MALLOC_TRIM_THRESHOLD_ (torch 3x slower under it; howto3d/dask_worker.py)
+    command: ["dask", "worker", "tcp://dask-scheduler:8786", "--nthreads", "1", "--nworkers", "1",
+              "--preload", "howto3d.dask_worker"]
     depends_on:
       - dask-scheduler
 

@@ -69,11 +69,17 @@ class StepEvents:
         return any(e.is_step_success for e in self.events)
 
 
+# the preload module of the workers (howto3d.dask_worker): the libraries imported and the allocator set as they start
+WORKER_PRELOAD = "howto3d.dask_worker"
+
+
 def local_cluster(workers: int):  # noqa: ANN201 (a dask.distributed.LocalCluster, imported lazily)
-    """A cluster of ``workers`` single-threaded worker processes on this machine (Dagster is not thread-safe)."""
+    """A cluster of ``workers`` single-threaded worker processes on this machine (Dagster is not thread-safe), each
+    preloaded with :data:`WORKER_PRELOAD`."""
     import dask.distributed as dd
 
-    return dd.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    return dd.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                           preload=[WORKER_PRELOAD])
 
 
 # glibc's mallopt parameters (malloc.h), and the values its own dynamic thresholds grow to on a 64-bit machine

@@ -89,7 +89,8 @@ def dask_cluster(workers: int = 2, log_dir: Path | None = None) -> Iterator[tupl
     try:
         start("scheduler", [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"])
         worker_procs = [start(f"worker{i}", [dask, "worker", address, "--nthreads", "1", "--nworkers", "1",
-                                             "--no-dashboard", "--no-nanny"]) for i in range(workers)]
+                                             "--no-dashboard", "--no-nanny", "--preload", "howto3d.dask_worker"])
+                        for i in range(workers)]
         _wait_for_workers(address, workers, logs)
         yield address, worker_procs
     finally:

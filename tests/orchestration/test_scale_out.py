@@ -83,43 +83,52 @@ def test_a_dask_cluster_runs_every_step_with_the_in_process_results(tiny_run: Se
     _assert_same_results(tiny_run, config)
 
 
-def test_a_step_on_a_nanny_started_dask_worker_gets_glibc_large_allocations_back() -> None:
+def _allocation_state(undo: bool) -> dict[str, bool]:
+    """On a Dask worker (pickled by reference: the workers import the tests too): whether Dask's nanny set
+    MALLOC_TRIM_THRESHOLD_, whether a 1 MiB block is a mapping of its own (mallinfo2's hblkhd) before and after
+    ``undo_dask_malloc_trim`` (with ``undo``), and whether torch was imported before the task."""
+    import ctypes
+    import ctypes.util
+
+    from resources.dask_executor import undo_dask_malloc_trim
+
+    fields = ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")
+    info = type("MallInfo2", (ctypes.Structure,), {"_fields_": [(f, ctypes.c_size_t) for f in fields]})
+    libc = ctypes.CDLL(ctypes.util.find_library("c"))
+    libc.mallinfo2.restype = info
+    libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+    libc.free.argtypes = [ctypes.c_void_p]
+
+    def megabyte_mapped() -> bool:
+        before = libc.mallinfo2().hblkhd
+        block = libc.malloc(1 << 20)
+        mapped = libc.mallinfo2().hblkhd - before >= 1 << 20
+        libc.free(block)
+        return mapped
+
+    state = {"variable": "MALLOC_TRIM_THRESHOLD_" in os.environ, "torch": "torch" in sys.modules,
+             "mapped_before": megabyte_mapped()}
+    if undo:
+        state["undone"] = undo_dask_malloc_trim()
+        state["mapped_after"] = megabyte_mapped()
+    return state
+
+
+def test_dask_workers_get_glibc_large_allocations_back_and_import_the_libraries_as_they_start() -> None:
     """Dask's nanny starts its workers with MALLOC_TRIM_THRESHOLD_, which turns every allocation above 128 KiB into a
-    fresh mapping (torch 3x slower, docs/benchmarks.md); a step's first act on such a worker undoes that."""
-    from dask.distributed import Client
+    fresh mapping (torch 3x slower, docs/benchmarks.md). The local cluster's workers start with the preload, which
+    undoes that and imports torch; on a worker without it, a step's first act undoes it."""
+    from dask.distributed import Client, LocalCluster
 
     from resources.dask_executor import local_cluster
 
-    def allocation_state() -> dict[str, bool]:  # on the worker; pickled by value
-        import ctypes
-        import ctypes.util
-        import os
-
-        from resources.dask_executor import undo_dask_malloc_trim
-
-        fields = ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks",
-                  "keepcost")
-        info = type("MallInfo2", (ctypes.Structure,), {"_fields_": [(f, ctypes.c_size_t) for f in fields]})
-        libc = ctypes.CDLL(ctypes.util.find_library("c"))
-        libc.mallinfo2.restype = info
-        libc.malloc.restype, libc.malloc.argtypes, libc.free.argtypes = ctypes.c_void_p, [ctypes.c_size_t], \
-            [ctypes.c_void_p]
-
-        def megabyte_mapped() -> bool:  # whether a 1 MiB block is a mapping of its own (mallinfo2's hblkhd)
-            before = libc.mallinfo2().hblkhd
-            block = libc.malloc(1 << 20)
-            mapped = libc.mallinfo2().hblkhd - before >= 1 << 20
-            libc.free(block)
-            return mapped
-
-        state = {"variable": "MALLOC_TRIM_THRESHOLD_" in os.environ, "mapped_before": megabyte_mapped()}
-        state["undone"] = undo_dask_malloc_trim()
-        state["mapped_after"] = megabyte_mapped()
-        return state
-
     with local_cluster(1) as cluster, Client(cluster) as client:
-        state = client.submit(allocation_state, pure=False).result()
-    assert state == {"variable": True, "mapped_before": True, "undone": True, "mapped_after": False}
+        preloaded = client.submit(_allocation_state, False, pure=False).result()
+    assert preloaded == {"variable": True, "torch": True, "mapped_before": False}
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        plain = client.submit(_allocation_state, True, pure=False).result()
+    assert plain == {"variable": True, "torch": False, "mapped_before": True, "undone": True, "mapped_after": False}
 
 
 def test_a_postgres_instance_holds_runs_partitions_and_materialisations(tiny_run: Settings, tmp_path: Path,
