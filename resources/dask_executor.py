@@ -94,7 +94,7 @@ def undo_dask_malloc_trim() -> bool:
     Dask's nanny starts every worker with ``MALLOC_TRIM_THRESHOLD_=65536`` (``distributed.nanny.pre-spawn-environ``) so
     that freed memory goes back to the OS. Setting that variable also turns off glibc's dynamic mmap threshold: every
     allocation above 128 KiB becomes a fresh mapping, faulted in page by page and unmapped again when freed. torch's
-    intermediate tensors then cost about 3x: the descriptor network's pass over 30 frames took 4.5 s on such a worker
+    intermediate tensors then cost about 3x: the descriptor network's pass over 30 frames took 4.9 s on such a worker
     against 1.5 s in a plain process (``bench/bench_dask_worker.py``). The thresholds are set where glibc's own
     adjustment takes them, so the step runs as it runs in a local process. Nothing changes where the variable is not
     set (a ``--no-nanny`` worker, a local run) or the C library is not glibc.

@@ -116,7 +116,7 @@ def _allocation_state(undo: bool) -> dict[str, bool]:
 
 def test_dask_workers_get_glibc_large_allocations_back_and_import_the_libraries_as_they_start() -> None:
     """Dask's nanny starts its workers with MALLOC_TRIM_THRESHOLD_, which turns every allocation above 128 KiB into a
-    fresh mapping (torch 3x slower, docs/benchmarks.md). The local cluster's workers start with the preload, which
+    fresh mapping (torch 2.7x slower, docs/benchmarks.md). The local cluster's workers start with the preload, which
     undoes that and imports torch; on a worker without it, a step's first act undoes it."""
     from dask.distributed import Client, LocalCluster
 
