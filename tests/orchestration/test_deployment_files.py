@@ -23,6 +23,7 @@ from dagster._core.instance.ref import InstanceRef
 
 from howto3d.runner import POSTGRES_ENV, instance_yaml
 from pipeline.settings import DEFAULTS, Settings, resolve_settings
+from resources.dask_executor import WORKER_PRELOAD
 
 REPO = Path(__file__).resolve().parents[2]
 DEPLOY = REPO / "deploy"
@@ -281,6 +282,9 @@ def test_compose_settings_are_valid(tmp_path: Path) -> None:
     worker = _command(_services()["dask-worker"])
     assert f"tcp://dask-scheduler:{scheduler[scheduler.index('--port') + 1]}" in worker
     assert worker[worker.index("--nthreads") + 1] == "1"  # Dagster is not thread-safe
+    # the preload the local cluster uses, a module of this repository with Dask's hook
+    assert worker[worker.index("--preload") + 1] == WORKER_PRELOAD
+    assert callable(importlib.import_module(WORKER_PRELOAD).dask_setup)
 
 
 def test_postgres_variables_are_the_runner_ones() -> None:
