@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import ctypes.util
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -101,7 +100,8 @@ def undo_dask_malloc_trim() -> bool:
     """
     if "MALLOC_TRIM_THRESHOLD_" not in os.environ or not _glibc():
         return False
-    libc = ctypes.CDLL(ctypes.util.find_library("c"))
+    # glibc's own name: ctypes.util.find_library would run ldconfig in a subprocess on every step
+    libc = ctypes.CDLL("libc.so.6")
     return bool(libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)) and bool(libc.mallopt(_M_TRIM_THRESHOLD,
                                                                                          _TRIM_THRESHOLD))
 
