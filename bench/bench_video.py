@@ -6,9 +6,9 @@
 *before* is the previous default (``--video-pairing exhaustive --ba-schedule colmap``: every frame pair matched
 and verified, COLMAP's bundle-adjustment schedule), *after* the current one (sequential pairs within a window of
 5 plus 3 retrieved loop closures per frame, the video BA schedule); ``--configs`` may add ``global`` (after, with
-GLOMAP's global mapper). Each configuration runs ``howto3d run --stages videos --workers 1`` (one process, so
-COLMAP has both cores, as a user's single video) into a fresh store, and is scored with ``howto3d eval sfm
---json``. Sets:
+GLOMAP's global mapper) and ``fast`` (``--preset fast``). Each configuration runs ``howto3d run --stages videos
+--workers 1`` (one process, so COLMAP has both cores, as a user's single video) into a fresh store, and is scored
+with ``howto3d eval sfm --json``. Sets:
   demo        the demo preset's first car model (4 videos, 30 frames each; ``howto3d synth --preset demo``
               builds data/demo when it is missing);
   demo1, demo60
@@ -27,7 +27,11 @@ of an earlier commit), right before this code's run:
     .venv/bin/python bench/bench_video.py --only demo1 demo60 --configs after --against /tmp/base
 
 ``--repeat K`` runs each configuration K times, alternating with CHECKOUT's runs (rows ``#1`` ... ``#K``): on a shared
-machine one pair of runs is not enough to see a 10 % change.
+machine one pair of runs is not enough to see a 10 % change. ``--configs fast`` is ``--preset fast``; code older
+than the preset has no flag for it, so leave it out of ``--against-configs``:
+
+    .venv/bin/python bench/bench_video.py --only demo1 --configs after fast --workers 2 --repeat 3 \\
+        --against /tmp/base0 --against-configs after
 """
 
 from __future__ import annotations
@@ -57,6 +61,7 @@ CONFIGS = {
     "before": ["--video-pairing", "exhaustive", "--ba-schedule", "colmap"],
     "after": [],
     "global": ["--mapper", "global"],
+    "fast": ["--preset", "fast"],
 }
 REAL = ("fountain_p11", "fox_phone", "temple_sparse_ring")
 SETS = ("demo", "demo1", "demo60", *REAL)
@@ -174,6 +179,9 @@ def main() -> None:
     ap.add_argument("--against", type=Path, metavar="CHECKOUT",
                     help="a checkout of earlier code (git worktree add CHECKOUT REV): every configuration runs with "
                          "it first ('<config> @ base'), then with this code, one after the other")
+    ap.add_argument("--against-configs", nargs="+", choices=list(CONFIGS), metavar="CONFIG",
+                    help="the configurations CHECKOUT runs (default: every one of --configs; leave out those its "
+                         "code has no flags for)")
     ap.add_argument("--workers", type=int, default=1,
                     help="howto3d run --workers (default 1: one process, COLMAP on every core)")
     ap.add_argument("--repeat", type=int, default=1,
@@ -189,10 +197,10 @@ def main() -> None:
     for name in args.only:
         data, car, flags = set_source(name, demo, args.real.resolve(), args.store.resolve())
         results[name] = {}
-        for c in args.configs:
-            for k in range(1, args.repeat + 1):  # interleaved: base, this, base, this, ...
+        for k in range(1, args.repeat + 1):  # interleaved: base, this, base, this, ...
+            for c in args.configs:
                 run = f" #{k}" if args.repeat > 1 else ""
-                if args.against:
+                if args.against and c in (args.against_configs or args.configs):
                     results[name][f"{c} @ base{run}"] = run_config(
                         data, args.store.resolve() / f"{name}_{c}_base", car, flags + CONFIGS[c],
                         args.against.resolve(), args.workers)

@@ -20,7 +20,7 @@ from pipeline.grounding.supervision import SUPERVISION_BACKENDS
 from pipeline.reconstruction.frames import SAMPLING_STRATEGIES
 from pipeline.reconstruction.matching import PAIRINGS, available_matchers
 from pipeline.reconstruction.sfm import BA_SCHEDULES, MAPPERS
-from pipeline.settings import DAGSTER_STORAGES, EXECUTORS, STAGES, Settings, resolve_settings
+from pipeline.settings import DAGSTER_STORAGES, EXECUTORS, PRESETS, STAGES, Settings, resolve_settings
 
 
 def _add_pipeline_options(p: argparse.ArgumentParser, data_required: bool = True) -> None:
@@ -56,7 +56,7 @@ def _config(args: argparse.Namespace) -> Settings:
         overrides["grounding_backends"] = tuple(overrides["grounding_backends"])
     if overrides["dask_scheduler"] and overrides["executor"] is None:
         overrides["executor"] = "dask"  # a scheduler address only makes sense for the Dask executor
-    return resolve_settings(args.store, overrides)
+    return resolve_settings(args.store, overrides, preset=getattr(args, "preset", None))
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
@@ -298,6 +298,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the store then records what was used.")
     _add_pipeline_options(p, data_required=False)
     d = Settings
+    p.add_argument("--preset", choices=list(PRESETS),
+                   help="a named set of settings, over what the store records; flags given beside it win. fast: "
+                        + ", ".join(f"{k} {v}" for k, v in PRESETS["fast"].items())
+                        + " (about 0.65x the time of one video's chain); accurate: those settings at their defaults")
     p.add_argument("--features", help=f"local features: sift, xfeat, aliked, disk (default {d.features})")
     p.add_argument("--matcher", help=f"in-video matcher: mnn or lightglue (default {d.matcher})")
     p.add_argument("--max-keypoints", type=int, help=f"keypoints per frame (default {d.max_keypoints})")

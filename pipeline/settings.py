@@ -228,10 +228,12 @@ def recorded_settings(store_root: str | Path) -> dict[str, Any]:
 
 
 def resolve_settings(store_root: str | Path, overrides: Mapping[str, Any] | None = None,
-                     environ: Mapping[str, str] | None = None, data_default: str | None = None) -> Settings:
-    """Defaults < ``STORE/howto3d.toml`` < ``HOWTO3D_*`` variables < ``overrides`` (values that are None are
-    not given); ``data_default`` is the data root when none of them names one. Raises ``ValueError`` naming a
-    bad value and the valid ones."""
+                     environ: Mapping[str, str] | None = None, data_default: str | None = None,
+                     preset: str | None = None) -> Settings:
+    """Defaults < ``STORE/howto3d.toml`` < ``HOWTO3D_*`` variables < the values of ``preset`` (else of the
+    ``HOWTO3D_PRESET`` variable; :data:`PRESETS`) < ``overrides`` (values that are None are not given);
+    ``data_default`` is the data root when none of them names one. Raises ``ValueError`` naming a bad value and
+    the valid ones."""
     env = os.environ if environ is None else environ
     values: dict[str, Any] = recorded_settings(store_root)
     if env.get("HOWTO3D_DATA"):
@@ -240,6 +242,7 @@ def resolve_settings(store_root: str | Path, overrides: Mapping[str, Any] | None
         raw = env.get(f"HOWTO3D_{f.name.upper()}")
         if raw is not None and f.name not in ("data_root", "store_root"):
             values[f.name] = _parse(raw, getattr(DEFAULTS, f.name))
+    values.update(preset_values(preset or env.get("HOWTO3D_PRESET") or ""))
     values.update({k: v for k, v in (overrides or {}).items() if v is not None})
     values["store_root"] = str(store_root)
     if "data_root" not in values and data_default is not None:
@@ -295,3 +298,20 @@ def _at_least(name: str, value: int, low: int) -> None:
 
 
 DEFAULTS = Settings(data_root="data", store_root="store")  # the default of every field, for stamps and diffs
+
+# Named sets of settings, ``howto3d run --preset NAME``: each sets its fields over what the store records, and a
+# flag given beside it still wins. ``fast`` trades some camera accuracy for time on one video's chain (frames
+# shrunk to 640 pixels, half the keypoints, fewer in-video pairs: docs/benchmarks.md, "Session 30");
+# ``accurate`` sets the same fields back to the defaults.
+_FAST = {"max_long_side": 640, "max_keypoints": 1024, "pair_window": 3, "pair_retrieval": 2}
+PRESETS: dict[str, dict[str, Any]] = {"accurate": {name: getattr(DEFAULTS, name) for name in _FAST},
+                                      "fast": _FAST}
+
+
+def preset_values(name: str) -> dict[str, Any]:
+    """The settings the preset ``name`` sets ({} for ''); ``ValueError`` for an unknown name."""
+    if not name:
+        return {}
+    if name not in PRESETS:
+        raise ValueError(f"preset: unknown value {name!r}; valid: {', '.join(PRESETS)}")
+    return dict(PRESETS[name])

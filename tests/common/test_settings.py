@@ -28,6 +28,7 @@ from pipeline.reconstruction.local_features import create_extractor
 from pipeline.settings import (
     ARTIFACT_FIELDS,
     DEFAULTS,
+    PRESETS,
     SETTINGS_FILE,
     Settings,
     record_settings,
@@ -106,6 +107,31 @@ def test_the_store_records_its_settings_and_flags_override_them(tmp_path: Path) 
     env = {"HOWTO3D_STORE": str(store), "HOWTO3D_MATCHER": "lightglue"}
     from_env = Settings.from_env(env)
     assert (from_env.features, from_env.matcher, from_env.data_root) == ("sift", "lightglue", built.data_root)
+
+
+def test_a_preset_sets_its_fields_over_the_record_and_flags_win_over_it(tmp_path: Path) -> None:
+    store = tmp_path / "store"
+    record_settings(Settings(str(tmp_path / "data"), str(store), max_keypoints=4096, num_frames=12))
+    fast = resolve_settings(store, environ={}, preset="fast")
+    assert {name: getattr(fast, name) for name in PRESETS["fast"]} == PRESETS["fast"]
+    assert fast.max_keypoints == 1024 and fast.num_frames == 12  # over the record; the rest as recorded
+    assert fast.tag(LOCAL_FEATURES) and fast.tag(FRAMES) and fast.tag(FEATURE_MATCHES)  # new artifacts
+    assert resolve_settings(store, {"max_keypoints": 512}, environ={}, preset="fast").max_keypoints == 512
+    assert resolve_settings(store, environ={"HOWTO3D_PRESET": "fast"}).max_long_side == 640  # the code location
+    record_settings(fast)  # what it set is recorded: a later run without --preset keeps it ...
+    assert resolve_settings(store, environ={}) == fast
+    back = resolve_settings(store, environ={}, preset="accurate")  # ... and `accurate` sets it back
+    assert {name: getattr(back, name) for name in PRESETS["fast"]} == {name: getattr(DEFAULTS, name)
+                                                                        for name in PRESETS["fast"]}
+    assert back.num_frames == 12
+    with pytest.raises(ValueError, match="preset: unknown value 'quick'; valid: accurate, fast"):
+        resolve_settings(store, environ={}, preset="quick")
+    # `howto3d run --preset fast --max-keypoints 512`: the flag beside the preset wins
+    from howto3d.cli import _config, build_parser
+
+    args = build_parser().parse_args(["run", "--store", str(store), "--preset", "fast", "--max-keypoints", "512"])
+    flagged = _config(args)
+    assert (flagged.max_long_side, flagged.pair_window, flagged.max_keypoints) == (640, 3, 512)
 
 
 def test_a_broken_settings_file_is_one_clear_error(tmp_path: Path) -> None:
