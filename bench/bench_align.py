@@ -63,7 +63,8 @@ def load_views(data: str, store: str, car: str, descriptor: str) -> tuple[dict, 
         views[v.video_key] = VideoView(v.video_key, frames.names, frames.images, feats.features, desc,
                                        model.reconstruction)
         if v.ground_truth is not None:
-            truth = video_truth(v.video_key, model.reconstruction, load_ground_truth(v.ground_truth))
+            truth = video_truth(v.video_key, model.reconstruction, load_ground_truth(v.ground_truth),
+                                dict(zip(frames.names, frames.scales, strict=True)))
             if truth is not None:
                 truths[v.video_key] = truth
     return views, truths

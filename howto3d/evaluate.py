@@ -27,6 +27,7 @@ from pipeline.evaluation.quality import graph_gates, model_gates
 from pipeline.grounding.back_projection import model_points
 from pipeline.grounding.coverage import coverage, taught_texts
 from pipeline.grounding.model import GroundingModels, TextEncoder
+from pipeline.reconstruction.frames import FrameSet
 
 
 def sampled_frame_names(store: Store, car_key: str, video_key: str) -> list[str]:
@@ -84,8 +85,9 @@ def _video_truths(store: Store, car_key: str, videos: list[VideoSource]) -> dict
     truths = {}
     for v in videos:
         model = store.load_if_present(car_key, SFM_MODEL, v.video_key)
-        if model is not None:
-            truth = align.video_truth(v.video_key, model.reconstruction, load_ground_truth(v.ground_truth))
+        if model is not None:  # the ground truth's keypoints are source pixels, the model's cameras stored ones
+            scales = FrameSet.stored_scales(store.folder(car_key, FRAMES, v.video_key))
+            truth = align.video_truth(v.video_key, model.reconstruction, load_ground_truth(v.ground_truth), scales)
             if truth is not None:
                 truths[v.video_key] = truth
     return truths

@@ -89,6 +89,16 @@ class FrameSet:
         write_parquet(folder / "frames.parquet", table)
         (folder / "video.txt").write_text(self.video)
 
+    @staticmethod
+    def stored_scales(folder: Path) -> dict[str, float]:
+        """Frame name -> stored / source size of the frames saved in ``folder``, without reading the images
+        ({} where there are none): source pixels (a ground truth's) times the scale are stored-frame pixels."""
+        path = folder / "frames.parquet"
+        if not path.is_file():
+            return {}
+        table = pd.read_parquet(path, columns=["name", "scale"])
+        return {str(n): float(s) for n, s in zip(table["name"], table["scale"], strict=True)}
+
     @classmethod
     def load(cls, folder: Path) -> FrameSet:
         table = pd.read_parquet(folder / "frames.parquet")
