@@ -301,7 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=list(PRESETS),
                    help="a named set of settings, over what the store records; flags given beside it win. fast: "
                         + ", ".join(f"{k} {v}" for k, v in PRESETS["fast"].items())
-                        + " (about 0.65x the time of one video's chain); accurate: those settings at their defaults")
+                        + " (about 0.7x the time of a lone video, less accurate across short ones); accurate: "
+                          "those at their defaults")
     p.add_argument("--features", help=f"local features: sift, xfeat, aliked, disk (default {d.features})")
     p.add_argument("--matcher", help=f"in-video matcher: mnn or lightglue (default {d.matcher})")
     p.add_argument("--max-keypoints", type=int, help=f"keypoints per frame (default {d.max_keypoints})")

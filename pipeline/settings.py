@@ -301,8 +301,9 @@ DEFAULTS = Settings(data_root="data", store_root="store")  # the default of ever
 
 # Named sets of settings, ``howto3d run --preset NAME``: each sets its fields over what the store records, and a
 # flag given beside it still wins. ``fast`` trades some camera accuracy for time on one video's chain (frames
-# shrunk to 640 pixels, half the keypoints, fewer in-video pairs: docs/benchmarks.md, "Session 30");
-# ``accurate`` sets the same fields back to the defaults.
+# shrunk to 640 pixels, half the keypoints, fewer in-video pairs; about 0.7x the time of a lone video, and the
+# short fox splits 2-3x less accurate: docs/benchmarks.md, "Session 30"); ``accurate`` sets the same fields back
+# to the defaults.
 _FAST = {"max_long_side": 640, "max_keypoints": 1024, "pair_window": 3, "pair_retrieval": 2}
 PRESETS: dict[str, dict[str, Any]] = {"accurate": {name: getattr(DEFAULTS, name) for name in _FAST},
                                       "fast": _FAST}
