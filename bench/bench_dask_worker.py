@@ -61,7 +61,8 @@ def main() -> int:
     from resources.dask_executor import local_cluster
 
     rows: dict[str, list[dict]] = {"this process": [], "Dask worker as started": [], "Dask worker after the fix": []}
-    with local_cluster(2) as cluster, Client(cluster) as client:
+    # without the preload (howto3d.dask_worker), which would undo the nanny's variable before worker A's passes
+    with local_cluster(2, preload=False) as cluster, Client(cluster) as client:
         worker_a, worker_b = sorted(client.scheduler_info()["workers"])
         for _ in range(args.repeat):
             rows["this process"].append(torch_passes(args.frames))

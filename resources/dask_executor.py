@@ -72,13 +72,13 @@ class StepEvents:
 WORKER_PRELOAD = "howto3d.dask_worker"
 
 
-def local_cluster(workers: int):  # noqa: ANN201 (a dask.distributed.LocalCluster, imported lazily)
+def local_cluster(workers: int, preload: bool = True):  # noqa: ANN201 (a dask.distributed.LocalCluster, lazily)
     """A cluster of ``workers`` single-threaded worker processes on this machine (Dagster is not thread-safe), each
-    preloaded with :data:`WORKER_PRELOAD`."""
+    preloaded with :data:`WORKER_PRELOAD` (``preload=False``: as Dask's nanny starts them, for measurements)."""
     import dask.distributed as dd
 
     return dd.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                           preload=[WORKER_PRELOAD])
+                           preload=[WORKER_PRELOAD] if preload else [])
 
 
 # glibc's mallopt parameters (malloc.h), and the values its own dynamic thresholds grow to on a 64-bit machine

@@ -118,15 +118,14 @@ def test_dask_workers_get_glibc_large_allocations_back_and_import_the_libraries_
     """Dask's nanny starts its workers with MALLOC_TRIM_THRESHOLD_, which turns every allocation above 128 KiB into a
     fresh mapping (torch 2.7x slower, docs/benchmarks.md). The local cluster's workers start with the preload, which
     undoes that and imports torch; on a worker without it, a step's first act undoes it."""
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
     from resources.dask_executor import local_cluster
 
     with local_cluster(1) as cluster, Client(cluster) as client:
         preloaded = client.submit(_allocation_state, False, pure=False).result()
     assert preloaded == {"variable": True, "torch": True, "mapped_before": False}
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-            Client(cluster) as client:
+    with local_cluster(1, preload=False) as cluster, Client(cluster) as client:
         plain = client.submit(_allocation_state, True, pure=False).result()
     assert plain == {"variable": True, "torch": False, "mapped_before": True, "undone": True, "mapped_after": False}
 
