@@ -32,8 +32,7 @@ from pipeline.reconstruction.frames import FrameSet
 
 def sampled_frame_names(store: Store, car_key: str, video_key: str) -> list[str]:
     """Names of the frames the pipeline sampled for a video (empty if frames never materialised)."""
-    table = store.folder(car_key, FRAMES, video_key) / "frames.parquet"
-    return [str(n) for n in pd.read_parquet(table, columns=["name"])["name"]] if table.is_file() else []
+    return list(FrameSet.stored_scales(store.folder(car_key, FRAMES, video_key)))
 
 
 def evaluate_sfm(data_root: Path | str, store_root: Path | str,
