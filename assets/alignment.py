@@ -49,7 +49,7 @@ from pipeline.common.store import (
 )
 from pipeline.evaluation.quality import edge_gates, graph_gates
 from pipeline.reconstruction.frames import FrameSet
-from pipeline.reconstruction.local_features import VideoFeatures
+from pipeline.reconstruction.local_features import VideoFeatures, extract_frames
 from pipeline.reconstruction.sfm import SfmModel
 from resources.io_managers import PAIR_INPUT
 from resources.models import (
@@ -59,6 +59,7 @@ from resources.models import (
     GlobalDescriptorResource,
     LocalFeaturesResource,
     StampsResource,
+    runs_in_progress,
 )
 
 from .checks import check_results, check_specs
@@ -134,7 +135,8 @@ def build_alignment_assets() -> list[AssetsDefinition]:
                            data_root: DataRootResource, stamps: StampsResource) -> Output[GlobalDescriptors]:
         t0 = time.perf_counter()
         stamp = descriptors_stamp(data_root.video_at(context.partition_key), stamps.tags)
-        desc = describe_images(frames.images, descriptor.descriptor())
+        desc = describe_images(frames.images, descriptor.descriptor(),
+                               descriptor.frame_threads(runs_in_progress(context.instance, lanes=True)))
         return Output(GlobalDescriptors(frames.video, descriptor.backend, frames.names, desc), metadata={
             "backend": descriptor.backend, "dim": int(desc.shape[1]) if desc.ndim == 2 else 0,
             "seconds_per_frame": (time.perf_counter() - t0) / max(len(frames), 1), FINGERPRINT: stamp})
@@ -152,7 +154,8 @@ def build_alignment_assets() -> list[AssetsDefinition]:
         if extractor is None:  # the pairs use the SfM features themselves: nothing to extract or store
             return Output(VideoFeatures(frames.video, features.backend, [], []), metadata={
                 "backend": f"{features.backend} (the SfM features)", FINGERPRINT: stamp})
-        feats = [extractor.extract(im) for im in frames.images]
+        feats = extract_frames(extractor, frames.images,
+                               features.frame_threads(runs_in_progress(context.instance, lanes=True)))
         counts = [len(f) for f in feats]
         context.log.info(f"{frames.video}: {extractor.name} median {int(np.median(counts))} keypoints/frame "
                          "for the cross-video matches")

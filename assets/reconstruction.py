@@ -42,7 +42,7 @@ from pipeline.evaluation.quality import model_gates
 from pipeline.grounding.narration import Narration, NarrationError, load_narration
 from pipeline.reconstruction.fallback import reconstruct_with_fallback
 from pipeline.reconstruction.frames import FrameSet, VideoDecodeError, sample_frames
-from pipeline.reconstruction.local_features import VideoFeatures
+from pipeline.reconstruction.local_features import VideoFeatures, extract_frames
 from pipeline.reconstruction.matching import VideoMatches, match_pairs
 from pipeline.reconstruction.sfm import ReconstructionError, SfmModel
 from resources.models import (
@@ -117,7 +117,8 @@ def build_video_assets() -> list[AssetsDefinition]:
                        data_root: DataRootResource, stamps: StampsResource) -> Output[VideoFeatures]:
         t0 = time.perf_counter()
         extractor = features.extractor()
-        feats = [extractor.extract(im) for im in frames.images]
+        threads = features.frame_threads(runs_in_progress(context.instance, lanes=True))
+        feats = extract_frames(extractor, frames.images, threads)
         counts = [len(f) for f in feats]
         context.log.info(f"{frames.video}: {features.backend} median {int(np.median(counts))} keypoints/frame")
         middle = len(frames) // 2

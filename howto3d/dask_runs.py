@@ -66,7 +66,7 @@ class DaskRuns:
         self.config, self.instance, self.out = config, instance, out
 
     def one(self, job_name: str, label: str, partition_key: str | None = None, asset_selection: list | None = None,
-            stage: str = "car", lane: str = "") -> RunOutcome:
+            stage: str = "car", lane: str = "", out: Printer | None = None) -> RunOutcome:
         token = uuid.uuid4().hex
         tags = {**launch_tags(label, stage, lane), TOKEN_TAG: token}
         if partition_key is not None:
@@ -76,11 +76,11 @@ class DaskRuns:
         with ThreadPoolExecutor(1) as pool:
             future = pool.submit(execute_job, recon, self.instance, tags=tags, asset_selection=asset_selection,
                                  raise_on_error=False, run_config=QUIET)
-            self._follow(token, label, future)
+            self._follow(token, label, future, out or self.out)
             result = future.result()
         return run_outcome(label, job_name, result.success, result.all_events, time.perf_counter() - t0)
 
-    def _follow(self, token: str, label: str, future: Future) -> None:
+    def _follow(self, token: str, label: str, future: Future, out: Printer) -> None:
         """Print the run's progress lines from the event log until the run has finished."""
         run_id, cursor = None, None
         while True:
@@ -95,7 +95,7 @@ class DaskRuns:
                     line = progress_line(label, entry.step_key or "", entry.dagster_event, entry.user_message,
                                          entry.level)
                     if line is not None:
-                        self.out(line)
+                        out(line)
                 cursor = page.cursor
             if finished:
                 return

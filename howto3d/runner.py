@@ -40,6 +40,7 @@ from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.data_root import VideoSource, car_models, scan_data_root, scan_report
 from pipeline.common.store import GROUNDING_DATA, NARRATION, SFM_MODEL, Store
 from pipeline.grounding.config import TRAINED_BEFORE_OPTION
+from pipeline.reconstruction.sfm import mapping_begins
 from pipeline.settings import DEFAULTS, SETTINGS_FILE, STAGES, Settings, record_settings, stored_settings
 from resources.models import stamp_tags
 
@@ -253,7 +254,9 @@ class Engine(Protocol):
     """Executes one Dagster run of a job (optionally one partition and a subset of its assets)."""
 
     def one(self, job_name: str, label: str, partition_key: str | None = None, asset_selection: list | None = None,
-            stage: str = "car", lane: str = "") -> RunOutcome: ...
+            stage: str = "car", lane: str = "", out: Printer | None = None) -> RunOutcome:
+        """The run's outcome; its progress lines go to ``out`` (default: the engine's printer)."""
+        ...
 
 
 class LocalRuns:
@@ -264,9 +267,9 @@ class LocalRuns:
         self.defs = build_definitions(config)
 
     def one(self, job_name: str, label: str, partition_key: str | None = None, asset_selection: list | None = None,
-            stage: str = "car", lane: str = "") -> RunOutcome:
-        return _execute(self.defs, self.instance, job_name, label, self.out, partition_key, asset_selection, stage,
-                        lane)
+            stage: str = "car", lane: str = "", out: Printer | None = None) -> RunOutcome:
+        return _execute(self.defs, self.instance, job_name, label, out or self.out, partition_key, asset_selection,
+                        stage, lane)
 
 
 def make_engine(config: Settings, instance: DagsterInstance, out: Printer) -> Engine:
@@ -292,20 +295,40 @@ def _run_many(engine: Engine, config: Settings, runs: list[PlannedRun], out: Pri
 
 def _run_beside(engine: Engine, config: Settings, run: PlannedRun,
                 lanes: tuple[PlannedRun | None, PlannedRun, PlannedRun], out: Printer) -> RunOutcome:
-    """A lone video's run with a worker to spare: its frames here, then its side lane (the cross-video features,
-    which only the pairs read) in a worker process while the rest of its chain runs here; one outcome for the
-    parts. A failure of the frames stops it there, as it stops the single run."""
+    """A lone video's run with a worker to spare: its frames here, then the rest of its chain here and its side
+    lane (the cross-video features, which only the pairs read) in a worker process; one outcome for the parts. A
+    failure of the frames stops it there, as it stops the single run."""
     frames, side, rest = lanes
     out(f"[1/1] {run.label}: {run.reason}")
     t0 = time.perf_counter()
     with _side_worker(config, out) as submit:  # its fork server imports on the idle core while the frames decode
         outcomes = [_run_part(engine, frames)] if frames is not None else []
         if all(o.success for o in outcomes):
-            beside = submit(side)
-            outcomes.append(_run_part(engine, rest))
-            outcomes.append(_outcome(beside, side))
+            done, beside = _rest_and_side(engine, rest, side, submit, out)
+            outcomes += [done, _outcome(beside, side)]
     failures = {step: why for outcome in outcomes for step, why in outcome.failures.items()}
     return RunOutcome(run.label, run.job_name, all(o.success for o in outcomes), time.perf_counter() - t0, failures)
+
+
+def _rest_and_side(engine: Engine, rest: PlannedRun, side: PlannedRun, submit: Callable[[PlannedRun], Future],
+                   out: Printer) -> tuple[RunOutcome, Future]:
+    """The rest of a lone video's chain here, and its side lane submitted as the SfM step starts mapping (or at
+    once where the rest has no SfM step). Until then the chain's steps take both cores (its extractors take whole
+    frames on each, its matching and verification run on both), and COLMAP's incremental mapping runs on one
+    thread: the side lane's features fill the other. A rest that fails before it maps submits the side lane
+    after it."""
+    if SFM_MODEL not in rest.asset_names:
+        beside = submit(side)
+        return _run_part(engine, rest), beside
+    submitted: list[Future] = []
+
+    def watch(line: str) -> None:
+        out(line)
+        if not submitted and mapping_begins(line):
+            submitted.append(submit(side))
+
+    done = _run_part(engine, rest, watch)
+    return done, submitted[0] if submitted else submit(side)
 
 
 @contextlib.contextmanager
@@ -369,8 +392,8 @@ def _run_one(engine: Engine, run: PlannedRun, counter: str, out: Printer) -> Run
     return _run_part(engine, run)
 
 
-def _run_part(engine: Engine, run: PlannedRun) -> RunOutcome:
-    return engine.one(run.job_name, run.label, run.partition_key, run.asset_keys(), run.kind, run.lane)
+def _run_part(engine: Engine, run: PlannedRun, out: Printer | None = None) -> RunOutcome:
+    return engine.one(run.job_name, run.label, run.partition_key, run.asset_keys(), run.kind, run.lane, out=out)
 
 
 # Worker processes of a parallel ``howto3d run``: each builds its own engine and instance once (models load

@@ -88,7 +88,15 @@ class _ModelResource(ConfigurableResource):
 
     device: str = "cpu"
     torch_threads: int = 1  # see limit_torch_threads; 0 keeps torch's default
+    # threads over a video's frames while its run is the only one in progress (0: one; -1: every core). Each
+    # frame runs on one of them as it would alone, so the output is the same (pipeline.common.parallel)
+    alone_frame_threads: int = 0
     _model: Any = PrivateAttr(default=None)
+
+    def frame_threads(self, runs_in_progress: int) -> int:
+        """Threads for per-frame extraction now, from the runs in progress (0: unknown) and the device."""
+        alone = runs_in_progress == 1 and self.device == "cpu"
+        return self.alone_frame_threads if alone and self.alone_frame_threads else 1
 
     def _cached(self, build: Callable[[], Any]) -> Any:
         if self._model is None:
@@ -416,23 +424,25 @@ def stamp_tags(settings: Settings) -> dict[str, str]:
 
 def build_resources(settings: Settings, io_manager: IOManager | None = None) -> dict[str, Any]:
     """The code location's resources under ``settings`` (artifacts in ``settings.store_root``)."""
+    # a lone run of the local executor takes every core of its machine; a Dask worker's machine may hold others
+    alone = -1 if settings.executor == "local" else 0
     return {
         "io_manager": io_manager or StoreIOManager(store_root=str(Path(settings.store_root).absolute())),
         "data_root": DataRootResource(path=str(Path(settings.data_root).absolute()),
                                       subtitle_language=settings.subtitle_language),
         "features": LocalFeaturesResource(backend=settings.features, max_keypoints=settings.max_keypoints,
-                                          fallback_features=sfm_fallback(settings)),
+                                          fallback_features=sfm_fallback(settings), alone_frame_threads=alone),
         "matcher": MatcherResource(name=settings.matcher, features=settings.features,
-                                   alone_threads=-1 if settings.executor == "local" else 0),
+                                   alone_threads=alone),
         "settings": ReconstructionSettings(num_frames=settings.num_frames, sampling=settings.sampling,
                                            max_long_side=settings.max_long_side, seed=settings.seed,
                                            scratch_root=str(Store(settings.store_root).scratch),
                                            num_threads=sfm_threads(settings.workers),
-                                           alone_threads=-1 if settings.executor == "local" else 0,
+                                           alone_threads=alone,
                                            video_pairing=settings.video_pairing, pair_window=settings.pair_window,
                                            pair_retrieval=settings.pair_retrieval, mapper=settings.mapper,
                                            ba_schedule=settings.ba_schedule),
-        "descriptor": GlobalDescriptorResource(backend=settings.global_descriptor),
+        "descriptor": GlobalDescriptorResource(backend=settings.global_descriptor, alone_frame_threads=alone),
         "flow": DenseFlowResource(backend=settings.dense_flow),
         "alignment": alignment_settings(settings),
         "stamps": StampsResource(tags=stamp_tags(settings)),

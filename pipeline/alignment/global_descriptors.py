@@ -39,6 +39,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.common.artifacts import write_json, write_parquet
+from pipeline.common.parallel import map_frames
 from pipeline.common.presets import resolve_preset
 from pipeline.reconstruction.local_features import create_extractor, to_rgb_uint8
 
@@ -133,11 +134,16 @@ def create_global_descriptor(name: str, device: str = "cpu", **overrides: Any) -
     return classes[name](device=device, **config)
 
 
-def describe_images(images: Sequence[np.ndarray], descriptor: GlobalDescriptor) -> np.ndarray:
-    """Describe every image: ``N`` ``(H, W, 3)`` uint8 RGB images -> ``(N, dim)`` float32 (``(0, dim)`` if empty)."""
+def describe_images(images: Sequence[np.ndarray], descriptor: GlobalDescriptor, threads: int = 1) -> np.ndarray:
+    """Describe every image: ``N`` ``(H, W, 3)`` uint8 RGB images -> ``(N, dim)`` float32 (``(0, dim)`` if empty).
+
+    ``threads`` (-1: every core) describe whole frames at once where the backend allows it; the result is the same.
+    """
     if len(images) == 0:
         return np.zeros((0, int(descriptor.dim)), np.float32)
-    return np.stack([np.asarray(descriptor.describe(im), np.float32) for im in images]).astype(np.float32)
+    threads = threads if getattr(descriptor, "thread_safe", False) else 1
+    rows = map_frames(descriptor.describe, images, threads)
+    return np.stack([np.asarray(row, np.float32) for row in rows]).astype(np.float32)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -192,6 +198,7 @@ class _PooledDenseDescriptor:
     map_channels: int = 0
     size_multiple: int = 1  # network input sides are made multiples of this
     min_side: int = 32
+    thread_safe = True  # describe() may run on several threads at once: inference mode per call, no state kept
 
     def __init__(
         self,
@@ -370,6 +377,8 @@ class TinyImage:
         self.blur_sigma = float(blur_sigma)
         self.min_contrast = float(min_contrast)
         self.dim = width * height
+
+    thread_safe = True  # OpenCV and NumPy on the frame alone
 
     def __repr__(self) -> str:
         return f"TinyImage(size={self.size}, dim={self.dim})"

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -33,6 +34,7 @@ import pyarrow.parquet as pq
 
 from pipeline.common.artifacts import write_json, write_parquet
 from pipeline.common.geometry import l2_normalise
+from pipeline.common.parallel import map_frames
 from pipeline.common.presets import resolve_preset
 
 __all__ = [
@@ -41,6 +43,7 @@ __all__ = [
     "LocalFeatureExtractor",
     "available_backends",
     "create_extractor",
+    "extract_frames",
     "package_file",
 ]
 
@@ -153,6 +156,12 @@ class LocalFeatureExtractor(Protocol):
         ...
 
 
+def extract_frames(extractor: LocalFeatureExtractor, images: Sequence[np.ndarray], threads: int = 1) -> list[Features]:
+    """:class:`Features` of every image, ``threads`` frames at once (-1: every core) where the backend is
+    ``thread_safe``; the result is the same on any number."""
+    return map_frames(extractor.extract, images, threads if getattr(extractor, "thread_safe", False) else 1)
+
+
 def available_backends() -> list[str]:
     """Names accepted by :func:`create_extractor`."""
     return sorted(LOCAL_FEATURE_PRESETS)
@@ -237,6 +246,9 @@ class _BaseExtractor:
     name: str = ""
     descriptor_dim: int = 0
     min_side: int = 16  # smaller frames give no features
+    # extract() may run on several threads at once (pipeline.common.parallel.map_frames); COLMAP's SIFT reuses
+    # one filter between calls, so only the torch backends say yes
+    thread_safe: bool = False
 
     def __init__(self, max_keypoints: int, resize_max: int | None, min_contrast: float, device: str) -> None:
         self.max_keypoints = int(max_keypoints)
@@ -290,6 +302,8 @@ class _BaseExtractor:
 
 class _TorchExtractor(_BaseExtractor):
     """Base of the torch backends: device handling and image-to-tensor conversion."""
+
+    thread_safe = True  # inference mode per call, no state kept between calls
 
     def __init__(self, max_keypoints: int, resize_max: int | None, min_contrast: float, device: str) -> None:
         import torch

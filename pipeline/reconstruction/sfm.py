@@ -50,6 +50,16 @@ BA_SCHEDULES: dict[str, dict[str, float | int | bool]] = {
 }
 
 
+# the last words of the progress line said as the mapper starts: COLMAP's incremental mapping runs on one thread,
+# so a lone video's runner starts its side lane then (howto3d.runner)
+MAPPING_BEGINS = "mapping"
+
+
+def mapping_begins(line: str) -> bool:
+    """Whether a progress line is the one :func:`reconstruct_video` says as its mapper starts."""
+    return line.endswith(f" s, {MAPPING_BEGINS}")
+
+
 class ReconstructionError(RuntimeError):
     """A video that yields no usable model; the message names the video and the reason."""
 
@@ -314,7 +324,7 @@ def _reconstruct_once(video: str, names: Sequence[str], features: Sequence[Featu
         pairs = build_database(db_path, names, features, matches, config)
         pycolmap.verify_matches(str(db_path), str(pairs), _verification_options(config))
         verified = time.perf_counter() - t0
-        say(f"{video}: verified {usable} pairs in {verified:.1f} s, mapping")
+        say(f"{video}: verified {usable} pairs in {verified:.1f} s, {MAPPING_BEGINS}")
         (tmp_path / "images").mkdir()
         models = run_mapper(db_path, tmp_path / "images", tmp_path / "sparse", config, len(names))
     model = _keep_largest(video, list(models.values()), names, images, config)

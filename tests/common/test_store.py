@@ -17,7 +17,12 @@ from pipeline.common.report import ReportTable
 from pipeline.common.store import FRAMES, SFM_REPORT, SIMILARITY_EDGE, UNPARTITIONED, Store, pair_key, split_pair
 from pipeline.reconstruction.frames import FrameSet
 from resources.io_managers import StoreIOManager
-from resources.models import MatcherResource, ReconstructionSettings
+from resources.models import (
+    GlobalDescriptorResource,
+    LocalFeaturesResource,
+    MatcherResource,
+    ReconstructionSettings,
+)
 
 
 def _make_legacy(folder: Path) -> None:
@@ -94,6 +99,15 @@ def test_colmap_takes_every_core_only_while_its_run_is_alone() -> None:
     assert settings.sfm_config(runs_in_progress=2).num_threads == 1
     assert settings.sfm_config().num_threads == 1  # unknown: the worker's share
     assert ReconstructionSettings(num_threads=1).sfm_config(runs_in_progress=1).num_threads == 1  # e.g. Dask
+
+
+def test_extractors_take_whole_frames_on_every_core_only_while_their_run_is_alone() -> None:
+    features = LocalFeaturesResource(alone_frame_threads=-1)
+    assert features.frame_threads(runs_in_progress=1) == -1
+    assert features.frame_threads(runs_in_progress=2) == 1 and features.frame_threads(runs_in_progress=0) == 1
+    assert LocalFeaturesResource().frame_threads(runs_in_progress=1) == 1  # e.g. Dask
+    assert LocalFeaturesResource(alone_frame_threads=-1, device="cuda").frame_threads(runs_in_progress=1) == 1
+    assert GlobalDescriptorResource(alone_frame_threads=2).frame_threads(runs_in_progress=1) == 2
 
 
 def test_mnn_matching_takes_every_core_only_while_its_run_is_alone() -> None:

@@ -8,6 +8,7 @@ import hashlib
 import os
 import subprocess
 import sys
+from concurrent.futures import Future
 from dataclasses import replace
 from pathlib import Path
 
@@ -22,6 +23,7 @@ from pipeline.common.data_root import VideoSource, link_video, scan_data_root
 from pipeline.common.store import SFM_MODEL, VIDEO_ASSETS, Store
 from pipeline.evaluation.groundtruth import load_ground_truth
 from pipeline.evaluation.sfm import score_model
+from pipeline.reconstruction.sfm import mapping_begins
 from pipeline.settings import PRELOADED_MODULES, Settings, record_settings
 from resources.models import LANE_TAG, runs_in_progress
 from tests.conftest import tiny_run_settings
@@ -250,8 +252,8 @@ def test_worker_processes_import_the_parents_code_from_any_working_directory(tmp
 
 
 def test_a_lone_video_runs_its_cross_video_features_beside_its_chain(tiny_data: Path, tmp_path: Path) -> None:
-    """With a worker to spare, one video's run is its frames, then its cross-video features in a worker process
-    beside the rest of its chain here: the same artifacts as one run, and its SfM still counts as the only run."""
+    """With a worker to spare, one video's run is its frames, then the rest of its chain here and its cross-video
+    features in a worker process from the SfM's mapping on: the same artifacts as one run."""
     video = scan_data_root(tiny_data)[0]
     data = tmp_path / "one_video"
     link_video(video.path, data / video.car_model)
@@ -272,8 +274,54 @@ def test_a_lone_video_runs_its_cross_video_features_beside_its_chain(tiny_data: 
         run.run_id, of_type=DagsterEventType.STEP_START).records} for run in selected.values()}
     assert step_pids[side.run_id] != {os.getpid()}  # in a worker process, the rest here
     assert all(pids == {os.getpid()} for run_id, pids in step_pids.items() if run_id != side.run_id)
+    # the side lane waits for the SfM step's mapping (one thread) so that it does not take a core from the rest
+    rest = selected[("feature_matches", "global_descriptors", "local_features", "narration", "sfm_model",
+                     "training_points")]
+    mapping_at = [r.event_log_entry.timestamp for r in instance.get_records_for_run(rest.run_id, limit=10_000).records
+                  if r.event_log_entry.dagster_event is None and mapping_begins(r.event_log_entry.user_message)]
+    side_started = [r.event_log_entry.timestamp for r in instance.get_records_for_run(
+        side.run_id, of_type=DagsterEventType.STEP_START).records]
+    assert mapping_at and side_started and min(side_started) >= mapping_at[0]
     _assert_same_results(one, beside)
     assert _digests(beside.store_root, ("alignment_features",)) == _digests(one.store_root, ("alignment_features",))
+
+
+def test_a_lone_videos_side_lane_is_submitted_as_its_sfm_starts_mapping() -> None:
+    """Before the mapping the chain's steps use both cores; the side lane is handed over on the SfM step's
+    line, at once where the rest has no SfM step, and after the rest where the rest never maps."""
+    from howto3d.progress import RunOutcome
+    from howto3d.runner import _rest_and_side
+
+    events: list[str] = []
+
+    class Lines:
+        def __init__(self, lines: list[str]) -> None:
+            self.lines = lines
+
+        def one(self, *args: object, out=None, **kwargs: object) -> RunOutcome:  # noqa: ANN001
+            for line in self.lines:
+                (out or events.append)(line)  # the engine's own printer where none is given
+            return RunOutcome("car/v", "job", True, 0.0, {})
+
+    def submit(part: PlannedRun) -> Future:
+        events.append(f"submit {part.asset_names[0]}")
+        future: Future = Future()
+        future.set_result(None)
+        return future
+
+    run = PlannedRun("car", "v", "car/v", ("local_features", "sfm_model"), "new video", "")
+    side = replace(run, asset_names=("alignment_features",), lane="side")
+    mapping = "    car/v: verified 12 pairs in 0.4 s, mapping"
+    _rest_and_side(Lines(["local_features done", mapping, "sfm_model done"]), run, side, submit, events.append)
+    assert events == ["local_features done", mapping, "submit alignment_features", "sfm_model done"]
+    events.clear()
+    _rest_and_side(Lines(["sfm_model failed"]), run, side, submit, events.append)
+    assert events == ["sfm_model failed", "submit alignment_features"]
+    events.clear()
+    _rest_and_side(Lines(["local_features done"]), replace(run, asset_names=("local_features",)), side, submit,
+                   events.append)
+    assert events == ["submit alignment_features", "local_features done"]
+    assert not mapping_begins("    car/v: sfm_model done in 3.1 s") and mapping_begins(mapping)
 
 
 def test_the_runs_in_progress_leave_out_side_lanes() -> None:
