@@ -65,7 +65,7 @@ from pipeline.evaluation.align import pck_curve, transfer_errors_cm, video_truth
 from pipeline.evaluation.groundtruth import GroundTruth, load_ground_truth
 from pipeline.reconstruction.local_features import create_extractor
 from pipeline.reconstruction.matching import create_matcher, match_exhaustive
-from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, reconstruct_video
+from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, reconstruct_video, verification_trials
 from pipeline.settings import STAGES, Settings
 from resources.models import limit_torch_threads, torch_threads
 from synthetic import generate
@@ -112,7 +112,8 @@ def joint_baseline(data: Path, car: str, store: Path, config: Settings, threads:
     say("sfm", t_feat + t_match)
     try:
         model = reconstruct_video(f"{car} (joint)", names, features, pairs, dict(zip(names, images, strict=True)),
-                                  SfmConfig(min_registered_fraction=0.0, random_seed=config.seed),
+                                  SfmConfig(min_registered_fraction=0.0, random_seed=config.seed,
+                                            ransac_max_trials=verification_trials(config.features)),
                                   progress=lambda msg: print(f"joint: {msg}", flush=True))
         rec, steps = model.reconstruction, {k: v for k, v in model.stats.items() if k.endswith("_seconds")}
         print(f"joint: SfM steps {({k: round(v) for k, v in steps.items()})}", flush=True)

@@ -32,7 +32,7 @@ from pipeline.reconstruction.fallback import Fallback, FallbackConfig
 from pipeline.reconstruction.frames import FrameSamplingConfig, FrameSet
 from pipeline.reconstruction.local_features import LocalFeatureExtractor, create_extractor
 from pipeline.reconstruction.matching import Matcher, create_matcher, video_pairs
-from pipeline.reconstruction.sfm import SfmConfig, SfmModel
+from pipeline.reconstruction.sfm import SfmConfig, SfmModel, verification_trials
 from pipeline.settings import DEFAULTS, Settings, settings_tag
 from resources.io_managers import StoreIOManager
 
@@ -165,6 +165,7 @@ class ReconstructionSettings(ConfigurableResource):
     pair_retrieval: int = Settings.pair_retrieval
     mapper: str = Settings.mapper
     ba_schedule: str = Settings.ba_schedule
+    features: str = Settings.features  # the SfM features' backend: two-view verification's RANSAC trials
 
     def sampling_config(self) -> FrameSamplingConfig:
         return FrameSamplingConfig(num_frames=self.num_frames, strategy=self.sampling,
@@ -175,7 +176,7 @@ class ReconstructionSettings(ConfigurableResource):
         threads = self.alone_threads if self.alone_threads and runs_in_progress == 1 else self.num_threads
         return SfmConfig(min_model_size=self.min_model_size, num_threads=threads,
                          random_seed=self.seed, scratch_root=self.scratch_root or None, mapper=self.mapper,
-                         ba_schedule=self.ba_schedule)
+                         ba_schedule=self.ba_schedule, ransac_max_trials=verification_trials(self.features))
 
     def frame_pairs(self, descriptors: np.ndarray) -> list[tuple[int, int]]:
         """The in-video frame pairs to match, from the frames' global descriptors ``(N, D)``."""
@@ -441,7 +442,7 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
                                            alone_threads=alone,
                                            video_pairing=settings.video_pairing, pair_window=settings.pair_window,
                                            pair_retrieval=settings.pair_retrieval, mapper=settings.mapper,
-                                           ba_schedule=settings.ba_schedule),
+                                           ba_schedule=settings.ba_schedule, features=settings.features),
         "descriptor": GlobalDescriptorResource(backend=settings.global_descriptor, alone_frame_threads=alone),
         "flow": DenseFlowResource(backend=settings.dense_flow),
         "alignment": alignment_settings(settings),

@@ -19,14 +19,20 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from pipeline.reconstruction.local_features import Features, LocalFeatureExtractor, create_extractor
 from pipeline.reconstruction.matching import Matcher, create_matcher, match_pairs
-from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, SfmModel, reconstruct_video
+from pipeline.reconstruction.sfm import (
+    ReconstructionError,
+    SfmConfig,
+    SfmModel,
+    reconstruct_video,
+    verification_trials,
+)
 
 #: Extractor and mnn-matcher options of each fallback backend (over LOCAL_FEATURE_PRESETS / MATCHER_PRESETS). SIFT
 #: with 4096 keypoints and a Lowe ratio of 0.8: templeSparseRing 16/16 at every seed (docs/benchmarks.md). No stamp
@@ -108,7 +114,8 @@ def reconstruct_with_fallback(video: str, names: Sequence[str], features: Sequen
     try:
         own = [fallback.extractor.extract(images[name]) for name in names]
         own_matches = match_pairs(own, fallback.matcher, sorted(matches) if pairs is None else list(pairs))
-        second, second_error = _attempt(lambda: reconstruct_video(video, names, own, own_matches, images, config,
+        own_config = replace(config, ransac_max_trials=verification_trials(fallback.features))
+        second, second_error = _attempt(lambda: reconstruct_video(video, names, own, own_matches, images, own_config,
                                                                   say))
     except Exception as error:  # noqa: BLE001 - the fallback is an extra: its crash must not lose the first model
         if first is None:

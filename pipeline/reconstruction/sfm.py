@@ -60,6 +60,18 @@ def mapping_begins(line: str) -> bool:
     return line.endswith(f" s, {MAPPING_BEGINS}")
 
 
+# Two-view verification's most RANSAC trials per pair, by feature backend. The cap binds only on pairs whose inlier
+# ratio keeps LO-RANSAC from stopping early. XFeat's mutual nearest neighbours: 500 (half the verification time of
+# a video, at the same accuracy on the demo and the real sequences: docs/benchmarks.md, session 31); SIFT on weakly
+# textured objects needs 2000 (templeSparseRing's SIFT model kept 4-5 of its 13 cameras at 500 or 1000, session 14)
+VERIFICATION_TRIALS = {"xfeat": 500}
+
+
+def verification_trials(backend: str) -> int:
+    """RANSAC's most trials per pair in two-view verification of ``backend``'s matches."""
+    return VERIFICATION_TRIALS.get(backend, SfmConfig.ransac_max_trials)
+
+
 class ReconstructionError(RuntimeError):
     """A video that yields no usable model; the message names the video and the reason."""
 
