@@ -367,6 +367,7 @@ class TinyImage:
     unit norm. Invariant to global brightness and contrast, not to viewpoint. ``dim = width * height``."""
 
     name = "tiny_image"
+    thread_safe = True  # OpenCV and NumPy on the frame alone: describe() may run on several threads
 
     def __init__(self, device: str, size: Sequence[int], blur_sigma: float, min_contrast: float) -> None:
         width, height = (int(s) for s in size)
@@ -377,8 +378,6 @@ class TinyImage:
         self.blur_sigma = float(blur_sigma)
         self.min_contrast = float(min_contrast)
         self.dim = width * height
-
-    thread_safe = True  # OpenCV and NumPy on the frame alone
 
     def __repr__(self) -> str:
         return f"TinyImage(size={self.size}, dim={self.dim})"

@@ -252,10 +252,9 @@ def _verification_options(config: SfmConfig) -> pycolmap.TwoViewGeometryOptions:
     opts = pycolmap.TwoViewGeometryOptions()
     opts.min_num_inliers = config.min_num_matches
     opts.ransac.max_error = config.ransac_max_error
-    # Mutual-NN matches carry many outliers; COLMAP's default of 10k trials per pair made
-    # verification dominate SfM time (55 s for 120 temple pairs) for no registration gain. Fewer than 2000 is
-    # not safe: 500 or 1000 trials were as accurate on the demo, fountain-P11 and fox-phone but broke
-    # templeSparseRing's SIFT model (4-5 of 16 cameras left instead of 13; docs/benchmarks.md).
+    # Mutual-NN matches carry many outliers; COLMAP's default of 10k trials per pair made verification dominate
+    # SfM time (55 s for 120 temple pairs) for no registration gain. The trials per feature backend: see
+    # VERIFICATION_TRIALS (XFeat 500, SIFT 2000).
     opts.ransac.max_num_trials = config.ransac_max_trials
     opts.ransac.random_seed = config.random_seed
     return opts
