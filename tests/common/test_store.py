@@ -101,6 +101,11 @@ def test_colmap_takes_every_core_only_while_its_run_is_alone() -> None:
     assert ReconstructionSettings(num_threads=1).sfm_config(runs_in_progress=1).num_threads == 1  # e.g. Dask
 
 
+def test_verification_trials_follow_the_sfm_features() -> None:
+    assert ReconstructionSettings(features="xfeat").sfm_config().ransac_max_trials == 500
+    assert ReconstructionSettings(features="sift").sfm_config().ransac_max_trials == 2000
+
+
 def test_extractors_take_whole_frames_on_every_core_only_while_their_run_is_alone() -> None:
     features = LocalFeaturesResource(alone_frame_threads=-1)
     assert features.frame_threads(runs_in_progress=1) == -1

@@ -8,6 +8,8 @@ matcher; every model is COLMAP's, checked against the true arc."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import ARC_SIZE, synthetic_arc_video
@@ -17,7 +19,13 @@ from pipeline.alignment.similarity import umeyama
 from pipeline.reconstruction.fallback import Fallback, FallbackConfig, fallback_reason, reconstruct_with_fallback
 from pipeline.reconstruction.local_features import Features
 from pipeline.reconstruction.matching import create_matcher
-from pipeline.reconstruction.sfm import ReconstructionError, SfmConfig, SfmModel, reconstruct_video
+from pipeline.reconstruction.sfm import (
+    ReconstructionError,
+    SfmConfig,
+    SfmModel,
+    reconstruct_video,
+    verification_trials,
+)
 
 FRAMES = 12
 CONFIG = SfmConfig(num_threads=1, final_ba_loss_px=0)
@@ -103,6 +111,25 @@ def test_a_model_keeping_too_few_frames_is_rebuilt_from_the_fallback_features(re
     image = model.reconstruction.find_image_with_name(names[3])
     kp = fallback.extractor.extract(images[names[3]]).keypoints
     assert np.allclose([p.xy for p in image.points2D], kp)
+
+
+def test_the_fallback_verifies_its_matches_with_its_own_backends_ransac_trials(monkeypatch: pytest.MonkeyPatch) -> None:
+    """XFeat's matches are verified at 500 trials; the fallback (SIFT on weakly textured objects) keeps 2000."""
+    import pipeline.reconstruction.fallback as fallback_module
+
+    trials: list[int] = []
+
+    def recording(*args: object, **kwargs: object) -> SfmModel:
+        trials.append(args[5].ransac_max_trials)  # type: ignore[attr-defined]
+        return reconstruct_video(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(fallback_module, "reconstruct_video", recording)
+    names, feats, first, images = _video(7)
+    every = [(i, j) for i in range(FRAMES) for j in range(i + 1, FRAMES)]
+    reconstruct_with_fallback("test/arc", names, feats, first, images, replace(CONFIG, ransac_max_trials=500),
+                              _fallback(), every)
+    assert trials == [500, verification_trials("arc")] == [500, SfmConfig.ransac_max_trials]
+    assert verification_trials("xfeat") == 500 and verification_trials("sift") == 2000
 
 
 def test_a_model_keeping_enough_frames_never_extracts_the_fallback() -> None:
