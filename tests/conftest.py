@@ -86,6 +86,18 @@ def fountain_image(index: int, size: tuple[int, int] = FOUNTAIN_TEST_SIZE) -> np
     return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
 
 
+def random_texture(seed: int, size: tuple[int, int] = (320, 240)) -> np.ndarray:
+    """(H, W, 3) uint8 RGB blurred random colour texture with a few shapes (``size`` = (width, height))."""
+    w, h = size
+    rng = np.random.default_rng(seed)
+    image = cv2.GaussianBlur((rng.random((h, w, 3)) * 255).astype(np.uint8), (0, 0), 2.0)
+    for _ in range(12):
+        centre = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+        colour = tuple(int(c) for c in rng.integers(0, 255, 3))
+        cv2.circle(image, centre, int(rng.integers(8, 40)), colour, -1)
+    return image
+
+
 ARC_SIZE = (640, 480)
 ARC_FOCAL = 520.0
 

@@ -15,22 +15,11 @@ from pipeline.alignment.global_descriptors import (
     create_global_descriptor,
     describe_images,
 )
+from tests.conftest import random_texture
 
 # small inputs keep the learned backends fast in tests
 FAST = {"gem_xfeat": {"resize_max": 256}, "gem_aliked": {"resize_max": 160}, "gem_disk": {"resize_max": 96},
         "tiny_image": {}}
-
-
-def _texture(seed: int, size: tuple[int, int] = (320, 240)) -> np.ndarray:
-    """(H, W, 3) uint8 RGB blurred random colour texture with a few shapes."""
-    w, h = size
-    rng = np.random.default_rng(seed)
-    image = cv2.GaussianBlur((rng.random((h, w, 3)) * 255).astype(np.uint8), (0, 0), 2.0)
-    for _ in range(12):
-        centre = (int(rng.integers(0, w)), int(rng.integers(0, h)))
-        colour = tuple(int(c) for c in rng.integers(0, 255, 3))
-        cv2.circle(image, centre, int(rng.integers(8, 40)), colour, -1)
-    return image
 
 
 def _relit(image: np.ndarray) -> np.ndarray:
@@ -62,13 +51,13 @@ def test_registry() -> None:
 
 def test_contract_normalised_and_deterministic(descriptor: GlobalDescriptor) -> None:
     assert isinstance(descriptor, GlobalDescriptor)
-    image = _texture(0)
+    image = random_texture(0)
     v1, v2 = descriptor.describe(image), descriptor.describe(image.copy())
     assert v1.shape == (descriptor.dim,) and v1.dtype == np.float32
     assert np.linalg.norm(v1) == pytest.approx(1.0, abs=1e-5)
     np.testing.assert_array_equal(v1, v2)
     # grey input and another size work too
-    grey = cv2.cvtColor(_texture(1, (200, 150)), cv2.COLOR_RGB2GRAY)
+    grey = cv2.cvtColor(random_texture(1, (200, 150)), cv2.COLOR_RGB2GRAY)
     assert np.linalg.norm(descriptor.describe(grey)) == pytest.approx(1.0, abs=1e-5)
 
 
@@ -77,7 +66,7 @@ def test_featureless_and_empty_input(descriptor: GlobalDescriptor) -> None:
     assert np.all(descriptor.describe(blank) == 0)
     out = describe_images([], descriptor)
     assert out.shape == (0, descriptor.dim) and out.dtype == np.float32
-    stacked = describe_images([_texture(2), _texture(3)], descriptor)
+    stacked = describe_images([random_texture(2), random_texture(3)], descriptor)
     assert stacked.shape == (2, descriptor.dim)
     with pytest.raises(ValueError):
         descriptor.describe(np.zeros((10, 10, 2), np.uint8))
@@ -85,9 +74,9 @@ def test_featureless_and_empty_input(descriptor: GlobalDescriptor) -> None:
 
 def test_robust_to_lighting(descriptor: GlobalDescriptor) -> None:
     """The same view under other lighting stays closer than a different scene under the same lighting."""
-    base = _texture(4)
+    base = random_texture(4)
     same = float(descriptor.describe(base) @ descriptor.describe(_relit(base)))
-    other = max(float(descriptor.describe(base) @ descriptor.describe(_texture(s))) for s in (5, 6, 7))
+    other = max(float(descriptor.describe(base) @ descriptor.describe(random_texture(s))) for s in (5, 6, 7))
     assert same > other
 
 

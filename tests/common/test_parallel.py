@@ -10,7 +10,7 @@ import pytest
 from pipeline.alignment.global_descriptors import create_global_descriptor, describe_images
 from pipeline.common.parallel import map_frames, resolve_threads
 from pipeline.reconstruction.local_features import create_extractor, extract_frames
-from tests.conftest import fountain_image
+from tests.conftest import random_texture
 
 
 def test_map_frames_keeps_the_order_and_runs_the_first_item_before_the_others() -> None:
@@ -35,7 +35,7 @@ def frames() -> list[np.ndarray]:
     import torch
 
     torch.set_num_threads(1)  # as the resources set it: each frame on one intra-op thread
-    return [fountain_image(i, (384, 256)) for i in range(6)]
+    return [random_texture(i, (384, 256)) for i in range(6)]
 
 
 def test_xfeat_on_two_threads_is_bit_identical_to_one(frames: list[np.ndarray]) -> None:
