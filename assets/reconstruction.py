@@ -175,9 +175,10 @@ def build_video_assets() -> list[AssetsDefinition]:
         _check_same_frames(source.label, "frames", frames.names, global_descriptors.names)
         fallback = features.fallback()
         pairs = settings.frame_pairs(global_descriptors.descriptors) if fallback else None  # as feature_matches
+        sfm = settings.sfm_config(local_features.backend, runs_in_progress(context.instance))
         model = _fail_cleanly(source.label, lambda: reconstruct_with_fallback(
             source.label, frames.names, local_features.features, feature_matches.pairs, images,
-            settings.sfm_config(runs_in_progress(context.instance)), fallback, pairs, progress=context.log.info))
+            sfm, fallback, pairs, progress=context.log.info))
         assert isinstance(model, SfmModel)
         s = model.stats
         context.log.info(f"{source.label}: registered {s['registered']}/{s['frames']} frames, "

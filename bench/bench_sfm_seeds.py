@@ -132,8 +132,8 @@ def sweep(data: str, store_root: str, variants: dict[str, Variant], seeds: list[
             features, pairs = matched[key]
             for seed in seeds:
                 row = {"video": video.label, "variant": variant, "seed": seed, "frames": len(frames.names)}
-                row.update(build_and_score(video.label, frames, features, pairs, settings, seed, truth, attempts,
-                                           variants[variant].sfm, fallbacks[variant], wanted))
+                row.update(build_and_score(video.label, frames, features, pairs, settings.sfm_config(v.backend),
+                                           seed, truth, attempts, v.sfm, fallbacks[variant], wanted))
                 rows.append(row)
                 log(f"{video.label} {variant} seed {seed}: {row['registered']}/{len(frames.names)}, "
                     f"{row['median_centre_error_cm']:.3g}")
@@ -142,15 +142,16 @@ def sweep(data: str, store_root: str, variants: dict[str, Variant], seeds: list[
     return rows
 
 
-def build_and_score(label: str, frames: FrameSet, features: list, pairs: dict, settings: ReconstructionSettings,
+def build_and_score(label: str, frames: FrameSet, features: list, pairs: dict, sfm: SfmConfig,
                     seed: int, truth: GroundTruth, attempts: int | None = None,
                     sfm_options: dict[str, object] | None = None, fallback: Fallback | None = None,
                     wanted: list[tuple[int, int]] | None = None) -> dict[str, object]:
-    """One model with COLMAP seed ``seed`` (and ``sfm_options``, fields of SfmConfig; with ``fallback``, rebuilt from
-    its features on the ``wanted`` pairs where it keeps too few frames, as ``sfm_model`` does), scored; a video
-    COLMAP cannot reconstruct scores 0 registered."""
+    """One model built with ``sfm`` (the settings' SfM options for the features' backend), COLMAP seed ``seed``
+    (and ``sfm_options``, fields of SfmConfig; with ``fallback``, rebuilt from its features on the ``wanted`` pairs
+    where it keeps too few frames, as ``sfm_model`` does), scored; a video COLMAP cannot reconstruct scores 0
+    registered."""
     t0 = time.perf_counter()
-    config = dataclasses.replace(settings.sfm_config(), random_seed=seed, **(sfm_options or {}))
+    config = dataclasses.replace(sfm, random_seed=seed, **(sfm_options or {}))
     if attempts is not None:
         config = dataclasses.replace(config, mapper_attempts=attempts)
     try:

@@ -165,18 +165,19 @@ class ReconstructionSettings(ConfigurableResource):
     pair_retrieval: int = Settings.pair_retrieval
     mapper: str = Settings.mapper
     ba_schedule: str = Settings.ba_schedule
-    features: str = Settings.features  # the SfM features' backend: two-view verification's RANSAC trials
 
     def sampling_config(self) -> FrameSamplingConfig:
         return FrameSamplingConfig(num_frames=self.num_frames, strategy=self.sampling,
                                    max_long_side=self.max_long_side, seed=self.seed)
 
-    def sfm_config(self, runs_in_progress: int = 0) -> SfmConfig:
-        """The SfM options; ``runs_in_progress`` (0: unknown) picks the threads (``alone_threads`` when 1)."""
+    def sfm_config(self, features: str, runs_in_progress: int = 0) -> SfmConfig:
+        """The SfM options for matches of the ``features`` backend (it picks two-view verification's RANSAC trials:
+        taken from the caller's features, not a setting of its own that could disagree with them);
+        ``runs_in_progress`` (0: unknown) picks the threads (``alone_threads`` when 1)."""
         threads = self.alone_threads if self.alone_threads and runs_in_progress == 1 else self.num_threads
         return SfmConfig(min_model_size=self.min_model_size, num_threads=threads,
                          random_seed=self.seed, scratch_root=self.scratch_root or None, mapper=self.mapper,
-                         ba_schedule=self.ba_schedule, ransac_max_trials=verification_trials(self.features))
+                         ba_schedule=self.ba_schedule, ransac_max_trials=verification_trials(features))
 
     def frame_pairs(self, descriptors: np.ndarray) -> list[tuple[int, int]]:
         """The in-video frame pairs to match, from the frames' global descriptors ``(N, D)``."""
@@ -442,7 +443,7 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
                                            alone_threads=alone,
                                            video_pairing=settings.video_pairing, pair_window=settings.pair_window,
                                            pair_retrieval=settings.pair_retrieval, mapper=settings.mapper,
-                                           ba_schedule=settings.ba_schedule, features=settings.features),
+                                           ba_schedule=settings.ba_schedule),
         "descriptor": GlobalDescriptorResource(backend=settings.global_descriptor, alone_frame_threads=alone),
         "flow": DenseFlowResource(backend=settings.dense_flow),
         "alignment": alignment_settings(settings),

@@ -95,15 +95,15 @@ def test_store_io_manager_shares_decoded_frames_until_they_are_rewritten(tmp_pat
 
 def test_colmap_takes_every_core_only_while_its_run_is_alone() -> None:
     settings = ReconstructionSettings(num_threads=1, alone_threads=-1)
-    assert settings.sfm_config(runs_in_progress=1).num_threads == -1
-    assert settings.sfm_config(runs_in_progress=2).num_threads == 1
-    assert settings.sfm_config().num_threads == 1  # unknown: the worker's share
-    assert ReconstructionSettings(num_threads=1).sfm_config(runs_in_progress=1).num_threads == 1  # e.g. Dask
+    assert settings.sfm_config("xfeat", runs_in_progress=1).num_threads == -1
+    assert settings.sfm_config("xfeat", runs_in_progress=2).num_threads == 1
+    assert settings.sfm_config("xfeat").num_threads == 1  # unknown: the worker's share
+    assert ReconstructionSettings(num_threads=1).sfm_config("xfeat", runs_in_progress=1).num_threads == 1  # e.g. Dask
 
 
 def test_verification_trials_follow_the_sfm_features() -> None:
-    assert ReconstructionSettings(features="xfeat").sfm_config().ransac_max_trials == 500
-    assert ReconstructionSettings(features="sift").sfm_config().ransac_max_trials == 2000
+    assert ReconstructionSettings().sfm_config("xfeat").ransac_max_trials == 500
+    assert ReconstructionSettings().sfm_config("sift").ransac_max_trials == 2000
 
 
 def test_extractors_take_whole_frames_on_every_core_only_while_their_run_is_alone() -> None:
