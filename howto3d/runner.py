@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor, wait
+from dataclasses import replace
 from pathlib import Path
 from typing import Protocol
 
@@ -38,7 +39,7 @@ from howto3d.safety import launch_tags, store_lock, sweep_dead_runs, sweep_scrat
 from howto3d.workers import uses_workers, worker_context
 from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.data_root import VideoSource, car_models, scan_data_root, scan_report
-from pipeline.common.store import GROUNDING_DATA, NARRATION, SFM_MODEL, Store
+from pipeline.common.store import FRAMES, GROUNDING_DATA, NARRATION, SFM_MODEL, Store
 from pipeline.grounding.config import TRAINED_BEFORE_OPTION
 from pipeline.reconstruction.sfm import mapping_begins
 from pipeline.settings import DEFAULTS, SETTINGS_FILE, STAGES, Settings, record_settings, stored_settings
@@ -295,28 +296,31 @@ def _run_many(engine: Engine, config: Settings, runs: list[PlannedRun], out: Pri
 
 def _run_beside(engine: Engine, config: Settings, run: PlannedRun,
                 lanes: tuple[PlannedRun | None, PlannedRun, PlannedRun], out: Printer) -> RunOutcome:
-    """A lone video's run with a worker to spare: its frames here, then the rest of its chain here and its side
-    lane (the cross-video features, which only the pairs read) in a worker process; one outcome for the parts. A
-    failure of the frames stops it there, as it stops the single run."""
+    """A lone video's run with a worker to spare: its chain here and its side lane (the cross-video features, which
+    only the pairs read) in a worker process; one outcome for the parts. The frames run with the rest of the chain
+    where the side lane waits for its mapping (one Dagster run's start and end fewer, 0.5 s), else first on their
+    own. A failure of the frames stops it there, as it stops the single run."""
     frames, side, rest = lanes
+    if frames is not None and SFM_MODEL in rest.asset_names:
+        frames, rest = None, replace(rest, asset_names=(FRAMES, *rest.asset_names))
     out(f"[1/1] {run.label}: {run.reason}")
     t0 = time.perf_counter()
     with _side_worker(config, out) as submit:  # its fork server imports on the idle core while the frames decode
         outcomes = [_run_part(engine, frames)] if frames is not None else []
         if all(o.success for o in outcomes):
             done, beside = _rest_and_side(engine, rest, side, submit, out)
-            outcomes += [done, _outcome(beside, side)]
+            outcomes += [done] if beside is None else [done, _outcome(beside, side)]
     failures = {step: why for outcome in outcomes for step, why in outcome.failures.items()}
     return RunOutcome(run.label, run.job_name, all(o.success for o in outcomes), time.perf_counter() - t0, failures)
 
 
 def _rest_and_side(engine: Engine, rest: PlannedRun, side: PlannedRun, submit: Callable[[PlannedRun], Future],
-                   out: Printer) -> tuple[RunOutcome, Future]:
+                   out: Printer) -> tuple[RunOutcome, Future | None]:
     """The rest of a lone video's chain here, and its side lane submitted as the SfM step starts mapping (or at
     once where the rest has no SfM step). Until then the chain's steps take both cores (its extractors take whole
     frames on each, its matching and verification run on both), and COLMAP's incremental mapping runs on one
     thread: the side lane's features fill the other. A rest that fails before it maps submits the side lane
-    after it."""
+    after it, unless its frames failed (the side lane reads them): then there is no side lane (None)."""
     if SFM_MODEL not in rest.asset_names:
         beside = submit(side)
         return _run_part(engine, rest), beside
@@ -328,6 +332,8 @@ def _rest_and_side(engine: Engine, rest: PlannedRun, side: PlannedRun, submit: C
             submitted.append(submit(side))
 
     done = _run_part(engine, rest, watch)
+    if not submitted and FRAMES in done.failures:
+        return done, None
     return done, submitted[0] if submitted else submit(side)
 
 

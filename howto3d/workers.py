@@ -4,10 +4,12 @@ Worker processes are forked from a fork server that imports :data:`WORKER_PRELOA
 the parent's torch threads and SQLite connections, and a spawned worker re-imports them (about 10 s of CPU each on
 2 cores). :func:`start_worker_server` starts that server as the command starts, so its imports (about 3 s) run on an
 idle core while the command imports and plans, and a lone video's side lane starts as soon as its frames are done.
+The server leaves without Python's teardown when its command ends (:func:`_leave_without_teardown`).
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import multiprocessing
 import multiprocessing.context
@@ -18,7 +20,7 @@ from collections.abc import Iterator
 
 from pipeline.settings import PRELOADED_MODULES, Settings
 
-WORKER_PRELOAD = (*PRELOADED_MODULES, "howto3d.runner")
+WORKER_PRELOAD = (*PRELOADED_MODULES, "howto3d.runner")  # howto3d.runner imports this module in the server too
 
 
 def uses_workers(config: Settings) -> bool:
@@ -63,3 +65,30 @@ def parent_module_path() -> Iterator[None]:
                 os.environ.pop(name, None)
             else:
                 os.environ[name] = value
+
+
+def _imported_by_fork_server() -> bool:
+    """Whether this module is being imported by the fork server's preload (its ``main`` is on the stack)."""
+    frame = sys._getframe(1)
+    while frame is not None:
+        if frame.f_code.co_name == "main" and frame.f_code.co_filename == multiprocessing.forkserver.__file__:
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _leave_without_teardown() -> None:
+    """The fork server's exit once its command has ended, without Python's teardown of the preloaded torch, COLMAP
+    and Dagster (1.5 s of CPU, during which the server still held the command's standard output and error open: a
+    ``howto3d run | tee``, or a script reading its output, waited that long after the command was done). The server
+    holds no open artifact and no child; its forked workers leave through ``os._exit`` as every multiprocessing
+    child does, so they never run this."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
+
+
+# True in the fork server (and the workers it forks, which inherit its modules), False in the command
+LEAVES_WITHOUT_TEARDOWN = _imported_by_fork_server()
+if LEAVES_WITHOUT_TEARDOWN:
+    atexit.register(_leave_without_teardown)

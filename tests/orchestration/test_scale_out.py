@@ -8,7 +8,7 @@ import hashlib
 import os
 import subprocess
 import sys
-from concurrent.futures import Future
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -18,6 +18,7 @@ from dagster import AssetKey, AssetRecordsFilter, DagsterEventType, DagsterInsta
 import resources
 from assets.partitions import VIDEOS
 from assets.registration import PlannedRun, side_lanes
+from howto3d import workers
 from howto3d.runner import run_pipeline, store_instance
 from pipeline.common.data_root import VideoSource, link_video, scan_data_root
 from pipeline.common.store import SFM_MODEL, VIDEO_ASSETS, Store
@@ -251,9 +252,17 @@ def test_worker_processes_import_the_parents_code_from_any_working_directory(tmp
     assert imported.resolve() == (Path(resources.__file__)).resolve(), result.stderr[-2000:]
 
 
+def test_the_fork_server_alone_leaves_without_teardown() -> None:
+    """The workers' fork server skips Python's teardown at its exit (it held the command's output open 1.5 s after
+    the command ended); the command, and any process that merely imports the module, exits as usual."""
+    assert workers.LEAVES_WITHOUT_TEARDOWN is False
+    with ProcessPoolExecutor(1, mp_context=workers.worker_context()) as pool:
+        assert pool.submit(eval, "__import__('howto3d.workers').workers.LEAVES_WITHOUT_TEARDOWN").result() is True
+
+
 def test_a_lone_video_runs_its_cross_video_features_beside_its_chain(tiny_data: Path, tmp_path: Path) -> None:
-    """With a worker to spare, one video's run is its frames, then the rest of its chain here and its cross-video
-    features in a worker process from the SfM's mapping on: the same artifacts as one run."""
+    """With a worker to spare, one video's run is its chain here (the frames in the same Dagster run) and its
+    cross-video features in a worker process from the SfM's mapping on: the same artifacts as one run."""
     video = scan_data_root(tiny_data)[0]
     data = tmp_path / "one_video"
     link_video(video.path, data / video.car_model)
@@ -265,9 +274,9 @@ def test_a_lone_video_runs_its_cross_video_features_beside_its_chain(tiny_data: 
     instance = store_instance(beside.store_root)
     selected = {tuple(sorted(key.to_user_string() for key in run.asset_selection or ())): run
                 for run in instance.get_runs()}
-    assert set(selected) == {("frames",), ("alignment_features",),
-                             ("feature_matches", "global_descriptors", "local_features", "narration", "sfm_model",
-                              "training_points")}
+    chain = ("feature_matches", "frames", "global_descriptors", "local_features", "narration", "sfm_model",
+             "training_points")
+    assert set(selected) == {("alignment_features",), chain}
     side = selected[("alignment_features",)]
     assert side.tags[LANE_TAG] == "side" and all(LANE_TAG not in r.tags for r in selected.values() if r is not side)
     step_pids = {run.run_id: {record.event_log_entry.dagster_event.pid for record in instance.get_records_for_run(
@@ -275,8 +284,7 @@ def test_a_lone_video_runs_its_cross_video_features_beside_its_chain(tiny_data: 
     assert step_pids[side.run_id] != {os.getpid()}  # in a worker process, the rest here
     assert all(pids == {os.getpid()} for run_id, pids in step_pids.items() if run_id != side.run_id)
     # the side lane waits for the SfM step's mapping (one thread) so that it does not take a core from the rest
-    rest = selected[("feature_matches", "global_descriptors", "local_features", "narration", "sfm_model",
-                     "training_points")]
+    rest = selected[chain]
     mapping_at = [r.event_log_entry.timestamp for r in instance.get_records_for_run(rest.run_id, limit=10_000).records
                   if r.event_log_entry.dagster_event is None and mapping_begins(r.event_log_entry.user_message)]
     side_started = [r.event_log_entry.timestamp for r in instance.get_records_for_run(
@@ -286,22 +294,37 @@ def test_a_lone_video_runs_its_cross_video_features_beside_its_chain(tiny_data: 
     assert _digests(beside.store_root, ("alignment_features",)) == _digests(one.store_root, ("alignment_features",))
 
 
+def test_a_lone_corrupt_video_with_a_worker_to_spare_fails_on_its_frames_alone(tmp_path: Path) -> None:
+    """The lone-video path (frames inside the chain's run, the side lane after the mapping) reports a bad file as
+    the single run does: its frames fail with the video named, and no side lane runs on the missing frames."""
+    car = tmp_path / "data" / "car_a"
+    car.mkdir(parents=True)
+    (car / "corrupt.mp4").write_bytes(b"\x00not a video" * 4000)
+    config = tiny_run_settings(tmp_path / "data", tmp_path / "store", workers=2)
+    (outcome,) = run_pipeline(config, out=lambda _s: None, stages=("videos",))
+    (step, reason), = outcome.failures.items()
+    assert not outcome.success and step == "frames" and "car_a/corrupt" in reason, outcome.failures
+    runs = store_instance(config.store_root).get_runs()
+    assert len(runs) == 1 and "alignment_features" not in {k.to_user_string() for k in runs[0].asset_selection}
+
+
 def test_a_lone_videos_side_lane_is_submitted_as_its_sfm_starts_mapping() -> None:
     """Before the mapping the chain's steps use both cores; the side lane is handed over on the SfM step's
-    line, at once where the rest has no SfM step, and after the rest where the rest never maps."""
+    line, at once where the rest has no SfM step, and after the rest where the rest never maps (not at all where
+    the frames it reads failed)."""
     from howto3d.progress import RunOutcome
     from howto3d.runner import _rest_and_side
 
     events: list[str] = []
 
     class Lines:
-        def __init__(self, lines: list[str]) -> None:
-            self.lines = lines
+        def __init__(self, lines: list[str], failures: dict[str, str] | None = None) -> None:
+            self.lines, self.failures = lines, failures or {}
 
         def one(self, *args: object, out=None, **kwargs: object) -> RunOutcome:  # noqa: ANN001
             for line in self.lines:
                 (out or events.append)(line)  # the engine's own printer where none is given
-            return RunOutcome("car/v", "job", True, 0.0, {})
+            return RunOutcome("car/v", "job", not self.failures, 0.0, self.failures)
 
     def submit(part: PlannedRun) -> Future:
         events.append(f"submit {part.asset_names[0]}")
@@ -317,6 +340,11 @@ def test_a_lone_videos_side_lane_is_submitted_as_its_sfm_starts_mapping() -> Non
     events.clear()
     _rest_and_side(Lines(["sfm_model failed"]), run, side, submit, events.append)
     assert events == ["sfm_model failed", "submit alignment_features"]
+    events.clear()
+    with_frames = replace(run, asset_names=("frames", *run.asset_names))
+    done, beside = _rest_and_side(Lines(["frames failed"], {"frames": "unreadable video"}), with_frames, side, submit,
+                                  events.append)
+    assert events == ["frames failed"] and beside is None and not done.success  # the side lane reads the frames
     events.clear()
     _rest_and_side(Lines(["local_features done"]), replace(run, asset_names=("local_features",)), side, submit,
                    events.append)
