@@ -104,7 +104,8 @@ def build_video_grounding_assets() -> list[AssetsDefinition]:
             context.log.warning(f"supervision backend {name} unavailable: {why}")
         source = data_root.video_at(context.partition_key)
         try:
-            windows = supervision.hand_windows_of(source.path, narration, frames, sfm_model, locators)
+            windows = supervision.hand_windows_of(source.path, narration, frames, sfm_model, locators,
+                                                  runs_in_progress(context.instance, lanes=True))
             result = video_training_points(narration, frames, sfm_model.reconstruction, locators,
                                            supervision.frames_per_segment,
                                            features=dict(zip(local_features.names, local_features.features,

@@ -8,6 +8,7 @@ progress line is printed for every step.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import os
 import queue
 import threading
@@ -39,8 +40,9 @@ from howto3d.safety import launch_tags, store_lock, sweep_dead_runs, sweep_scrat
 from howto3d.workers import uses_workers, worker_context
 from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.data_root import VideoSource, car_models, scan_data_root, scan_report
-from pipeline.common.store import FRAMES, GROUNDING_DATA, NARRATION, SFM_MODEL, Store
+from pipeline.common.store import FRAMES, GROUNDING_DATA, NARRATION, SFM_MODEL, TRAINING_POINTS, Store
 from pipeline.grounding.config import TRAINED_BEFORE_OPTION
+from pipeline.grounding.supervision import backend_modules
 from pipeline.reconstruction.sfm import mapping_begins
 from pipeline.settings import DEFAULTS, SETTINGS_FILE, STAGES, Settings, record_settings, stored_settings
 from resources.models import stamp_tags
@@ -308,19 +310,21 @@ def _run_beside(engine: Engine, config: Settings, run: PlannedRun,
     with _side_worker(config, out) as submit:  # its fork server imports on the idle core while the frames decode
         outcomes = [_run_part(engine, frames)] if frames is not None else []
         if all(o.success for o in outcomes):
-            done, beside = _rest_and_side(engine, rest, side, submit, out)
+            later = backend_modules(config.grounding_backends) if TRAINING_POINTS in rest.asset_names else ()
+            done, beside = _rest_and_side(engine, rest, side, submit, out, later)
             outcomes += [done] if beside is None else [done, _outcome(beside, side)]
     failures = {step: why for outcome in outcomes for step, why in outcome.failures.items()}
     return RunOutcome(run.label, run.job_name, all(o.success for o in outcomes), time.perf_counter() - t0, failures)
 
 
 def _rest_and_side(engine: Engine, rest: PlannedRun, side: PlannedRun, submit: Callable[[PlannedRun], Future],
-                   out: Printer) -> tuple[RunOutcome, Future | None]:
+                   out: Printer, later_modules: tuple[str, ...] = ()) -> tuple[RunOutcome, Future | None]:
     """The rest of a lone video's chain here, and its side lane submitted as the SfM step starts mapping (or at
     once where the rest has no SfM step). Until then the chain's steps take both cores (its extractors take whole
     frames on each, its matching and verification run on both), and COLMAP's incremental mapping runs on one
     thread: the side lane's features fill the other. A rest that fails before it maps submits the side lane
-    after it, unless its frames failed (the side lane reads them): then there is no side lane (None)."""
+    after it, unless its frames failed (the side lane reads them): then there is no side lane (None). The
+    ``later_modules`` that the steps after the SfM import are imported during the mapping (:func:`_import_beside`)."""
     if SFM_MODEL not in rest.asset_names:
         beside = submit(side)
         return _run_part(engine, rest), beside
@@ -330,11 +334,27 @@ def _rest_and_side(engine: Engine, rest: PlannedRun, side: PlannedRun, submit: C
         out(line)
         if not submitted and mapping_begins(line):
             submitted.append(submit(side))
+            _import_beside(later_modules)
 
     done = _run_part(engine, rest, watch)
     if not submitted and FRAMES in done.failures:
         return done, None
     return done, submitted[0] if submitted else submit(side)
+
+
+def _import_beside(modules: tuple[str, ...]) -> threading.Thread:
+    """Import ``modules`` on a thread of their own: started as COLMAP maps, which holds no GIL (a Python thread kept
+    78 % of its speed beside it), so the training points' detector (0.8 s of imports) is ready when they start. A
+    module that fails to import is left for its step to import again and report."""
+
+    def run() -> None:
+        for module in modules:
+            with contextlib.suppress(Exception):
+                importlib.import_module(module)
+
+    thread = threading.Thread(target=run, name="howto3d-imports", daemon=True)
+    thread.start()
+    return thread
 
 
 @contextlib.contextmanager

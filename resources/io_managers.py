@@ -29,6 +29,7 @@ from pipeline.common.artifacts import Artifact, load_artifact, save_artifact
 from pipeline.common.store import (
     CAR_SEPARATOR,
     FRAMES,
+    LOCAL_FEATURES,
     MANIFEST,
     UNPARTITIONED,
     Store,
@@ -145,13 +146,14 @@ class StoreIOManager(_KeyedIOManager, ConfigurableIOManager):
     ``store_root`` may be any path every worker can reach (local disk, NFS/EFS, a FUSE-mounted
     bucket): every step reads what it needs from there. The one exception is a read cache of the
     ``cached_assets`` (the sampled frames, which five steps of a video's chain read: 300 PNG decodes, 2 s of
-    a 60-frame video): the steps of one run in one process share the decoded artifact, read-only, for as long
-    as its manifest is the one on disk (a rewrite by any process, being atomic, gives a new manifest file).
+    a 60-frame video; the local features, which three steps read: 0.16 s of Parquet each for 30 frames): the
+    steps of one run in one process share the decoded artifact, read-only, for as long as its manifest is the
+    one on disk (a rewrite by any process, being atomic, gives a new manifest file).
     """
 
     store_root: str
-    cached_assets: list[str] = [FRAMES]
-    cache_entries: int = 4  # a pair run reads two videos' frames
+    cached_assets: list[str] = [FRAMES, LOCAL_FEATURES]
+    cache_entries: int = 4  # a pair run reads two videos' frames and features
     _cache: OrderedDict = PrivateAttr(default_factory=OrderedDict)
 
     def folder(self, key: tuple[str, ...]) -> Path:
@@ -181,13 +183,18 @@ class StoreIOManager(_KeyedIOManager, ConfigurableIOManager):
         return (self.folder(key) / MANIFEST).is_file()
 
 
-def read_only(value: T) -> T:
-    """``value`` with its array attributes (and lists of arrays) made read-only: a cached artifact is shared by
-    the steps that read it, so a step writing into it would change what the next one reads."""
-    for attribute in vars(value).values() if hasattr(value, "__dict__") else ():
-        for array in attribute if isinstance(attribute, list) else [attribute]:
-            if isinstance(array, np.ndarray):
-                array.setflags(write=False)
+def read_only(value: T, depth: int = 3) -> T:
+    """``value`` with its arrays made read-only: its array attributes and those of the lists and objects it
+    holds, ``depth`` levels in all (a VideoFeatures' list of Features). A cached artifact is shared by the steps
+    that read it, so a step writing into it would change what the next one reads."""
+    if isinstance(value, np.ndarray):
+        value.setflags(write=False)
+    elif depth > 0 and isinstance(value, list):
+        for item in value:
+            read_only(item, depth - 1)
+    elif depth > 0 and hasattr(value, "__dict__"):
+        for attribute in vars(value).values():
+            read_only(attribute, depth - 1)
     return value
 
 

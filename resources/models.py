@@ -23,6 +23,7 @@ from pipeline.alignment.dense_flow import DenseFlow, create_dense_flow
 from pipeline.alignment.global_descriptors import GlobalDescriptor, create_global_descriptor
 from pipeline.common import store as names
 from pipeline.common.data_root import DEFAULT_LANGUAGE, VideoSource, find_video
+from pipeline.common.parallel import resolve_threads
 from pipeline.common.store import Store, split_partition
 from pipeline.grounding.config import TrainConfig
 from pipeline.grounding.hand_windows import HandDetection, HandWindowConfig, hand_window_detections
@@ -83,6 +84,13 @@ class DataRootResource(ConfigurableResource):
         return self.video(*split_partition(partition_key))
 
 
+def threads_when_alone(alone_threads: int, runs_in_progress: int, device: str = "cpu") -> int:
+    """``alone_threads`` (0: one; -1: every core) while this run is the only one in progress on a CPU, else one
+    thread (``runs_in_progress`` 0: unknown)."""
+    alone = runs_in_progress == 1 and device == "cpu"
+    return alone_threads if alone and alone_threads else 1
+
+
 class _ModelResource(ConfigurableResource):
     """A learned model built lazily once per resource instance, i.e. once per worker process/run."""
 
@@ -95,8 +103,7 @@ class _ModelResource(ConfigurableResource):
 
     def frame_threads(self, runs_in_progress: int) -> int:
         """Threads for per-frame extraction now, from the runs in progress (0: unknown) and the device."""
-        alone = runs_in_progress == 1 and self.device == "cpu"
-        return self.alone_frame_threads if alone and self.alone_frame_threads else 1
+        return threads_when_alone(self.alone_frame_threads, runs_in_progress, self.device)
 
     def _cached(self, build: Callable[[], Any]) -> Any:
         if self._model is None:
@@ -281,17 +288,29 @@ class SupervisionResource(ConfigurableResource):
     backends: list[str] = list(PER_VIDEO_BACKENDS)
     frames_per_segment: int = 3
     hand_windows: bool = True  # hands: detect inside each segment's window (pipeline.grounding.hand_windows)
+    # detectors (one thread each) over the windows' frames while the run is alone (0: one; -1: one per core); the
+    # same detections at any count
+    alone_frame_threads: int = 0
 
     def hand_windows_of(self, path: Path, narration: Narration, frames: FrameSet, model: SfmModel,
-                        locators: list[FrameLocator]) -> dict[int, list[HandDetection]] | None:
+                        locators: list[FrameLocator],
+                        runs_in_progress: int = 0) -> dict[int, list[HandDetection]] | None:
         """The ``hands`` detections inside each narration segment's window, or None (no ``hands`` locator, the
-        option off, or a folder of images rather than a video file)."""
+        option off, or a folder of images rather than a video file); ``runs_in_progress`` (0: unknown) picks the
+        detectors' threads (:func:`threads_when_alone`)."""
         hands = next((loc for loc in locators if isinstance(loc, HandLocator)), None)
         if hands is None or not self.hand_windows or not path.is_file():
             return None
         registered = set(model.registered_names)
-        return hand_window_detections(path, narration.segments, frames, registered, hands.detect, FINGERTIPS,
-                                      HandWindowConfig(per_segment=self.frames_per_segment))
+        threads = resolve_threads(threads_when_alone(self.alone_frame_threads, runs_in_progress))
+        more = [HandLocator() for _ in range(threads - 1)]  # 0.02 s each once mediapipe is imported
+        try:
+            return hand_window_detections(path, narration.segments, frames, registered,
+                                          [loc.detect for loc in (hands, *more)], FINGERTIPS,
+                                          HandWindowConfig(per_segment=self.frames_per_segment))
+        finally:
+            for locator in more:
+                locator.close()
 
     def locators(self) -> tuple[list[FrameLocator], dict[str, str]]:
         found, missing = [], {}
@@ -450,7 +469,7 @@ def build_resources(settings: Settings, io_manager: IOManager | None = None) -> 
         "stamps": StampsResource(tags=stamp_tags(settings)),
         # every per-video backend is cheap (about 1 s per video): always computed, so choosing which
         # models to train (grounding_backends) never invalidates the per-video training points
-        "supervision": SupervisionResource(backends=list(PER_VIDEO_BACKENDS)),
+        "supervision": SupervisionResource(backends=list(PER_VIDEO_BACKENDS), alone_frame_threads=alone),
         "text_encoder": TextEncoderResource(),
         "grounding_settings": GroundingSettings(backends=list(settings.grounding_backends),
                                                 epochs=settings.grounding_epochs,

@@ -10,7 +10,10 @@ that gap; the error this adds is measured in docs/benchmarks.md.
 
 from __future__ import annotations
 
+import queue
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -78,21 +81,52 @@ def nearest_registered(time: float, frames: FrameSet, registered: set[str]) -> t
     return name, gap
 
 
+def _detected(decoded: Iterator[DecodedFrame],
+              detectors: Sequence[Detector]) -> Iterator[tuple[DecodedFrame, list[tuple[float, np.ndarray]]]]:
+    """Each decoded frame with its detections, in order. With several detectors (independent instances: one is not
+    safe to call from two threads) each frame is detected by one of them on a thread of its own while the next
+    frames decode; a few frames per thread are in flight, so a long video's windows are never all in memory."""
+    if len(detectors) <= 1:
+        yield from ((frame, detectors[0](frame.image)) for frame in decoded)
+        return
+    idle: queue.SimpleQueue[Detector] = queue.SimpleQueue()
+    for detector in detectors:
+        idle.put(detector)
+
+    def detect(frame: DecodedFrame) -> tuple[DecodedFrame, list[tuple[float, np.ndarray]]]:
+        detector = idle.get()
+        try:
+            return frame, detector(frame.image)
+        finally:
+            idle.put(detector)
+
+    with ThreadPoolExecutor(len(detectors), thread_name_prefix="howto3d-hands") as pool:
+        pending: deque[Future] = deque()
+        for frame in decoded:
+            pending.append(pool.submit(detect, frame))
+            if len(pending) >= 2 * len(detectors):
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+
+
 def hand_window_detections(path: Path, segments: Sequence[Cue], frames: FrameSet, registered: set[str],
-                           detect: Detector, tip_index: Sequence[int],
+                           detect: Detector | Sequence[Detector], tip_index: Sequence[int],
                            config: HandWindowConfig | None = None) -> dict[int, list[HandDetection]]:
     """Segment index -> its kept detections (most confident first; empty when none).
 
     ``detect`` is the detector's per-image call (``HandLocator.detect``: (confidence, (21, 2) landmarks)
-    per hand, most confident first); ``tip_index`` picks the landmarks whose mean is the point.
+    per hand, most confident first), or several such calls of independent detectors to share the frames
+    between threads (the same detections: each frame is detected as it would be alone); ``tip_index`` picks the
+    landmarks whose mean is the point.
     """
     config = config or HandWindowConfig()
+    detectors = [detect] if callable(detect) else list(detect)
     info = probe(path)
     wanted = window_frame_indices(segments, info.fps or 1.0, info.frames, config.stride, config.max_frames)
     scales = dict(zip(frames.names, frames.scales, strict=True))
     found: dict[int, list[HandDetection]] = {i: [] for i in range(len(segments))}
-    for decoded in _decoded(path, info, wanted):
-        hands = detect(decoded.image)
+    for decoded, hands in _detected(_decoded(path, info, wanted), detectors):
         target = nearest_registered(decoded.time, frames, registered) if hands else None
         if target is None or target[1] > config.max_gap_s:
             continue

@@ -32,6 +32,14 @@ from pipeline.reconstruction.local_features import Features
 
 SUPERVISION_BACKENDS = ("centre", "hands", "phrase_mil")
 PER_VIDEO_BACKENDS = ("centre", "hands")
+# the modules a per-video backend imports on first use (mediapipe's vision package: 0.8 s, half of it matplotlib's
+# pyplot, which its drawing utilities import), for a caller that can import them ahead of time
+BACKEND_MODULES = {"hands": ("mediapipe.tasks.python.vision",)}
+
+
+def backend_modules(backends: Sequence[str]) -> tuple[str, ...]:
+    """The modules the per-video ``backends`` import on first use (:data:`BACKEND_MODULES`)."""
+    return tuple(module for name in backends for module in BACKEND_MODULES.get(name, ()))
 
 
 class FrameLocator(Protocol):

@@ -14,8 +14,18 @@ from pipeline.alignment.global_descriptors import GlobalDescriptors
 from pipeline.alignment.similarity import Sim3, SimilarityEdge
 from pipeline.common.artifacts import LEGACY_TYPES, MANIFEST, artifact_type
 from pipeline.common.report import ReportTable
-from pipeline.common.store import FRAMES, SFM_REPORT, SIMILARITY_EDGE, UNPARTITIONED, Store, pair_key, split_pair
+from pipeline.common.store import (
+    FRAMES,
+    LOCAL_FEATURES,
+    SFM_REPORT,
+    SIMILARITY_EDGE,
+    UNPARTITIONED,
+    Store,
+    pair_key,
+    split_pair,
+)
 from pipeline.reconstruction.frames import FrameSet
+from pipeline.reconstruction.local_features import Features, VideoFeatures
 from resources.io_managers import StoreIOManager
 from resources.models import (
     GlobalDescriptorResource,
@@ -76,8 +86,9 @@ def _frames(value: int) -> FrameSet:
 
 
 def test_store_io_manager_shares_decoded_frames_until_they_are_rewritten(tmp_path: Path) -> None:
-    """The frames are read by five steps of a video's chain: decoded once per process, handed out read-only, and
-    read again as soon as any writer (atomically) replaces them; other assets are read from disk every time."""
+    """The frames (read by five steps of a video's chain) and the local features (three) are decoded once per
+    process, handed out read-only, and read again as soon as any writer (atomically) replaces them; other assets
+    are read from disk every time."""
     io = StoreIOManager(store_root=str(tmp_path))
     key = ("car", FRAMES, "v1")
     io._write(key, _frames(10))
@@ -88,6 +99,15 @@ def test_store_io_manager_shares_decoded_frames_until_they_are_rewritten(tmp_pat
     Store(tmp_path).save(_frames(20), "car", FRAMES, "v1")  # as another process re-materialising them would
     second = io._read(key)
     assert second is not first and int(second.images[0][0, 0, 0]) == 20
+    features_key = ("car", LOCAL_FEATURES, "v1")  # read by the matching, the SfM and the training points
+    rng = np.random.default_rng(0)
+    io._write(features_key, VideoFeatures("car/v1", "xfeat", ["a"], [Features(
+        rng.random((5, 2), dtype=np.float32), rng.random((5, 64), dtype=np.float32), np.ones(5, np.float32),
+        (64, 48), "xfeat")]))
+    features = io._read(features_key)
+    assert io._read(features_key) is features
+    with pytest.raises(ValueError, match="read-only"):
+        features.features[0].keypoints[0, 0] = 1.0
     table_key = ("car", SFM_REPORT, UNPARTITIONED)
     io._write(table_key, ReportTable("sfm_report", pd.DataFrame({"video": ["v1"]})))
     assert io._read(table_key) is not io._read(table_key)

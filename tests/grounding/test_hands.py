@@ -115,3 +115,40 @@ def test_hand_windows_detect_on_every_window_frame_and_find_the_rendered_hand(lo
                 assert x0 - 20 <= x <= x1 + 20 and y0 - 20 <= y <= y1 + 20, (video.label, d, f["hand_box"])
                 found += 1
     assert found > 0
+
+
+def test_hand_windows_on_two_detectors_give_the_one_detectors_detections(locator: HandLocator,
+                                                                         tiny_data: Path) -> None:
+    """A lone run shares the windows' frames between two detectors on two threads: every frame is detected once,
+    by one of them, and the kept detections are those of one detector to the last digit."""
+    from pipeline.common.data_root import scan_data_root
+    from pipeline.grounding.hand_windows import HandWindowConfig, hand_window_detections
+    from pipeline.grounding.narration import Cue
+    from pipeline.grounding.supervision import FINGERTIPS
+    from pipeline.reconstruction.frames import FrameSamplingConfig, sample_frames
+
+    video = scan_data_root(tiny_data)[0]
+    truth = json.loads(video.ground_truth.read_text())["frames"]
+    segments = [Cue(a, b, "remove the part") for a, b in _hand_runs(truth)]
+    frames = sample_frames(video, FrameSamplingConfig(num_frames=8))
+    config = HandWindowConfig(per_segment=50, max_gap_s=10.0)
+    alone = hand_window_detections(video.path, segments, frames, set(frames.names), locator.detect, FINGERTIPS, config)
+    calls = {"first": 0, "second": 0}
+    with HandLocator() as second:
+        def counted(name: str, detector: HandLocator):  # noqa: ANN202
+            def detect(image: np.ndarray) -> list:
+                calls[name] += 1
+                return detector.detect(image)
+            return detect
+
+        shared = hand_window_detections(video.path, segments, frames, set(frames.names),
+                                        [counted("first", locator), counted("second", second)], FINGERTIPS, config)
+    window_frames = [f for f in truth if any(c.start - 1e-6 <= f["time"] <= c.end + 1e-6 for c in segments)]
+    assert calls["first"] + calls["second"] == len(window_frames) and min(calls.values()) > 0
+    assert sum(map(len, alone.values())) > 0
+    assert shared.keys() == alone.keys()
+    for i, detections in alone.items():
+        assert [(d.frame, d.time, d.confidence) for d in shared[i]] == [(d.frame, d.time, d.confidence)
+                                                                        for d in detections]
+        for a, b in zip(detections, shared[i], strict=True):
+            np.testing.assert_array_equal(a.xy, b.xy)
