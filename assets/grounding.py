@@ -33,6 +33,7 @@ from dagster import (
 
 from pipeline.alignment.alignment_graph import AlignmentGraphArtifact
 from pipeline.alignment.merged_model import MergedModel
+from pipeline.common.native_logs import quiet_native_logs
 from pipeline.common.store import (
     ALIGNMENT_GRAPH,
     FRAMES,
@@ -99,20 +100,21 @@ def build_video_grounding_assets() -> list[AssetsDefinition]:
                         local_features: VideoFeatures, sfm_model: SfmModel, supervision: SupervisionResource,
                         data_root: DataRootResource, stamps: StampsResource) -> Output[TrainingPoints]:
         t0 = time.perf_counter()
-        locators, missing = supervision.locators()
+        source = data_root.video_at(context.partition_key)
+        with quiet_native_logs():  # the hand detector's own INFO lines, a dozen per video
+            locators, missing = supervision.locators()
+            try:
+                windows = supervision.hand_windows_of(source.path, narration, frames, sfm_model, locators,
+                                                      runs_in_progress(context.instance, lanes=True))
+                result = video_training_points(narration, frames, sfm_model.reconstruction, locators,
+                                               supervision.frames_per_segment,
+                                               features=dict(zip(local_features.names, local_features.features,
+                                                                 strict=True)), hand_windows=windows)
+            finally:
+                for locator in locators:
+                    locator.close()
         for name, why in missing.items():
             context.log.warning(f"supervision backend {name} unavailable: {why}")
-        source = data_root.video_at(context.partition_key)
-        try:
-            windows = supervision.hand_windows_of(source.path, narration, frames, sfm_model, locators,
-                                                  runs_in_progress(context.instance, lanes=True))
-            result = video_training_points(narration, frames, sfm_model.reconstruction, locators,
-                                           supervision.frames_per_segment,
-                                           features=dict(zip(local_features.names, local_features.features,
-                                                             strict=True)), hand_windows=windows)
-        finally:
-            for locator in locators:
-                locator.close()
         counts = result.counts()
         context.log.info(f"{narration.video}: {len(narration.segments)} segments, rows by status {counts}")
         return Output(result, metadata={

@@ -152,3 +152,19 @@ def test_hand_windows_on_two_detectors_give_the_one_detectors_detections(locator
                                                                         for d in detections]
         for a, b in zip(detections, shared[i], strict=True):
             np.testing.assert_array_equal(a.xy, b.xy)
+
+
+def test_the_detectors_own_log_lines_are_held_back(capfd: pytest.CaptureFixture[str]) -> None:
+    """MediaPipe prints a dozen INFO and W lines per detector (creation, first image, close) straight to descriptor
+    2; inside quiet_native_logs none reaches standard error."""
+    from pipeline.common.native_logs import quiet_native_logs
+
+    def one_detector() -> None:
+        with HandLocator() as hands:
+            hands.detect(np.zeros((240, 320, 3), np.uint8))
+
+    one_detector()
+    assert "INFO: " in capfd.readouterr().err  # what it prints without the filter
+    with quiet_native_logs() as dropped:
+        one_detector()
+    assert capfd.readouterr().err == "" and dropped
