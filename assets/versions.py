@@ -23,9 +23,8 @@ VERSIONS: dict[str, str] = {
     # SfmConfig.final_ba_camera_model or final_ba_upgrade_min_frames); 6: the final adjustment refines an OPENCV
     # camera in models of 10 frames or more; 7: the final adjustment stops at 25 iterations
     # (SfmConfig.final_ba_iterations); 8: XFeat's matches verified with at most 500 RANSAC trials per pair
-    # (pipeline.reconstruction.sfm.VERIFICATION_TRIALS); 9: the mapper's adjustments stop at a relative cost decrease
-    # of 1e-6 (BA_SCHEDULES["video"])
-    names.SFM_MODEL: "9",
+    # (pipeline.reconstruction.sfm.VERIFICATION_TRIALS)
+    names.SFM_MODEL: "8",
     names.GLOBAL_DESCRIPTORS: "1",
     names.ALIGNMENT_FEATURES: "2",  # 2: SIFT without the upsampled octave (ALIGNMENT_FEATURE_OPTIONS)
     names.TRAINING_POINTS: "4",  # 4: hands detected inside each narration segment's window

@@ -44,12 +44,8 @@ MAPPERS = ("incremental", "global")
 # the model grew by 50 % (COLMAP: 10 %), 2 global and 1 local refinement rounds (COLMAP: 5 and 2) and leaves the
 # points that add no constraint out of the global BA (COLMAP: all points).
 BA_SCHEDULES: dict[str, dict[str, float | int | bool]] = {
-    # the mapper's adjustments stop once Ceres' relative cost decrease falls under 1e-6 (Ceres' own default; COLMAP
-    # sets 0, every iteration): 0.69-0.76x the mapping time of a 30-frame demo video, the same errors on the real
-    # sequences over three seeds (docs/benchmarks.md, session 32); the final adjustment (refine_model) keeps 0
     "video": {"ba_global_frames_ratio": 1.5, "ba_global_points_ratio": 1.5, "ba_global_max_refinements": 2,
-              "ba_local_max_refinements": 1, "mapper.ba_global_ignore_redundant_points3D": True,
-              "ba_local_function_tolerance": 1e-6, "ba_global_function_tolerance": 1e-6},
+              "ba_local_max_refinements": 1, "mapper.ba_global_ignore_redundant_points3D": True},
     "colmap": {},
 }
 
