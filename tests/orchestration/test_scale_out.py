@@ -352,6 +352,19 @@ def test_a_lone_videos_side_lane_is_submitted_as_its_sfm_starts_mapping() -> Non
     assert not mapping_begins("    car/v: sfm_model done in 3.1 s") and mapping_begins(mapping)
 
 
+def test_the_later_steps_modules_import_beside_the_mapping_and_a_missing_one_is_left_to_its_step(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from howto3d.runner import _import_beside
+    from pipeline.grounding.supervision import backend_modules
+
+    assert backend_modules(("centre", "hands", "phrase_mil")) == ("mediapipe.tasks.python.vision",)
+    (tmp_path / "howto3d_later_module.py").write_text("VALUE = 3\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    _import_beside(("howto3d_no_such_module", "howto3d_later_module")).join(timeout=60)
+    assert sys.modules["howto3d_later_module"].VALUE == 3 and "howto3d_no_such_module" not in sys.modules
+    monkeypatch.delitem(sys.modules, "howto3d_later_module")
+
+
 def test_the_runs_in_progress_leave_out_side_lanes() -> None:
     from dagster import DagsterRunStatus
     from dagster._core.test_utils import create_run_for_test

@@ -1,0 +1,121 @@
+"""Where a lone video's command spends its time, this code against an earlier checkout, pair by pair.
+
+    git worktree add /tmp/base REV
+    .venv/bin/python bench/bench_spans.py --against /tmp/base --pairs 6 --json store/bench_spans.json
+
+Each pair runs ``howto3d run --stages videos --workers 2`` on the demo video ``honda_civic_8g/v01_battery`` (a data
+root of links, built as ``bench_video.py``'s ``demo1``) into a fresh store, first with the code of CHECKOUT, then
+with this code, reading the command's output through a pipe and stamping every line with the time since the
+command started. A change of 0.5 s is below a lone video's run-to-run spread on a shared machine (10-20 %), but it
+shows in the span it touches: the table gives, per span, each side's seconds in every pair and the median of the
+pair-by-pair ratios (this / CHECKOUT). Spans end at the first line that marks them (``MARKS``); ``exit`` is the
+time from the summary to the end of the output (every process holding the pipe gone), ``process`` the command's
+own process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from types import ModuleType
+
+import pandas as pd
+
+from howto3d.tables import format_table
+
+ROOT = Path(__file__).resolve().parents[1]
+# the first progress line of each moment of the command (in order)
+MARKS = {"plan": r"need work", "frames": r"\] frames \.\.\.", "descriptors": r"global_descriptors \.\.\.",
+         "sfm": r"sfm_model \.\.\.", "mapping": r", mapping$", "training": r"training_points \.\.\.",
+         "trained": r"training_points done", "summary": r"^Reconstruction summary"}
+SPANS = {"to the end of its output": ("", "eof"), "to its summary": ("", "summary"),
+         "the command's process": ("", "process"), "start to the frames": ("", "frames"),
+         "frames to the descriptors": ("frames", "descriptors"), "descriptors, XFeat, matching": ("descriptors", "sfm"),
+         "verification": ("sfm", "mapping"), "mapping to the training points": ("mapping", "training"),
+         "the training points": ("training", "trained"), "exit: summary to the end of its output": ("summary", "eof")}
+
+
+def load_bench_video() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("bench_video", ROOT / "bench" / "bench_video.py")
+    assert spec and spec.loader
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def stamped_run(data: Path, store: Path, car: str, workers: int, code: Path | None, env: dict | None) -> dict:
+    """One command into a fresh ``store``: the seconds of each mark, of the output's end and of the process."""
+    shutil.rmtree(store, ignore_errors=True)
+    cmd = [sys.executable, "-u", "-m", "howto3d.cli", "run", "--data", str(data), "--store", str(store), "--car",
+           car, "--stages", "videos", "--workers", str(workers)]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, cwd=code, text=True)
+    marks: dict[str, float] = {}
+    waiter = threading.Thread(target=lambda: (proc.wait(), marks.__setitem__("process", time.perf_counter() - t0)))
+    waiter.start()
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        now = time.perf_counter() - t0
+        for name, pattern in MARKS.items():
+            if name not in marks and re.search(pattern, line.rstrip()):
+                marks[name] = now
+    marks["eof"] = time.perf_counter() - t0
+    waiter.join()
+    marks["returncode"] = proc.returncode
+    return marks
+
+
+def span(marks: dict, start: str, end: str) -> float:
+    if end not in marks or (start and start not in marks):
+        return float("nan")
+    return marks[end] - (marks[start] if start else 0.0)
+
+
+def report(pairs: list[tuple[dict, dict]]) -> pd.DataFrame:
+    rows = []
+    for name, (start, end) in SPANS.items():
+        base = [span(b, start, end) for b, _ in pairs]
+        this = [span(t, start, end) for _, t in pairs]
+        ratios = [t / b for b, t in zip(base, this, strict=True) if b > 0]
+        rows.append([name, " / ".join(f"{x:.2f}" for x in base), f"{statistics.median(base):.2f}",
+                     " / ".join(f"{x:.2f}" for x in this), f"{statistics.median(this):.2f}",
+                     f"{statistics.median(ratios):.2f}" if ratios else "-"])
+    return pd.DataFrame(rows, columns=["span", "checkout s", "median", "this code s", "median", "median ratio"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--against", type=Path, required=True, metavar="CHECKOUT", help="a checkout of earlier code")
+    ap.add_argument("--pairs", type=int, default=6)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--demo", type=Path, default=ROOT / "data" / "demo", help="demo data root (built if missing)")
+    ap.add_argument("--store", type=Path, default=ROOT / "store" / "bench_spans", help="stores go here (wiped)")
+    ap.add_argument("--json", help="also write every run's marks to this file")
+    args = ap.parse_args()
+    video = load_bench_video()
+    data = video.one_video_root(video.demo_root(args.demo.resolve()), args.store.resolve() / "data")
+    checkout = args.against.resolve()
+    pairs = []
+    for k in range(1, args.pairs + 1):
+        base = stamped_run(data, args.store.resolve() / "base", video.DEMO_CAR, args.workers, checkout,
+                           video.checkout_env(checkout))
+        this = stamped_run(data, args.store.resolve() / "this", video.DEMO_CAR, args.workers, None, None)
+        video.log(f"pair {k}: {base['eof']:.1f} s against {this['eof']:.1f} s (exit {base['returncode']}, "
+                  f"{this['returncode']})")
+        pairs.append((base, this))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"pairs": pairs}, indent=1))
+    print(format_table(report(pairs)))
+
+
+if __name__ == "__main__":
+    main()
