@@ -42,7 +42,7 @@ from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.data_root import VideoSource, car_models, scan_data_root, scan_report
 from pipeline.common.store import FRAMES, GROUNDING_DATA, NARRATION, SFM_MODEL, TRAINING_POINTS, Store
 from pipeline.grounding.config import TRAINED_BEFORE_OPTION
-from pipeline.grounding.supervision import backend_modules
+from pipeline.grounding.supervision import PER_VIDEO_BACKENDS, backend_modules
 from pipeline.reconstruction.sfm import mapping_begins
 from pipeline.settings import DEFAULTS, SETTINGS_FILE, STAGES, Settings, record_settings, stored_settings
 from resources.models import stamp_tags
@@ -300,7 +300,7 @@ def _run_beside(engine: Engine, config: Settings, run: PlannedRun,
                 lanes: tuple[PlannedRun | None, PlannedRun, PlannedRun], out: Printer) -> RunOutcome:
     """A lone video's run with a worker to spare: its chain here and its side lane (the cross-video features, which
     only the pairs read) in a worker process; one outcome for the parts. The frames run with the rest of the chain
-    where the side lane waits for its mapping (one Dagster run's start and end fewer, 0.5 s), else first on their
+    where the side lane waits for its mapping (one Dagster run's start and end fewer: 0.2-0.5 s), else first on their
     own. A failure of the frames stops it there, as it stops the single run."""
     frames, side, rest = lanes
     if frames is not None and SFM_MODEL in rest.asset_names:
@@ -310,7 +310,8 @@ def _run_beside(engine: Engine, config: Settings, run: PlannedRun,
     with _side_worker(config, out) as submit:  # its fork server imports on the idle core while the frames decode
         outcomes = [_run_part(engine, frames)] if frames is not None else []
         if all(o.success for o in outcomes):
-            later = backend_modules(config.grounding_backends) if TRAINING_POINTS in rest.asset_names else ()
+            # the training points run every per-video backend, whatever is trained (resources.build_resources)
+            later = backend_modules(PER_VIDEO_BACKENDS) if TRAINING_POINTS in rest.asset_names else ()
             done, beside = _rest_and_side(engine, rest, side, submit, out, later)
             outcomes += [done] if beside is None else [done, _outcome(beside, side)]
     failures = {step: why for outcome in outcomes for step, why in outcome.failures.items()}
