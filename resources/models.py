@@ -84,11 +84,11 @@ class DataRootResource(ConfigurableResource):
         return self.video(*split_partition(partition_key))
 
 
-def threads_when_alone(alone_threads: int, runs_in_progress: int, device: str = "cpu") -> int:
-    """``alone_threads`` (0: one; -1: every core) while this run is the only one in progress on a CPU, else one
-    thread (``runs_in_progress`` 0: unknown)."""
+def threads_when_alone(alone_threads: int, runs_in_progress: int, otherwise: int = 1, device: str = "cpu") -> int:
+    """``alone_threads`` (-1: every core) while this run is the only one in progress on a CPU, else ``otherwise``
+    (also where ``alone_threads`` is 0; ``runs_in_progress`` 0: unknown)."""
     alone = runs_in_progress == 1 and device == "cpu"
-    return alone_threads if alone and alone_threads else 1
+    return alone_threads if alone and alone_threads else otherwise
 
 
 class _ModelResource(ConfigurableResource):
@@ -103,7 +103,7 @@ class _ModelResource(ConfigurableResource):
 
     def frame_threads(self, runs_in_progress: int) -> int:
         """Threads for per-frame extraction now, from the runs in progress (0: unknown) and the device."""
-        return threads_when_alone(self.alone_frame_threads, runs_in_progress, self.device)
+        return threads_when_alone(self.alone_frame_threads, runs_in_progress, device=self.device)
 
     def _cached(self, build: Callable[[], Any]) -> Any:
         if self._model is None:
@@ -148,7 +148,7 @@ class MatcherResource(_ModelResource):
 
     def threads(self, runs_in_progress: int) -> int:
         """torch's threads for matching now (0: leave them), from the runs in progress (0: unknown)."""
-        return self.alone_threads if self.name == "mnn" and runs_in_progress == 1 else 0
+        return threads_when_alone(self.alone_threads, runs_in_progress, otherwise=0) if self.name == "mnn" else 0
 
     def matcher(self) -> Matcher:
         return self._cached(lambda: create_matcher(self.name, features=self.features, device=self.device))
@@ -181,7 +181,7 @@ class ReconstructionSettings(ConfigurableResource):
         """The SfM options for matches of the ``features`` backend (it picks two-view verification's RANSAC trials:
         taken from the caller's features, not a setting of its own that could disagree with them);
         ``runs_in_progress`` (0: unknown) picks the threads (``alone_threads`` when 1)."""
-        threads = self.alone_threads if self.alone_threads and runs_in_progress == 1 else self.num_threads
+        threads = threads_when_alone(self.alone_threads, runs_in_progress, otherwise=self.num_threads)
         return SfmConfig(min_model_size=self.min_model_size, num_threads=threads,
                          random_seed=self.seed, scratch_root=self.scratch_root or None, mapper=self.mapper,
                          ba_schedule=self.ba_schedule, ransac_max_trials=verification_trials(features))

@@ -39,7 +39,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.common.artifacts import write_json, write_parquet
-from pipeline.common.parallel import map_frames
+from pipeline.common.parallel import backend_threads, map_frames
 from pipeline.common.presets import resolve_preset
 from pipeline.reconstruction.local_features import create_extractor, to_rgb_uint8
 
@@ -141,8 +141,7 @@ def describe_images(images: Sequence[np.ndarray], descriptor: GlobalDescriptor, 
     """
     if len(images) == 0:
         return np.zeros((0, int(descriptor.dim)), np.float32)
-    threads = threads if getattr(descriptor, "thread_safe", False) else 1
-    rows = map_frames(descriptor.describe, images, threads)
+    rows = map_frames(descriptor.describe, images, backend_threads(descriptor, threads))
     return np.stack([np.asarray(row, np.float32) for row in rows]).astype(np.float32)
 
 

@@ -23,6 +23,12 @@ def resolve_threads(threads: int) -> int:
     return (os.cpu_count() or 1) if threads < 0 else max(threads, 1)
 
 
+def backend_threads(backend: object, threads: int) -> int:
+    """``threads`` where ``backend`` says it is ``thread_safe`` (its per-frame call may run on several threads at
+    once), else one."""
+    return threads if getattr(backend, "thread_safe", False) else 1
+
+
 def map_frames(fn: Callable[[Item], Result], items: Sequence[Item], threads: int = 1) -> list[Result]:
     """``[fn(item) for item in items]`` on up to ``threads`` threads (-1: every core), in order.
 

@@ -34,7 +34,7 @@ import pyarrow.parquet as pq
 
 from pipeline.common.artifacts import write_json, write_parquet
 from pipeline.common.geometry import l2_normalise
-from pipeline.common.parallel import map_frames
+from pipeline.common.parallel import backend_threads, map_frames
 from pipeline.common.presets import resolve_preset
 
 __all__ = [
@@ -159,7 +159,7 @@ class LocalFeatureExtractor(Protocol):
 def extract_frames(extractor: LocalFeatureExtractor, images: Sequence[np.ndarray], threads: int = 1) -> list[Features]:
     """:class:`Features` of every image, ``threads`` frames at once (-1: every core) where the backend is
     ``thread_safe``; the result is the same on any number."""
-    return map_frames(extractor.extract, images, threads if getattr(extractor, "thread_safe", False) else 1)
+    return map_frames(extractor.extract, images, backend_threads(extractor, threads))
 
 
 def available_backends() -> list[str]:
