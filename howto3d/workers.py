@@ -3,7 +3,7 @@
 Worker processes are forked from a fork server that imports :data:`WORKER_PRELOAD` once: a plain fork would copy
 the parent's torch threads and SQLite connections, and a spawned worker re-imports them (about 10 s of CPU each on
 2 cores). :func:`start_worker_server` starts that server as the command starts, so its imports (about 3 s) run on an
-idle core while the command imports and plans, and a lone video's side lane starts as soon as its frames are done.
+idle core while the command imports and plans, and a lone video's side lane has its worker ready when it starts.
 The server leaves without Python's teardown when its command ends (:func:`_leave_without_teardown`).
 """
 
