@@ -10,6 +10,7 @@ alone, so adding a video runs only that video (and the per-car assets that depen
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from itertools import combinations
@@ -183,9 +184,12 @@ def _stamp(materialization: AssetMaterialization) -> str | None:
     return None if value is None else str(value.value)
 
 
-def _needs(records: RecordedStamps, video: VideoSource, tags: Tags) -> tuple[tuple[str, ...], str]:
+def _needs(records: RecordedStamps, video: VideoSource, tags: Tags,
+           paired: bool = True) -> tuple[tuple[str, ...], str]:
     """The video's assets to (re)materialise and why. When the model is stale, the chain restarts at its first
-    step whose stamp differs (a new matcher re-matches and re-maps, but keeps the frames and the features)."""
+    step whose stamp differs (a new matcher re-matches and re-maps, but keeps the frames and the features).
+    The cross-video features only where the video is ``paired`` (its car has another video): only the pairs
+    read them, so a car's only video gets them when a second one arrives."""
 
     def recorded(name: str) -> str | None:
         return records.get(name, video.car_key, video.video_key)
@@ -205,7 +209,7 @@ def _needs(records: RecordedStamps, video: VideoSource, tags: Tags) -> tuple[tup
         names += (GLOBAL_DESCRIPTORS,)
         if FRAMES not in names:
             reasons.append("global descriptors out of date")
-    if FRAMES in names or recorded(ALIGNMENT_FEATURES) != alignment_features_stamp(video, tags):
+    if paired and (FRAMES in names or recorded(ALIGNMENT_FEATURES) != alignment_features_stamp(video, tags)):
         names += (ALIGNMENT_FEATURES,)
         if FRAMES not in names:
             reasons.append("cross-video features out of date or missing")
@@ -305,14 +309,18 @@ def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
     plan = RegistrationPlan()
     existing: dict[str, set[str]] = {}
     stamps = stamps or RecordedStamps(instance)
+    videos = list(videos)
+    per_car = Counter(video.car_key for video in videos)
     for video in videos:
         _add_new(plan, existing, instance, CARS.name, video.car_key)
         _add_new(plan, existing, instance, VIDEOS.name, partition_key(video.car_key, video.video_key))
-        assets, reason = _needs(stamps, video, tags)
+        paired = per_car[video.car_key] > 1
+        assets, reason = _needs(stamps, video, tags, paired)
         if assets:
             # the run's target state: the model, narration, descriptor and cross-video feature stamps it records
+            # (none for a car's only video: its later run for them, when a second video arrives, needs a new key)
             stamp = (training_fingerprint(video, tags) + _chain_tag(tags, (FRAMES, GLOBAL_DESCRIPTORS), "")
-                     + f"-{_alignment_features_tag(tags)}")
+                     + (f"-{_alignment_features_tag(tags)}" if paired else "-alone"))
             plan.runs.append(PlannedRun(video.car_key, video.video_key, video.label, assets, reason,
                                         run_key=f"{video.car_key}/{video.video_key}/{stamp}"))
     return plan

@@ -10,14 +10,17 @@ command started. A change of 0.5 s is below a lone video's run-to-run spread on 
 shows in the span it touches: the table gives, per span, each side's seconds in every pair and the median of the
 pair-by-pair ratios (this / CHECKOUT). Spans end at the first line that marks them (``MARKS``); ``exit`` is the
 time from the summary to the end of the output (every process holding the pipe gone), ``process`` the command's
-own process.
+own process. ``cpu`` is the CPU time (user and system) of the command and every process it started (its
+workers' fork server and workers), sampled every 0.1 s from ``/proc``: each process counts with its last sample.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import json
+import os
 import re
 import shutil
 import statistics
@@ -52,6 +55,43 @@ def load_bench_video() -> ModuleType:
     return module
 
 
+def _cpu_seconds(pid: int) -> float | None:
+    """User and system CPU seconds of process ``pid`` and its reaped children; None once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return sum(int(f) for f in fields[11:15]) / os.sysconf("SC_CLK_TCK")
+
+
+def _descendants(pid: int) -> list[int]:
+    found, todo = [], [pid]
+    while todo:
+        parent = todo.pop()
+        found.append(parent)
+        try:
+            tasks = os.listdir(f"/proc/{parent}/task")
+        except OSError:
+            continue
+        for task in tasks:
+            with_children = Path(f"/proc/{parent}/task/{task}/children")
+            with contextlib.suppress(OSError):  # the task ended meanwhile
+                todo += [int(child) for child in with_children.read_text().split()]
+    return found
+
+
+def sample_cpu(proc: subprocess.Popen, every: float = 0.1) -> dict[int, float]:
+    """Process id -> its last sampled CPU seconds, for ``proc`` and its descendants, until ``proc`` ends."""
+    last: dict[int, float] = {}
+    while proc.poll() is None:
+        for pid in _descendants(proc.pid):
+            seconds = _cpu_seconds(pid)
+            if seconds is not None:
+                last[pid] = seconds
+        time.sleep(every)
+    return last
+
+
 def stamped_run(data: Path, store: Path, car: str, workers: int, code: Path | None, env: dict | None) -> dict:
     """One command into a fresh ``store``: the seconds of each mark, of the output's end and of the process."""
     shutil.rmtree(store, ignore_errors=True)
@@ -62,6 +102,9 @@ def stamped_run(data: Path, store: Path, car: str, workers: int, code: Path | No
     marks: dict[str, float] = {}
     waiter = threading.Thread(target=lambda: (proc.wait(), marks.__setitem__("process", time.perf_counter() - t0)))
     waiter.start()
+    cpu: dict[int, float] = {}
+    sampler = threading.Thread(target=lambda: cpu.update(sample_cpu(proc)))
+    sampler.start()
     assert proc.stdout is not None
     for line in proc.stdout:
         now = time.perf_counter() - t0
@@ -70,6 +113,8 @@ def stamped_run(data: Path, store: Path, car: str, workers: int, code: Path | No
                 marks[name] = now
     marks["eof"] = time.perf_counter() - t0
     waiter.join()
+    sampler.join()
+    marks["cpu"] = sum(cpu.values())
     marks["returncode"] = proc.returncode
     return marks
 
@@ -89,6 +134,11 @@ def report(pairs: list[tuple[dict, dict]]) -> pd.DataFrame:
         rows.append([name, " / ".join(f"{x:.2f}" for x in base), f"{statistics.median(base):.2f}",
                      " / ".join(f"{x:.2f}" for x in this), f"{statistics.median(this):.2f}",
                      f"{statistics.median(ratios):.2f}" if ratios else "-"])
+    base, this = [b.get("cpu", float("nan")) for b, _ in pairs], [t.get("cpu", float("nan")) for _, t in pairs]
+    ratio = statistics.median(t / b for b, t in zip(base, this, strict=True))
+    rows.append(["CPU seconds, the command and its processes", " / ".join(f"{x:.2f}" for x in base),
+                 f"{statistics.median(base):.2f}", " / ".join(f"{x:.2f}" for x in this),
+                 f"{statistics.median(this):.2f}", f"{ratio:.2f}"])
     return pd.DataFrame(rows, columns=["span", "checkout s", "median", "this code s", "median", "median ratio"])
 
 

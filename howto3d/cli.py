@@ -74,7 +74,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     config = _config(args)  # bad settings fail here, before Dagster and torch are imported
     from howto3d.workers import start_worker_server
 
-    start_worker_server(config)  # the workers' fork server imports on another core while this process does
+    # the workers' fork server imports on another core while this process does
+    start_worker_server(config, _videos_in(config, args.car))
     from howto3d.runner import reconstruction_summary, run_pipeline
 
     outcomes = run_pipeline(config, car=args.car, force=args.force, stages=tuple(args.stages))
@@ -86,6 +87,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         for step, why in o.failures.items():
             print(f"FAILED {o.label} {step}: {why}")
     return 1 if failed and not args.keep_going else 0
+
+
+def _videos_in(config: Settings, car: str | None) -> int | None:
+    """How many videos ``howto3d run`` will see (None where the data root cannot be scanned: the run says why)."""
+    from pipeline.common.data_root import scan_data_root
+
+    try:
+        return len(scan_data_root(config.data_root, car=car, language=config.subtitle_language))
+    except (OSError, ValueError):
+        return None
 
 
 def cmd_eval_sfm(args: argparse.Namespace) -> int:

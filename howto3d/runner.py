@@ -293,7 +293,29 @@ def _run_many(engine: Engine, config: Settings, runs: list[PlannedRun], out: Pri
     lanes = side_lanes(runs[0]) if len(runs) == 1 and uses_workers(config) else None
     if lanes is not None:
         return [_run_beside(engine, config, runs[0], lanes, out)]
+    if len(runs) == 1:  # e.g. a car's only video, which has no cross-video features to compute beside its chain
+        out(f"[1/1] {runs[0].label}: {runs[0].reason}")
+        return [_run_part(engine, runs[0], _importing_at_mapping(out, _later_modules(runs[0])))]
     return [_run_one(engine, run, f"[{i}/{len(runs)}]", out) for i, run in enumerate(runs, 1)]
+
+
+def _later_modules(run: PlannedRun) -> tuple[str, ...]:
+    """The modules the steps after a run's SfM step import: the training points run every per-video supervision
+    backend, whatever is trained (resources.build_resources)."""
+    return backend_modules(PER_VIDEO_BACKENDS) if TRAINING_POINTS in run.asset_names else ()
+
+
+def _importing_at_mapping(out: Printer, modules: tuple[str, ...]) -> Printer:
+    """``out``, which also imports ``modules`` on a thread (:func:`_import_beside`) when the SfM step says that its
+    mapping begins."""
+    started: list[threading.Thread] = []
+
+    def watch(line: str) -> None:
+        out(line)
+        if modules and not started and mapping_begins(line):
+            started.append(_import_beside(modules))
+
+    return watch
 
 
 def _run_beside(engine: Engine, config: Settings, run: PlannedRun,
@@ -310,9 +332,7 @@ def _run_beside(engine: Engine, config: Settings, run: PlannedRun,
     with _side_worker(config, out) as submit:  # its fork server imports on the idle core while the frames decode
         outcomes = [_run_part(engine, frames)] if frames is not None else []
         if all(o.success for o in outcomes):
-            # the training points run every per-video backend, whatever is trained (resources.build_resources)
-            later = backend_modules(PER_VIDEO_BACKENDS) if TRAINING_POINTS in rest.asset_names else ()
-            done, beside = _rest_and_side(engine, rest, side, submit, out, later)
+            done, beside = _rest_and_side(engine, rest, side, submit, out, _later_modules(rest))
             outcomes += [done] if beside is None else [done, _outcome(beside, side)]
     failures = {step: why for outcome in outcomes for step, why in outcome.failures.items()}
     return RunOutcome(run.label, run.job_name, all(o.success for o in outcomes), time.perf_counter() - t0, failures)
@@ -330,12 +350,12 @@ def _rest_and_side(engine: Engine, rest: PlannedRun, side: PlannedRun, submit: C
         beside = submit(side)
         return _run_part(engine, rest), beside
     submitted: list[Future] = []
+    importing = _importing_at_mapping(out, later_modules)
 
     def watch(line: str) -> None:
-        out(line)
+        importing(line)
         if not submitted and mapping_begins(line):
             submitted.append(submit(side))
-            _import_beside(later_modules)
 
     done = _run_part(engine, rest, watch)
     if not submitted and FRAMES in done.failures:

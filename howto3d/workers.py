@@ -29,11 +29,13 @@ def uses_workers(config: Settings) -> bool:
     return config.executor == "local" and config.workers > 1
 
 
-def start_worker_server(config: Settings) -> None:
-    """Start the fork server now where this command may use workers: it imports while the command does.
+def start_worker_server(config: Settings, videos: int | None = None) -> None:
+    """Start the fork server now where this command may use workers: it imports while the command does. A command
+    over one video (``videos``, None where unknown) forks none: it has one run, and no cross-video features to
+    compute beside it (a car's only video has no pairs), so the server's imports would only slow it down.
 
     Returns at once: the server imports in its own process, and the first fork waits for it."""
-    if uses_workers(config):
+    if uses_workers(config) and (videos is None or videos > 1):
         worker_context()
 
 

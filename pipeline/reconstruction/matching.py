@@ -121,6 +121,14 @@ def available_matchers() -> list[str]:
 # mutual nearest neighbours
 
 
+def _tensor(torch: Any, array: np.ndarray, device: Any) -> Any:
+    """``array`` as a float32 torch tensor on ``device``. Features shared read-only within a process (the store's
+    cache) are copied first: torch warns on memory it may not write, though the matching only reads it (a copy
+    of (N, D) floats costs microseconds per pair)."""
+    array = np.ascontiguousarray(array, np.float32)
+    return torch.from_numpy(array if array.flags.writeable else array.copy()).to(device)
+
+
 def mutual_nearest_neighbours(
     desc_a: np.ndarray,
     desc_b: np.ndarray,
@@ -155,8 +163,7 @@ def mutual_nearest_neighbours(
     if a.shape[1] != b.shape[1]:
         raise ValueError(f"descriptor dimensions differ: {a.shape[1]} vs {b.shape[1]}")
     dev = torch.device(device)
-    ta = torch.from_numpy(np.ascontiguousarray(a, np.float32)).to(dev)
-    tb = torch.from_numpy(np.ascontiguousarray(b, np.float32)).to(dev)
+    ta, tb = _tensor(torch, a, dev), _tensor(torch, b, dev)
     n, m = ta.shape[0], tb.shape[0]
     chunk = max(1, int(chunk_size))
     want_second = ratio is not None and m >= 2
@@ -301,7 +308,7 @@ class LightGlueMatcher:
         def side(f: Features) -> dict[str, Any]:
             return {
                 "keypoints": torch.from_numpy(f.keypoints - 0.5).to(self._device)[None],
-                "descriptors": torch.from_numpy(f.descriptors).to(self._device)[None],
+                "descriptors": _tensor(torch, f.descriptors, self._device)[None],
                 "image_size": torch.tensor([f.image_size], dtype=torch.float32, device=self._device),
             }
 

@@ -194,9 +194,9 @@ def _check_grounding_assets(all_assets: list, defs: Definitions, instance: Dagst
     assert scores.shape == (1, data.grid.num_classes) and abs(scores.sum() - 1) < 1e-4
 
 
-def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_videos: list, tmp_path: Path,
-                                                    capsys: pytest.CaptureFixture,
-                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+def test_adding_a_video_materialises_that_video_and_what_its_pair_reads(
+        tiny_data: Path, tiny_videos: list, tmp_path: Path, capsys: pytest.CaptureFixture,
+        monkeypatch: pytest.MonkeyPatch) -> None:
     data, store = tmp_path / "data", tmp_path / "store"
     first, second = tiny_videos[0], tiny_videos[1]
     _copy_video(tiny_data, data, first.video_id)
@@ -206,25 +206,29 @@ def test_adding_a_video_materialises_only_that_video(tiny_data: Path, tiny_video
     car = first.car_key
 
     _copy_video(tiny_data, data, second.video_id)
-    # The sensor sees the new video only: one partition to add, one run to request.
+    # The sensor sees the new video: one partition to add, its run to request; and of the first video only its
+    # cross-video features, which their pair reads (a car's only video is reconstructed without them).
     defs = build_definitions(config)
     instance = store_instance(store)
     sensor = defs.get_sensor_def("new_video_sensor")
     tick = sensor(build_sensor_context(instance=instance))
     assert isinstance(tick, SensorResult)
-    assert [r.partition_key for r in tick.run_requests] == [partition_key(car, second.video_key)]
-    assert tick.run_requests[0].tags[STAGE_TAG] == "video"  # what the run queue's tag limits key on
+    assert [r.partition_key for r in tick.run_requests] == [partition_key(car, first.video_key),
+                                                            partition_key(car, second.video_key)]
+    assert [k.to_user_string() for k in tick.run_requests[0].asset_selection] == ["alignment_features"]
+    assert all(r.tags[STAGE_TAG] == "video" for r in tick.run_requests)  # what the run queue's tag limits key on
     assert [(req.partitions_def_name, req.partition_keys) for req in tick.dynamic_partitions_requests] == [
         (VIDEOS.name, [partition_key(car, second.video_key)])]  # the car's own partition exists already
-    # the nightly re-scan plans the very same run (and registers the partition itself: schedules cannot ask)
-    (nightly,) = list(defs.get_schedule_def("rescan")(build_schedule_context(instance=instance)))
-    assert (nightly.run_key, nightly.partition_key, nightly.asset_selection) == (
-        tick.run_requests[0].run_key, tick.run_requests[0].partition_key, tick.run_requests[0].asset_selection)
+    # the nightly re-scan plans the very same runs (and registers the partition itself: schedules cannot ask)
+    nightly = list(defs.get_schedule_def("rescan")(build_schedule_context(instance=instance)))
+    assert [(n.run_key, n.partition_key, n.asset_selection) for n in nightly] == [
+        (r.run_key, r.partition_key, r.asset_selection) for r in tick.run_requests]
     assert partition_key(car, second.video_key) in instance.get_dynamic_partitions(VIDEOS.name)
 
     outcomes = run_pipeline(config, out=lambda _s: None)
     pair = "~".join(sorted([first.video_key, second.video_key]))
-    assert [o.label for o in outcomes] == [second.label, f"{first.car_model}/{pair}", "phrase_mil", car, "grounding"]
+    assert [o.label for o in outcomes] == [first.label, second.label, f"{first.car_model}/{pair}", "phrase_mil", car,
+                                           "grounding"]
     assert all(o.success for o in outcomes)
     for asset in VIDEO_ASSETS:
         assert _materialisations(instance, car, asset, first.video_key) == 1

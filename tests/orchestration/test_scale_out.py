@@ -260,43 +260,116 @@ def test_the_fork_server_alone_leaves_without_teardown() -> None:
         assert pool.submit(eval, "__import__('howto3d.workers').workers.LEAVES_WITHOUT_TEARDOWN").result() is True
 
 
-def test_a_lone_video_runs_its_cross_video_features_beside_its_chain(tiny_data: Path, tmp_path: Path) -> None:
-    """With a worker to spare, one video's run is its chain here (the frames in the same Dagster run) and its
-    cross-video features in a worker process from the SfM's mapping on: the same artifacts as one run."""
-    video = scan_data_root(tiny_data)[0]
-    data = tmp_path / "one_video"
-    link_video(video.path, data / video.car_model)
-    one = tiny_run_settings(data, tmp_path / "one_process")
+def _link_as(video_file: Path, car_dir: Path, stem: str) -> None:
+    """Link a video and its side files into ``car_dir`` under another stem: another video of the same content."""
+    car_dir.mkdir(parents=True, exist_ok=True)
+    for f in video_file.parent.glob(video_file.stem + ".*"):
+        (car_dir / (stem + f.name[len(video_file.stem):])).symlink_to(f.resolve())
+
+
+def _runs_by_selection(instance: DagsterInstance, after: set[str] = frozenset()) -> dict[tuple[str, ...], object]:
+    return {tuple(sorted(key.to_user_string() for key in run.asset_selection or ())): run
+            for run in instance.get_runs() if run.run_id not in after}
+
+
+def _step_pids(instance: DagsterInstance, run_id: str) -> set[int]:
+    return {record.event_log_entry.dagster_event.pid for record in instance.get_records_for_run(
+        run_id, of_type=DagsterEventType.STEP_START).records}
+
+
+def test_a_video_added_to_a_car_runs_its_cross_video_features_beside_its_chain(tiny_run: Settings,
+                                                                                 tmp_path: Path) -> None:
+    """With a worker to spare, the one video to reconstruct of a car whose other videos are done is its chain here
+    (the frames in the same Dagster run) and its cross-video features in a worker process from the SfM's mapping on:
+    the artifacts of the same video in one process."""
+    import shutil
+
+    videos = scan_data_root(tiny_run.data_root)
+    first = videos[0]
+    data = tmp_path / "data"
+    for video in videos:
+        link_video(video.path, data / video.car_model)
+    _link_as(first.path, data / first.car_model, "again")  # the first video's content as a third video
     beside = tiny_run_settings(data, tmp_path / "beside", workers=2)
-    for config in (one, beside):
-        outcomes = run_pipeline(config, out=lambda _s: None, stages=("videos",))
-        assert [(o.label, o.success) for o in outcomes] == [(video.label, True)], [o.failures for o in outcomes]
+    shutil.copytree(tiny_run.store_root, beside.store_root)  # the two videos done (a store copies as a folder)
+    before = {run.run_id for run in store_instance(beside.store_root).get_runs()}
+    outcomes = run_pipeline(beside, out=lambda _s: None, stages=("videos",))
+    assert [(o.label, o.success) for o in outcomes] == [(f"{first.car_model}/again", True)], outcomes
     instance = store_instance(beside.store_root)
-    selected = {tuple(sorted(key.to_user_string() for key in run.asset_selection or ())): run
-                for run in instance.get_runs()}
+    selected = _runs_by_selection(instance, before)
     chain = ("feature_matches", "frames", "global_descriptors", "local_features", "narration", "sfm_model",
              "training_points")
     assert set(selected) == {("alignment_features",), chain}
-    side = selected[("alignment_features",)]
-    assert side.tags[LANE_TAG] == "side" and all(LANE_TAG not in r.tags for r in selected.values() if r is not side)
-    step_pids = {run.run_id: {record.event_log_entry.dagster_event.pid for record in instance.get_records_for_run(
-        run.run_id, of_type=DagsterEventType.STEP_START).records} for run in selected.values()}
-    assert step_pids[side.run_id] != {os.getpid()}  # in a worker process, the rest here
-    assert all(pids == {os.getpid()} for run_id, pids in step_pids.items() if run_id != side.run_id)
+    side, rest = selected[("alignment_features",)], selected[chain]
+    assert side.tags[LANE_TAG] == "side" and LANE_TAG not in rest.tags
+    assert _step_pids(instance, side.run_id) != {os.getpid()} and _step_pids(instance, rest.run_id) == {os.getpid()}
     # the side lane waits for the SfM step's mapping (one thread) so that it does not take a core from the rest
-    rest = selected[chain]
     mapping_at = [r.event_log_entry.timestamp for r in instance.get_records_for_run(rest.run_id, limit=10_000).records
                   if r.event_log_entry.dagster_event is None and mapping_begins(r.event_log_entry.user_message)]
     side_started = [r.event_log_entry.timestamp for r in instance.get_records_for_run(
         side.run_id, of_type=DagsterEventType.STEP_START).records]
     assert mapping_at and side_started and min(side_started) >= mapping_at[0]
-    _assert_same_results(one, beside)
-    assert _digests(beside.store_root, ("alignment_features",)) == _digests(one.store_root, ("alignment_features",))
+    same = (*DETERMINISTIC[:-1], "alignment_features")  # the video's own: no pair was aligned
+    ref = _digests(tiny_run.store_root, same)
+    named = ("meta.json", "source.txt", "video.txt")  # these name the video, which is another here
+    got = {path.replace("/again/", f"/{first.video_key}/"): digest
+           for path, digest in _digests(beside.store_root, same).items()
+           if "/again/" in path and not path.endswith(named)}
+    assert len(got) > 10 and got == {path: ref[path] for path in got}
+    again = next(v for v in scan_data_root(data) if v.video_key == "again")
+    gt = load_ground_truth(first.ground_truth)
+    rows = [score_model(v.label, Store(c.store_root).load(v.car_key, SFM_MODEL, v.video_key).reconstruction,
+                        Store(c.store_root).load(v.car_key, SFM_MODEL, v.video_key).frame_names, gt)
+            for c, v in ((tiny_run, first), (beside, again))]
+    assert rows[1]["registered"] == rows[0]["registered"] >= 7, rows
+    assert rows[1]["median_centre_error_cm"] < max(1.0, 2 * rows[0]["median_centre_error_cm"]), rows
+
+
+def test_a_cars_only_video_gets_its_cross_video_features_when_a_second_arrives(tiny_data: Path,
+                                                                               tmp_path: Path) -> None:
+    """Only the pairs read the cross-video features, so a car's only video is reconstructed without them, in one
+    run in this process (no worker, even with two to spare); a second video of its car brings them, in a run of
+    their own, and the pair aligns."""
+    first, second = scan_data_root(tiny_data)[:2]
+    data = tmp_path / "data"
+    link_video(first.path, data / first.car_model)
+    config = tiny_run_settings(data, tmp_path / "store", workers=2)
+    (outcome,) = run_pipeline(config, out=lambda _s: None, stages=("videos", "pairs"))
+    assert outcome.success, outcome.failures
+    instance = store_instance(config.store_root)
+    (run,) = instance.get_runs()
+    assert "alignment_features" not in {k.to_user_string() for k in run.asset_selection or ()}
+    assert _step_pids(instance, run.run_id) == {os.getpid()}
+    assert Store(config.store_root).has(first.car_key, SFM_MODEL, first.video_key)
+    assert run_pipeline(config, out=lambda _s: None, stages=("videos", "pairs")) == []  # up to date without them
+    link_video(second.path, data / second.car_model)
+    lines: list[str] = []
+    outcomes = run_pipeline(config, out=lines.append, stages=("videos", "pairs"))
+    assert all(o.success for o in outcomes) and len(outcomes) == 3, [o.failures for o in outcomes]
+    selected = _runs_by_selection(instance, {run.run_id})
+    assert ("alignment_features",) in selected, list(selected)
+    assert any(f"{first.label}: cross-video features out of date or missing" in line for line in lines), lines
+    assert any(key == ("matches_3d", "similarity_edge") for key in selected), list(selected)
+    assert run_pipeline(config, out=lambda _s: None, stages=("videos", "pairs")) == []
+
+
+def test_the_fork_server_starts_only_for_a_command_that_can_fork(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A command over one video never forks (one run, no cross-video features beside it): its fork server would
+    only take the idle core's time while the command imports."""
+    started: list[bool] = []
+    monkeypatch.setattr(workers, "worker_context", lambda: started.append(True))
+    config = tiny_run_settings(Path("data"), Path("store"), workers=2)
+    workers.start_worker_server(config, videos=1)
+    workers.start_worker_server(replace(config, workers=1), videos=3)
+    assert started == []
+    workers.start_worker_server(config, videos=2)
+    workers.start_worker_server(config, videos=None)  # a data root it could not scan: as before
+    assert started == [True, True]
 
 
 def test_a_lone_corrupt_video_with_a_worker_to_spare_fails_on_its_frames_alone(tmp_path: Path) -> None:
-    """The lone-video path (frames inside the chain's run, the side lane after the mapping) reports a bad file as
-    the single run does: its frames fail with the video named, and no side lane runs on the missing frames."""
+    """A lone video with a worker to spare reports a bad file as the single run does: its frames fail with the
+    video named, in its one run (a car's only video has no cross-video features to run beside it)."""
     car = tmp_path / "data" / "car_a"
     car.mkdir(parents=True)
     (car / "corrupt.mp4").write_bytes(b"\x00not a video" * 4000)

@@ -151,6 +151,22 @@ def test_mnn_recovers_permutation() -> None:
     np.testing.assert_array_equal(m[:, 1], inverse)
 
 
+def test_mnn_of_read_only_descriptors_warns_nothing() -> None:
+    """Features the store shares read-only within a process match as writable ones do, without torch's warning
+    about memory it may not write (printed in every lone video's run before)."""
+    import warnings
+
+    rng = np.random.default_rng(3)
+    a = _unit(rng.normal(size=(200, 32))).astype(np.float32)
+    b = _unit(a[::-1] + 0.01 * rng.normal(size=(200, 32))).astype(np.float32)
+    expected = mutual_nearest_neighbours(a, b)
+    a.flags.writeable = b.flags.writeable = False
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        np.testing.assert_array_equal(mutual_nearest_neighbours(a, b), expected)
+    assert len(expected) == 200
+
+
 @pytest.mark.parametrize("shapes", [((0, 16), (5, 16)), ((5, 16), (0, 16)), ((0, 16), (0, 16))])
 def test_mnn_empty_input(shapes: tuple[tuple[int, int], tuple[int, int]]) -> None:
     m = mutual_nearest_neighbours(np.zeros(shapes[0], np.float32), np.zeros(shapes[1], np.float32))
