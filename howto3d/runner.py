@@ -43,6 +43,7 @@ from pipeline.common.data_root import VideoSource, car_models, scan_data_root, s
 from pipeline.common.store import FRAMES, GROUNDING_DATA, NARRATION, SFM_MODEL, TRAINING_POINTS, Store
 from pipeline.grounding.config import TRAINED_BEFORE_OPTION
 from pipeline.grounding.supervision import PER_VIDEO_BACKENDS, backend_modules
+from pipeline.reconstruction.sanity import IMPORTS as SANITY_IMPORTS
 from pipeline.reconstruction.sfm import mapping_begins
 from pipeline.settings import DEFAULTS, SETTINGS_FILE, STAGES, Settings, record_settings, stored_settings
 from resources.models import stamp_tags
@@ -300,9 +301,10 @@ def _run_many(engine: Engine, config: Settings, runs: list[PlannedRun], out: Pri
 
 
 def _later_modules(run: PlannedRun) -> tuple[str, ...]:
-    """The modules the steps after a run's SfM step import: the training points run every per-video supervision
-    backend, whatever is trained (resources.build_resources)."""
-    return backend_modules(PER_VIDEO_BACKENDS) if TRAINING_POINTS in run.asset_names else ()
+    """The modules that a run's SfM step imports after its mapping (the sanity check's) and the steps after it: the
+    training points run every per-video supervision backend, whatever is trained (resources.build_resources)."""
+    sanity = SANITY_IMPORTS if SFM_MODEL in run.asset_names else ()
+    return sanity + (backend_modules(PER_VIDEO_BACKENDS) if TRAINING_POINTS in run.asset_names else ())
 
 
 def _importing_at_mapping(out: Printer, modules: tuple[str, ...]) -> Printer:

@@ -47,6 +47,8 @@ EXECUTORS = ("local", "dask")
 # What every worker process imports, once, in the fork server it is forked from (howto3d run's workers, and the steps
 # of a UI run on the multiprocess executor): torch alone takes about 1.3 s, the whole set about 3 s a process
 PRELOADED_MODULES = ("torch", "pycolmap", "cv2", "dagster", "assets.definitions",
+                     # the graph and geometry modules the steps import where they use them (0.45 s)
+                     "networkx", "scipy.sparse", "scipy.spatial",
                      # the instance's SQLite storages (SQLAlchemy, Alembic: 0.9 s of each process's first instance);
                      # a fork server leaves out a module it cannot import, so a renamed one costs time, not a failure
                      "dagster._core.storage.sqlite_storage")

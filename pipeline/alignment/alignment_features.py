@@ -24,7 +24,6 @@ from collections.abc import Sequence
 
 import numpy as np
 import pycolmap
-from scipy.spatial import cKDTree
 
 from pipeline.reconstruction.local_features import Features
 from pipeline.reconstruction.matching import mutual_nearest_neighbours
@@ -64,6 +63,8 @@ def snap_to_tracks(keypoints: np.ndarray, sfm_keypoints: np.ndarray, tracked: np
     out = np.full(keypoints.shape[0], -1, np.int64)
     if candidates.size == 0 or keypoints.shape[0] == 0:
         return out
+    from scipy.spatial import cKDTree  # where used: the asset graph loads without scipy
+
     tree = cKDTree(np.asarray(sfm_keypoints, np.float64).reshape(-1, 2)[candidates])
     dist, nearest = tree.query(keypoints, k=1, distance_upper_bound=float(radius_px))
     hit = np.isfinite(dist)

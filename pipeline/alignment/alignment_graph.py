@@ -13,8 +13,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import networkx as nx
 import numpy as np
 import pandas as pd
 
@@ -22,6 +22,9 @@ from pipeline.alignment.similarity import Sim3
 from pipeline.common.artifacts import write_parquet
 from pipeline.common.geometry import rotation_angle_deg
 from pipeline.common.store import pair_key, split_pair
+
+if TYPE_CHECKING:  # imported where used: the asset graph and a command's start load without it
+    import networkx as nx
 
 #: Cycle-check tolerances. Measured on the bench (35 videos, 70 accepted edges, every one within 4 cm of the
 #: truth): a correct edge disagrees with its best alternative path by up to 4.6 deg and 0.20 extents at the
@@ -72,6 +75,8 @@ class AlignmentGraph:
     checks: list[CycleCheck] = field(default_factory=list)
 
     def graph(self) -> nx.Graph:
+        import networkx as nx
+
         g = nx.Graph()
         g.add_nodes_from(self.nodes)
         for e in self.edges:
@@ -104,6 +109,8 @@ def compose_path(g: nx.Graph, path: Sequence[str]) -> Sim3:
 
 
 def path_sim(g: nx.Graph, source: str, target: str) -> Sim3 | None:
+    import networkx as nx
+
     if source == target:
         return Sim3.identity()
     try:
@@ -118,6 +125,8 @@ def choose_reference(g: nx.Graph) -> str | None:
 
     The best-connected video minimises path lengths, so composed errors stay small.
     """
+    import networkx as nx
+
     if g.number_of_nodes() == 0:
         return None
     components = sorted(nx.connected_components(g), key=lambda c: (-len(c), min(c)))
@@ -168,6 +177,8 @@ def build_alignment_graph(nodes: Sequence[str], edges: Sequence[AlignmentEdge], 
     path above the thresholds) are dropped one at a time, weakest first, when
     ``drop_inconsistent``; otherwise only flagged in ``checks``.
     """
+    import networkx as nx
+
     result = AlignmentGraph(nodes=sorted(nodes), edges=list(edges), extents=dict(extents or {}),
                             centres={k: np.asarray(v, float) for k, v in (centres or {}).items()})
     while True:

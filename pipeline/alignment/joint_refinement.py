@@ -24,7 +24,6 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 import pycolmap
-from scipy.spatial import cKDTree
 
 from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.matches_3d import Matches3D
@@ -185,6 +184,8 @@ def _colour_from_neighbours(rec: pycolmap.Reconstruction, point_ids: Sequence[in
     own = [(pid, p) for pid, p in rec.points3D.items() if pid not in new]
     if not own or not new:
         return
+    from scipy.spatial import cKDTree  # where used: the asset graph loads without scipy
+
     tree = cKDTree(np.array([p.xyz for _, p in own]))
     ids = sorted(new)
     _, nearest = tree.query(np.array([rec.points3D[pid].xyz for pid in ids]))

@@ -19,7 +19,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from itertools import combinations
 
-import networkx as nx
 import numpy as np
 
 from pipeline.alignment.frame_pairs import centre_descriptors, top_frame_pairs
@@ -73,6 +72,8 @@ def spanning_pairs(names: list[str], scores: Mapping[tuple[str, str], float]) ->
     """The pairs of a maximum spanning tree of the similarity graph: with them the candidate pairs connect every
     video (each video's k nearest alone can leave groups of videos that only look like each other). Usually
     they are among the k nearest already; at most n - 1 pairs."""
+    import networkx as nx  # where used: the asset graph loads without it
+
     graph = nx.Graph()
     graph.add_nodes_from(names)
     graph.add_weighted_edges_from((a, b, s) for (a, b), s in sorted(scores.items()))

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.spatial.transform import Rotation
 
 from pipeline.alignment.config import AlignmentConfig
 from pipeline.alignment.matches_3d import Matches3D
@@ -52,6 +51,8 @@ class Sim3:
         return m
 
     def quaternion_wxyz(self) -> np.ndarray:
+        from scipy.spatial.transform import Rotation  # where used: the asset graph loads without scipy
+
         x, y, z, w = Rotation.from_matrix(self.rotation).as_quat()
         return np.array([w, x, y, z])
 
@@ -63,6 +64,8 @@ class Sim3:
 
     @staticmethod
     def from_row(row: Mapping[str, float]) -> Sim3:
+        from scipy.spatial.transform import Rotation
+
         rot = Rotation.from_quat([row["qx"], row["qy"], row["qz"], row["qw"]]).as_matrix()
         return Sim3(float(row["scale"]), rot, np.array([row["tx"], row["ty"], row["tz"]], float))
 

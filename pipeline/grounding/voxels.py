@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from pipeline.common.artifacts import write_json
 
@@ -46,6 +45,8 @@ class VoxelGrid:
         points = np.asarray(points, float).reshape(-1, 3)
         if len(points) == 0 or self.num_classes == 0:
             return np.full(len(points), -1, int)
+        from scipy.spatial import cKDTree  # where used: the asset graph loads without scipy
+
         dist, nearest = cKDTree(self.centres).query(points)
         return np.where(dist <= snap_voxels * float(np.linalg.norm(self.size)), nearest, -1).astype(int)
 

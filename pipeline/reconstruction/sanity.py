@@ -25,17 +25,22 @@ import os
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import cv2
-import networkx as nx
 import numpy as np
 import pandas as pd
 import pycolmap
-from scipy import sparse
 
 from pipeline.common.geometry import rotation_angle_deg
 from pipeline.reconstruction.local_features import Features
 from pipeline.reconstruction.matching import sampson_distance, skew
+
+# what the check imports on its first use (0.4-0.5 s): a runner may import them ahead, beside COLMAP's mapping
+IMPORTS = ("networkx", "scipy.sparse")
+
+if TYPE_CHECKING:  # imported where used: the asset graph and a command's start load without it
+    import networkx as nx
 
 
 @dataclass(frozen=True)
@@ -192,6 +197,9 @@ def inconsistent_cameras(pairs: pd.DataFrame, config: SanityConfig) -> dict[str,
 
 def covisibility_graph(rec: pycolmap.Reconstruction, exclude: set[str] = frozenset()) -> nx.Graph:
     """Registered cameras (by name) linked by the number of 3D points they both observe."""
+    import networkx as nx
+    from scipy import sparse
+
     names = {im.image_id: im.name for im in rec.images.values() if im.has_pose and im.name not in exclude}
     ids = sorted(names)  # column k of the observation matrix is camera ids[k]
     column = {image_id: k for k, image_id in enumerate(ids)}
@@ -213,6 +221,8 @@ def covisibility_graph(rec: pycolmap.Reconstruction, exclude: set[str] = frozens
 def weak_block(graph: nx.Graph, config: SanityConfig) -> tuple[list[str], float]:
     """The smaller side of the thinnest cut when it is a block held by a few points, else ``[]``; and the
     cut's ratio (cut weight / the smaller side's internal co-visibility)."""
+    import networkx as nx
+
     if graph.number_of_nodes() == 0:
         return [], float("nan")
     parts = sorted(nx.connected_components(graph), key=len)

@@ -233,9 +233,11 @@ def test_every_module_named_imports_and_has_defs(location_env: None) -> None:
 
 def test_the_code_location_loads_without_the_model_libraries(location_env: None) -> None:
     """The code server, every run's process and a `howto3d run` with nothing to do load the asset graph; the
-    model libraries (torch alone about 1.3 s) are imported by the steps that use them."""
+    model libraries (torch alone about 1.3 s) and the graph and geometry ones (networkx, scipy: 0.45 s) are
+    imported by the steps that use them."""
     probe = ("import sys, assets.location, howto3d.runner, howto3d.cli; "
-             "print(' '.join(m for m in ('torch', 'transformers', 'mediapipe', 'matplotlib') if m in sys.modules))")
+             "print(' '.join(m for m in ('torch', 'transformers', 'mediapipe', 'matplotlib', 'networkx', 'scipy') "
+             "if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=120,
                           check=True)
     assert done.stdout.strip() == "", f"imported with the asset graph: {done.stdout.strip()}"
