@@ -314,16 +314,22 @@ def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
     for video in videos:
         _add_new(plan, existing, instance, CARS.name, video.car_key)
         _add_new(plan, existing, instance, VIDEOS.name, partition_key(video.car_key, video.video_key))
-        paired = per_car[video.car_key] > 1
-        assets, reason = _needs(stamps, video, tags, paired)
+        assets, reason = _needs(stamps, video, tags, paired=per_car[video.car_key] > 1)
         if assets:
-            # the run's target state: the model, narration, descriptor and cross-video feature stamps it records
-            # (none for a car's only video: its later run for them, when a second video arrives, needs a new key)
-            stamp = (training_fingerprint(video, tags) + _chain_tag(tags, (FRAMES, GLOBAL_DESCRIPTORS), "")
-                     + (f"-{_alignment_features_tag(tags)}" if paired else "-alone"))
             plan.runs.append(PlannedRun(video.car_key, video.video_key, video.label, assets, reason,
-                                        run_key=f"{video.car_key}/{video.video_key}/{stamp}"))
+                                        run_key=f"{video.car_key}/{video.video_key}/{_run_stamp(video, assets, tags)}"))
     return plan
+
+
+def _run_stamp(video: VideoSource, assets: tuple[str, ...], tags: Tags) -> str:
+    """A video run's target state: the model, narration, descriptor and cross-video feature stamps it records, the
+    same whether or not the video is paired (a second video arriving while a car's only video is queued or running
+    plans the same key, which the sensor does not request again); a run of the side assets alone (a car's first
+    video's cross-video features once a second video arrives) is keyed by their own stamp."""
+    if all(name in SIDE_ASSETS for name in assets):
+        return alignment_features_stamp(video, tags)
+    return (training_fingerprint(video, tags) + _chain_tag(tags, (FRAMES, GLOBAL_DESCRIPTORS), "")
+            + f"-{_alignment_features_tag(tags)}")
 
 
 def plan_pairs(instance: DagsterInstance, videos: Iterable[VideoSource], tags: Tags = NO_TAGS,

@@ -13,6 +13,7 @@ import os
 import queue
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor, wait
 from dataclasses import replace
@@ -40,7 +41,15 @@ from howto3d.safety import launch_tags, store_lock, sweep_dead_runs, sweep_scrat
 from howto3d.workers import uses_workers, worker_context
 from pipeline.common.artifacts import write_atomic_bytes
 from pipeline.common.data_root import VideoSource, car_models, scan_data_root, scan_report
-from pipeline.common.store import FRAMES, GROUNDING_DATA, NARRATION, SFM_MODEL, TRAINING_POINTS, Store
+from pipeline.common.store import (
+    ALIGNMENT_FEATURES,
+    FRAMES,
+    GROUNDING_DATA,
+    NARRATION,
+    SFM_MODEL,
+    TRAINING_POINTS,
+    Store,
+)
 from pipeline.grounding.config import TRAINED_BEFORE_OPTION
 from pipeline.grounding.supervision import PER_VIDEO_BACKENDS, backend_modules
 from pipeline.reconstruction.sanity import IMPORTS as SANITY_IMPORTS
@@ -124,8 +133,11 @@ def _execute(defs: Definitions, instance: DagsterInstance, job_name: str, label:
 
 
 def _force_runs(videos: list[VideoSource]) -> list[PlannedRun]:
-    return [PlannedRun(v.car_key, v.video_key, v.label, (NARRATION, *RECONSTRUCTION_CHAIN), "forced", "")
-            for v in videos]
+    """Every video's chain again, with its cross-video features where its car has another video (its pairs read
+    them; a car's only video has none, as in a plan)."""
+    per_car = Counter(v.car_key for v in videos)
+    return [PlannedRun(v.car_key, v.video_key, v.label, (NARRATION, *RECONSTRUCTION_CHAIN)
+                       + ((ALIGNMENT_FEATURES,) if per_car[v.car_key] > 1 else ()), "forced", "") for v in videos]
 
 
 def run_pipeline(config: Settings, car: str | None = None, force: bool = False,
@@ -294,7 +306,7 @@ def _run_many(engine: Engine, config: Settings, runs: list[PlannedRun], out: Pri
     lanes = side_lanes(runs[0]) if len(runs) == 1 and uses_workers(config) else None
     if lanes is not None:
         return [_run_beside(engine, config, runs[0], lanes, out)]
-    if len(runs) == 1:  # e.g. a car's only video, which has no cross-video features to compute beside its chain
+    if len(runs) == 1 and config.executor == "local":  # its steps run here (e.g. a car's only video)
         out(f"[1/1] {runs[0].label}: {runs[0].reason}")
         return [_run_part(engine, runs[0], _importing_at_mapping(out, _later_modules(runs[0])))]
     return [_run_one(engine, run, f"[{i}/{len(runs)}]", out) for i, run in enumerate(runs, 1)]

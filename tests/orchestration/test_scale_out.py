@@ -353,6 +353,74 @@ def test_a_cars_only_video_gets_its_cross_video_features_when_a_second_arrives(t
     assert run_pipeline(config, out=lambda _s: None, stages=("videos", "pairs")) == []
 
 
+def test_a_cars_first_video_keeps_its_run_key_when_a_second_arrives(tmp_path: Path) -> None:
+    """A second video arriving while a car's only video is queued or running plans the same run for the first (the
+    sensor does not request it again), with the features only a paired video gets; once the first one's chain is
+    done without them, they are a run of their own under a new key, and a lone video is then up to date."""
+    from assets.registration import (
+        CHAIN_STEPS,
+        chain_stamps,
+        descriptors_stamp,
+        model_fingerprint,
+        narration_fingerprint,
+        plan_registration,
+        training_fingerprint,
+    )
+    from pipeline.common.store import GLOBAL_DESCRIPTORS, NARRATION, TRAINING_POINTS
+
+    videos = {}
+    for name in ("a", "b"):
+        path = tmp_path / "car" / f"{name}.mp4"
+        path.parent.mkdir(exist_ok=True)
+        path.write_bytes(name.encode())
+        videos[name] = VideoSource("car", name, path, None, None)
+    a = videos["a"]
+
+    class Recorded:
+        def __init__(self, stamps: dict[str, str]) -> None:
+            self.stamps = stamps
+
+        def get(self, name: str, car: str, key: str) -> str | None:
+            return self.stamps.get(name) if key == "a" else None
+
+    instance = DagsterInstance.ephemeral()
+    (alone,) = plan_registration(instance, [a], stamps=Recorded({})).runs
+    paired = {r.video_key: r for r in plan_registration(instance, list(videos.values()), stamps=Recorded({})).runs}
+    assert "alignment_features" not in alone.asset_names and "alignment_features" in paired["a"].asset_names
+    assert paired["a"].run_key == alone.run_key
+    chain_done = Recorded({**dict(zip(CHAIN_STEPS, chain_stamps(a), strict=True)), SFM_MODEL: model_fingerprint(a),
+                           GLOBAL_DESCRIPTORS: descriptors_stamp(a), NARRATION: narration_fingerprint(a),
+                           TRAINING_POINTS: training_fingerprint(a)})
+    assert plan_registration(instance, [a], stamps=chain_done).runs == []
+    features = next(r for r in plan_registration(instance, list(videos.values()), stamps=chain_done).runs
+                    if r.video_key == "a")
+    assert features.asset_names == ("alignment_features",) and features.run_key != alone.run_key
+
+
+def test_forced_runs_redo_the_cross_video_features_of_paired_videos_only(tmp_path: Path) -> None:
+    """``--force`` redoes every video's chain, and the cross-video features where its pairs read them: the
+    pairs after it need both videos' features (a car's only video has none, as in a plan)."""
+    from howto3d.runner import _force_runs
+
+    videos = [VideoSource(car, name, tmp_path / car / f"{name}.mp4", None, None)
+              for car, name in (("car_a", "v1"), ("car_a", "v2"), ("car_b", "v1"))]
+    runs = {(r.car_key, r.video_key): r.asset_names for r in _force_runs(videos)}
+    assert all("sfm_model" in names and "frames" in names for names in runs.values())
+    assert {key for key, names in runs.items() if "alignment_features" in names} == {("car_a", "v1"), ("car_a", "v2")}
+
+
+def test_a_command_counts_the_videos_it_will_see(tiny_data: Path, tmp_path: Path) -> None:
+    """What decides whether ``howto3d run`` starts its fork server: the videos of its ``--car``, of every car
+    without one, None where the data root cannot be scanned."""
+    from howto3d.cli import _videos_in
+
+    car = scan_data_root(tiny_data)[0].car_model
+    config = tiny_run_settings(tiny_data, tmp_path / "store", workers=2)
+    assert _videos_in(config, None) == _videos_in(config, car) == len(scan_data_root(tiny_data)) == 2
+    assert _videos_in(config, "no_such_car") == 0
+    assert _videos_in(replace(config, data_root=str(tmp_path / "missing")), None) is None
+
+
 def test_the_fork_server_starts_only_for_a_command_that_can_fork(monkeypatch: pytest.MonkeyPatch) -> None:
     """A command over one video never forks (one run, no cross-video features beside it): its fork server would
     only take the idle core's time while the command imports."""
