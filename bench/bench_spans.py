@@ -5,13 +5,14 @@
 
 Each pair runs ``howto3d run --stages videos --workers 2`` on the demo video ``honda_civic_8g/v01_battery`` (a data
 root of links, built as ``bench_video.py``'s ``demo1``) into a fresh store, first with the code of CHECKOUT, then
-with this code, reading the command's output through a pipe and stamping every line with the time since the
-command started. A change of 0.5 s is below a lone video's run-to-run spread on a shared machine (10-20 %), but it
-shows in the span it touches: the table gives, per span, each side's seconds in every pair and the median of the
-pair-by-pair ratios (this / CHECKOUT). Spans end at the first line that marks them (``MARKS``); ``exit`` is the
-time from the summary to the end of the output (every process holding the pipe gone), ``process`` the command's
-own process. ``cpu`` is the CPU time (user and system) of the command and every process it started (its
-workers' fork server and workers), sampled every 0.1 s from ``/proc``: each process counts with its last sample.
+with this code, reading the command's output through a pipe and stamping every line with the time since the command
+started. A change of 0.5 s is below a lone video's run-to-run spread on a shared machine (10-20 %), but it shows in
+the span it touches: the table gives, per span, each side's seconds in every pair and the median of the pair-by-pair
+ratios (this / CHECKOUT). Spans end at the first line that marks them (``MARKS``); ``exit`` is the time from the
+summary to the end of the output (every process holding the pipe gone), ``process`` the command's own process. A
+second table gives each span's CPU seconds and the cores it kept busy. ``cpu`` is the CPU time (user and system) of
+the command and every process it started (its workers' fork server and workers), sampled every 0.1 s from ``/proc``:
+each process counts with its last sample.
 """
 
 from __future__ import annotations
@@ -80,16 +81,24 @@ def _descendants(pid: int) -> list[int]:
     return found
 
 
-def sample_cpu(proc: subprocess.Popen, every: float = 0.1) -> dict[int, float]:
-    """Process id -> its last sampled CPU seconds, for ``proc`` and its descendants, until ``proc`` ends."""
+def sample_cpu(proc: subprocess.Popen, t0: float, every: float = 0.1) -> list[tuple[float, float]]:
+    """``(seconds since t0, CPU seconds so far)`` of ``proc`` and its descendants, every ``every`` s until ``proc``
+    ends; a process counts with its last sample once it is gone."""
     last: dict[int, float] = {}
+    series = []
     while proc.poll() is None:
         for pid in _descendants(proc.pid):
             seconds = _cpu_seconds(pid)
             if seconds is not None:
                 last[pid] = seconds
+        series.append((time.perf_counter() - t0, sum(last.values())))
         time.sleep(every)
-    return last
+    return series
+
+
+def cpu_at(series: list[tuple[float, float]], at: float) -> float:
+    """The CPU seconds of the last sample at or before ``at`` (0 before the first)."""
+    return max((cpu for t, cpu in series if t <= at), default=0.0)
 
 
 def stamped_run(data: Path, store: Path, car: str, workers: int, code: Path | None, env: dict | None) -> dict:
@@ -102,8 +111,8 @@ def stamped_run(data: Path, store: Path, car: str, workers: int, code: Path | No
     marks: dict[str, float] = {}
     waiter = threading.Thread(target=lambda: (proc.wait(), marks.__setitem__("process", time.perf_counter() - t0)))
     waiter.start()
-    cpu: dict[int, float] = {}
-    sampler = threading.Thread(target=lambda: cpu.update(sample_cpu(proc)))
+    series: list[tuple[float, float]] = []
+    sampler = threading.Thread(target=lambda: series.extend(sample_cpu(proc, t0)))
     sampler.start()
     assert proc.stdout is not None
     for line in proc.stdout:
@@ -114,7 +123,9 @@ def stamped_run(data: Path, store: Path, car: str, workers: int, code: Path | No
     marks["eof"] = time.perf_counter() - t0
     waiter.join()
     sampler.join()
-    marks["cpu"] = sum(cpu.values())
+    marks["cpu"] = series[-1][1] if series else float("nan")
+    marks["cpu_of"] = {name: cpu_at(series, marks[end]) - (cpu_at(series, marks[start]) if start else 0.0)
+                       for name, (start, end) in SPANS.items() if end in marks and (not start or start in marks)}
     marks["returncode"] = proc.returncode
     return marks
 
@@ -142,6 +153,19 @@ def report(pairs: list[tuple[dict, dict]]) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["span", "checkout s", "median", "this code s", "median", "median ratio"])
 
 
+def cpu_report(pairs: list[tuple[dict, dict]]) -> pd.DataFrame:
+    """Per span, each side's median seconds, median CPU seconds and the cores they used on average."""
+    rows = []
+    for name, (start, end) in SPANS.items():
+        row = [name]
+        for side in (0, 1):
+            wall = statistics.median(span(pair[side], start, end) for pair in pairs)
+            cpu = statistics.median(pair[side].get("cpu_of", {}).get(name, float("nan")) for pair in pairs)
+            row += [f"{wall:.2f}", f"{cpu:.2f}", f"{cpu / wall:.2f}" if wall > 0 else "-"]
+        rows.append(row)
+    return pd.DataFrame(rows, columns=["span", "checkout s", "CPU s", "cores", "this code s", "CPU s", "cores"])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--against", type=Path, required=True, metavar="CHECKOUT", help="a checkout of earlier code")
@@ -165,6 +189,8 @@ def main() -> None:
     if args.json:
         Path(args.json).write_text(json.dumps({"pairs": pairs}, indent=1))
     print(format_table(report(pairs)))
+    print("\nCPU seconds per span (medians over the pairs; cores: CPU seconds per second)")
+    print(format_table(cpu_report(pairs)))
 
 
 if __name__ == "__main__":
