@@ -57,12 +57,13 @@ def load_bench_video() -> ModuleType:
 
 
 def _cpu_seconds(pid: int) -> float | None:
-    """User and system CPU seconds of process ``pid`` and its reaped children; None once it is gone."""
+    """User and system CPU seconds of process ``pid`` itself (not of its reaped children, whose own samples count
+    them); None once it is gone."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
         return None
-    return sum(int(f) for f in fields[11:15]) / os.sysconf("SC_CLK_TCK")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime
 
 
 def _descendants(pid: int) -> list[int]:
