@@ -310,15 +310,20 @@ def plan_registration(instance: DagsterInstance, videos: Iterable[VideoSource],
     existing: dict[str, set[str]] = {}
     stamps = stamps or RecordedStamps(instance)
     videos = list(videos)
-    per_car = Counter(video.car_key for video in videos)
+    paired = paired_cars(videos)
     for video in videos:
         _add_new(plan, existing, instance, CARS.name, video.car_key)
         _add_new(plan, existing, instance, VIDEOS.name, partition_key(video.car_key, video.video_key))
-        assets, reason = _needs(stamps, video, tags, paired=per_car[video.car_key] > 1)
+        assets, reason = _needs(stamps, video, tags, paired=video.car_key in paired)
         if assets:
             plan.runs.append(PlannedRun(video.car_key, video.video_key, video.label, assets, reason,
                                         run_key=f"{video.car_key}/{video.video_key}/{_run_stamp(video, assets, tags)}"))
     return plan
+
+
+def paired_cars(videos: Iterable[VideoSource]) -> set[str]:
+    """The car keys with more than one of ``videos``: theirs have pairs, which read their cross-video features."""
+    return {car for car, count in Counter(video.car_key for video in videos).items() if count > 1}
 
 
 def _run_stamp(video: VideoSource, assets: tuple[str, ...], tags: Tags) -> str:

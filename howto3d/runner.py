@@ -13,7 +13,6 @@ import os
 import queue
 import threading
 import time
-from collections import Counter
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor, wait
 from dataclasses import replace
@@ -30,6 +29,7 @@ from assets.registration import (
     RECONSTRUCTION_CHAIN,
     PlannedRun,
     latest_ids,
+    paired_cars,
     plan_pairs,
     plan_registration,
     side_lanes,
@@ -135,9 +135,9 @@ def _execute(defs: Definitions, instance: DagsterInstance, job_name: str, label:
 def _force_runs(videos: list[VideoSource]) -> list[PlannedRun]:
     """Every video's chain again, with its cross-video features where its car has another video (its pairs read
     them; a car's only video has none, as in a plan)."""
-    per_car = Counter(v.car_key for v in videos)
+    paired = paired_cars(videos)
     return [PlannedRun(v.car_key, v.video_key, v.label, (NARRATION, *RECONSTRUCTION_CHAIN)
-                       + ((ALIGNMENT_FEATURES,) if per_car[v.car_key] > 1 else ()), "forced", "") for v in videos]
+                       + ((ALIGNMENT_FEATURES,) if v.car_key in paired else ()), "forced", "") for v in videos]
 
 
 def run_pipeline(config: Settings, car: str | None = None, force: bool = False,
@@ -307,8 +307,9 @@ def _run_many(engine: Engine, config: Settings, runs: list[PlannedRun], out: Pri
     if lanes is not None:
         return [_run_beside(engine, config, runs[0], lanes, out)]
     if len(runs) == 1 and config.executor == "local":  # its steps run here (e.g. a car's only video)
-        out(f"[1/1] {runs[0].label}: {runs[0].reason}")
-        return [_run_part(engine, runs[0], _importing_at_mapping(out, _later_modules(runs[0])))]
+        later = _later_modules(runs[0])
+        steps_out = _at_mapping(out, lambda: _import_beside(later)) if later else None
+        return [_run_one(engine, runs[0], "[1/1]", out, steps_out)]
     return [_run_one(engine, run, f"[{i}/{len(runs)}]", out) for i, run in enumerate(runs, 1)]
 
 
@@ -319,15 +320,15 @@ def _later_modules(run: PlannedRun) -> tuple[str, ...]:
     return sanity + (backend_modules(PER_VIDEO_BACKENDS) if TRAINING_POINTS in run.asset_names else ())
 
 
-def _importing_at_mapping(out: Printer, modules: tuple[str, ...]) -> Printer:
-    """``out``, which also imports ``modules`` on a thread (:func:`_import_beside`) when the SfM step says that its
-    mapping begins."""
-    started: list[threading.Thread] = []
+def _at_mapping(out: Printer, action: Callable[[], object]) -> Printer:
+    """``out``, which also calls ``action`` once, on the line in which the SfM step says that its mapping begins."""
+    called: list[bool] = []
 
     def watch(line: str) -> None:
         out(line)
-        if modules and not started and mapping_begins(line):
-            started.append(_import_beside(modules))
+        if not called and mapping_begins(line):
+            called.append(True)
+            action()
 
     return watch
 
@@ -364,14 +365,13 @@ def _rest_and_side(engine: Engine, rest: PlannedRun, side: PlannedRun, submit: C
         beside = submit(side)
         return _run_part(engine, rest), beside
     submitted: list[Future] = []
-    importing = _importing_at_mapping(out, later_modules)
 
-    def watch(line: str) -> None:
-        importing(line)
-        if not submitted and mapping_begins(line):
-            submitted.append(submit(side))
+    def at_mapping() -> None:
+        submitted.append(submit(side))
+        if later_modules:
+            _import_beside(later_modules)
 
-    done = _run_part(engine, rest, watch)
+    done = _run_part(engine, rest, _at_mapping(out, at_mapping))
     if not submitted and FRAMES in done.failures:
         return done, None
     return done, submitted[0] if submitted else submit(side)
@@ -448,9 +448,11 @@ def _settle(result: Future, done: Future) -> None:
         result.set_exception(exc)
 
 
-def _run_one(engine: Engine, run: PlannedRun, counter: str, out: Printer) -> RunOutcome:
+def _run_one(engine: Engine, run: PlannedRun, counter: str, out: Printer,
+             steps_out: Printer | None = None) -> RunOutcome:
+    """The run after its line; its steps' lines go to ``steps_out`` (default: the engine's printer)."""
     out(f"{counter} {run.label}: {run.reason}")
-    return _run_part(engine, run)
+    return _run_part(engine, run, steps_out)
 
 
 def _run_part(engine: Engine, run: PlannedRun, out: Printer | None = None) -> RunOutcome:
