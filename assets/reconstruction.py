@@ -144,9 +144,12 @@ def build_video_assets() -> list[AssetsDefinition]:
         _check_same_frames(local_features.video, "local features", local_features.names, global_descriptors.names)
         wanted = settings.frame_pairs(global_descriptors.descriptors)
         backend = matcher.matcher()
-        # every core while nothing else runs: a side lane still extracting takes one of them (its runs count here)
-        with torch_threads(matcher.threads(runs_in_progress(context.instance, lanes=True))):
-            pairs = match_pairs(local_features.features, backend, wanted)
+        # every core while nothing else runs (a side lane still extracting takes one: its runs count here), a pair on
+        # each with one torch thread: a pair's score blocks stay in its core's cache, 0.65x the time of one pair at a
+        # time on torch's two threads (docs/benchmarks.md, "Session 34")
+        threads = matcher.pair_threads(runs_in_progress(context.instance, lanes=True))
+        with torch_threads(1 if threads != 1 else 0):
+            pairs = match_pairs(local_features.features, backend, wanted, threads=threads)
         result = VideoMatches(local_features.video, matcher.name, pairs)
         sizes = [len(m) for m in pairs.values()] or [0]
         context.log.info(f"{local_features.video}: {len(pairs)} of {len(wanted)} {settings.video_pairing} pairs "

@@ -39,11 +39,14 @@ from howto3d.tables import format_table
 ROOT = Path(__file__).resolve().parents[1]
 # the first progress line of each moment of the command (in order)
 MARKS = {"plan": r"need work", "frames": r"\] frames \.\.\.", "descriptors": r"global_descriptors \.\.\.",
-         "sfm": r"sfm_model \.\.\.", "mapping": r", mapping$", "training": r"training_points \.\.\.",
+         "features": r"\] local_features \.\.\.", "matches": r"\] feature_matches \.\.\.", "sfm": r"sfm_model \.\.\.",
+         "mapping": r", mapping$", "training": r"training_points \.\.\.",
          "trained": r"training_points done", "summary": r"^Reconstruction summary"}
 SPANS = {"to the end of its output": ("", "eof"), "to its summary": ("", "summary"),
          "the command's process": ("", "process"), "start to the frames": ("", "frames"),
          "frames to the descriptors": ("frames", "descriptors"), "descriptors, XFeat, matching": ("descriptors", "sfm"),
+         "of which the descriptors": ("descriptors", "features"), "of which XFeat": ("features", "matches"),
+         "of which the matching": ("matches", "sfm"),
          "verification": ("sfm", "mapping"), "mapping to the training points": ("mapping", "training"),
          "the training points": ("training", "trained"), "exit: summary to the end of its output": ("summary", "eof")}
 

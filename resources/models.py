@@ -141,14 +141,17 @@ class MatcherResource(_ModelResource):
 
     name: str = Settings.matcher
     features: str = Settings.features
-    # torch's threads for mnn matching while its run is the only one in progress (0: torch_threads regardless). Mutual
-    # nearest neighbours come out the same on any number of threads (tests/reconstruction/test_matching.py), unlike
-    # a network's output (XFeat's differs in the sixth digit), so only they take the idle cores
+    # pairs matched at once, each on one torch thread, while its run is the only one in progress (0: one at a time;
+    # -1: every core). Mutual nearest neighbours come out the same on any number of threads
+    # (tests/reconstruction/test_matching.py), unlike a network's output (XFeat's differs in the sixth digit), so only
+    # they take the idle cores
     alone_threads: int = 0
 
-    def threads(self, runs_in_progress: int) -> int:
-        """torch's threads for matching now (0: leave them), from the runs in progress (0: unknown)."""
-        return threads_when_alone(self.alone_threads, runs_in_progress, otherwise=0) if self.name == "mnn" else 0
+    def pair_threads(self, runs_in_progress: int) -> int:
+        """Pairs matched at once now (match_pairs' ``threads``), from the runs in progress (0: unknown)."""
+        if self.name != "mnn":
+            return 1
+        return threads_when_alone(self.alone_threads, runs_in_progress, device=self.device)
 
     def matcher(self) -> Matcher:
         return self._cached(lambda: create_matcher(self.name, features=self.features, device=self.device))

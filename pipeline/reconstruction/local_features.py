@@ -439,7 +439,7 @@ class XFeatExtractor(_TorchExtractor):
         dense, logits, reliability = model.net(grid)
         dense = torch.nn.functional.normalize(dense, dim=1)
         heatmap = model.get_kpts_heatmap(logits)  # (1, 1, grid_h, grid_w)
-        peaks = model.NMS(heatmap, threshold=self.detection_threshold, kernel_size=5)[0]  # (N, 2) x, y
+        peaks = local_maxima(heatmap[0, 0], self.detection_threshold, kernel_size=5)  # (N, 2) x, y
         if peaks.shape[0] == 0:
             return peaks.float(), torch.zeros((0, self.descriptor_dim)), torch.zeros(0)
         # XFeat's own score and top-k, so that only the positions differ from detectAndCompute's
@@ -455,6 +455,20 @@ class XFeatExtractor(_TorchExtractor):
         refined = refined * torch.tensor([scale_x, scale_y], dtype=refined.dtype, device=refined.device)
         keep = scores > 0
         return refined[keep], descriptors[keep], scores[keep]
+
+
+def local_maxima(heatmap: Any, threshold: float, kernel_size: int = 5) -> Any:
+    """The ``(N, 2)`` long x, y of every pixel of ``heatmap`` (an ``(H, W)`` float tensor) that is the maximum of its
+    ``kernel_size`` window (odd) and above ``threshold``, in row-major order: ``XFeat.NMS``'s output for one image.
+
+    The window's maximum is taken along x, then along y, over views of a padded copy; XFeat's 2-D max pooling
+    gives the same values (a maximum is exact) in 8-10x the time: it was a fifth of XFeat's time per frame.
+    """
+    import torch
+    pad = kernel_size // 2
+    padded = torch.nn.functional.pad(heatmap, (pad, pad, pad, pad), value=-float("inf"))
+    window_max = padded.unfold(1, kernel_size, 1).amax(-1).unfold(0, kernel_size, 1).amax(-1)
+    return ((heatmap == window_max) & (heatmap > threshold)).nonzero().flip(-1)
 
 
 def _sample(field: Any, positions: Any, height: int, width: int, mode: str = "bilinear") -> Any:

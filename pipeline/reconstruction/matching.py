@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import threading
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -26,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.common.artifacts import write_json, write_parquet
+from pipeline.common.parallel import backend_threads, resolve_threads
 from pipeline.common.presets import resolve_preset
 from pipeline.reconstruction.local_features import LOCAL_FEATURE_PRESETS, Features, package_file
 
@@ -51,6 +53,11 @@ __all__ = [
 
 _EMPTY = np.zeros((0, 2), np.int64)
 
+# Rows of the score matrix computed and reduced at a time. A 256 x 2048 block (2 MB) stays in a core's cache between
+# its product and its two reductions; 1024 rows (8 MB) went out to memory: 0.7-0.8x the time of 1024 rows with one
+# torch thread, the same with two (XFeat's 2048 keypoints; the matches are identical at any chunk size)
+MNN_CHUNK_ROWS = 256
+
 # Each thread's scratch for the (chunk, M) score matrices of mutual_nearest_neighbours, reused across calls. A fresh
 # 8 MB matrix per chunk fragmented glibc's heap once its dynamic mmap threshold rose: 0.2-2.2 MB of resident memory
 # per matched pair on 2 torch threads, so a joint model's 180k pairs ran out of 24 GB; reused, the matches are
@@ -74,7 +81,7 @@ MATCHER_PRESETS: dict[str, dict[str, Any]] = {
     "mnn": {
         "max_distance": None,  # L2 distance between unit descriptors, in [0, 2]; None: no threshold
         "ratio": None,  # Lowe ratio (first / second nearest distance); None: no ratio test
-        "chunk_size": 1024,
+        "chunk_size": MNN_CHUNK_ROWS,
     },
     "lightglue": {
         "filter_threshold": 0.1,  # minimum match confidence
@@ -134,7 +141,7 @@ def mutual_nearest_neighbours(
     desc_b: np.ndarray,
     max_distance: float | None = None,
     ratio: float | None = None,
-    chunk_size: int = 1024,
+    chunk_size: int = MNN_CHUNK_ROWS,
     device: str = "cpu",
 ) -> np.ndarray:
     """Index pairs ``(i, j)`` such that ``b[j]`` is the L2-nearest neighbour of ``a[i]`` and vice versa.
@@ -233,6 +240,8 @@ class MNNMatcher:
     """Mutual nearest neighbours on descriptors (the paper's matcher), optional distance / ratio tests."""
 
     name = "mnn"
+    # match() may run on several threads at once (each has its own score scratch), with the same output
+    thread_safe = True
 
     def __init__(
         self,
@@ -240,7 +249,7 @@ class MNNMatcher:
         device: str = "cpu",
         max_distance: float | None = None,
         ratio: float | None = None,
-        chunk_size: int = 1024,
+        chunk_size: int = MNN_CHUNK_ROWS,
     ) -> None:
         self.features = features
         self.device = device
@@ -446,6 +455,7 @@ def match_pairs(
     pairs: Sequence[tuple[int, int]],
     progress: Callable[[int, int], None] | None = None,
     min_matches: int = 15,
+    threads: int = 1,
 ) -> dict[tuple[int, int], np.ndarray]:
     """Match the given frame pairs; keep those with at least ``min_matches`` matches.
 
@@ -453,19 +463,26 @@ def match_pairs(
         features: per-frame features, indexed 0..n-1.
         matcher: e.g. ``create_matcher("mnn", "xfeat")``.
         pairs: ``(i, j)`` with ``i < j``, e.g. from :func:`video_pairs`.
-        progress: called as ``progress(done, total)`` after each pair.
+        progress: called as ``progress(done, total)`` after each pair, in the pairs' order.
         min_matches: pairs with fewer matches are left out.
+        threads: pairs matched at once where the matcher is ``thread_safe`` (-1: every core; else one at a time).
+            The output is the same; give the matcher's library one thread each (torch's intra-op threads).
 
     Returns:
         ``{(i, j): (M, 2) int64 matches}``; column 0 indexes ``features[i]``, column 1 ``features[j]``.
     """
+    def match(pair: tuple[int, int]) -> np.ndarray:
+        return np.asarray(matcher.match(features[pair[0]], features[pair[1]]), np.int64).reshape(-1, 2)
+
+    workers = min(resolve_threads(backend_threads(matcher, threads)), len(pairs))
     result: dict[tuple[int, int], np.ndarray] = {}
-    for done, (i, j) in enumerate(pairs, start=1):
-        matches = np.asarray(matcher.match(features[i], features[j]), np.int64).reshape(-1, 2)
-        if len(matches) >= min_matches:
-            result[(i, j)] = matches
-        if progress is not None:
-            progress(done, len(pairs))
+    with ThreadPoolExecutor(max(workers, 1), thread_name_prefix="howto3d-pairs") as pool:  # threads start on use
+        found = pool.map(match, pairs) if workers > 1 else map(match, pairs)
+        for done, (pair, matches) in enumerate(zip(pairs, found, strict=True), start=1):
+            if len(matches) >= min_matches:
+                result[pair] = matches
+            if progress is not None:
+                progress(done, len(pairs))
     return result
 
 

@@ -137,8 +137,9 @@ def test_extractors_take_whole_frames_on_every_core_only_while_their_run_is_alon
 
 def test_mnn_matching_takes_every_core_only_while_its_run_is_alone() -> None:
     matcher = MatcherResource(alone_threads=-1)
-    assert matcher.threads(runs_in_progress=1) == -1
-    assert matcher.threads(runs_in_progress=2) == 0 and matcher.threads(runs_in_progress=0) == 0  # the worker's share
-    assert MatcherResource().threads(runs_in_progress=1) == 0  # e.g. Dask
+    assert matcher.pair_threads(runs_in_progress=1) == -1
+    assert matcher.pair_threads(runs_in_progress=2) == 1 and matcher.pair_threads(runs_in_progress=0) == 1  # a share
+    assert MatcherResource().pair_threads(runs_in_progress=1) == 1  # e.g. Dask
+    assert MatcherResource(alone_threads=-1, device="cuda").pair_threads(runs_in_progress=1) == 1
     # a network's output depends on the threads: LightGlue keeps one per worker
-    assert MatcherResource(name="lightglue", alone_threads=-1).threads(runs_in_progress=1) == 0
+    assert MatcherResource(name="lightglue", alone_threads=-1).pair_threads(runs_in_progress=1) == 1

@@ -14,6 +14,7 @@ from pipeline.reconstruction.local_features import (
     LocalFeatureExtractor,
     available_backends,
     create_extractor,
+    local_maxima,
     package_file,
 )
 from pipeline.reconstruction.matching import mutual_nearest_neighbours
@@ -234,6 +235,27 @@ def test_xfeat_subpixel_on_a_resized_grid() -> None:
     grid = create_extractor("xfeat", subpixel=False).extract(crop)
     assert len(refined) > 500
     _check_same_maxima(refined, grid, ratio=(421 / 416, 283 / 256))
+
+
+def test_local_maxima_are_xfeats_own() -> None:
+    """The separable window maximum finds XFeat's NMS peaks exactly, in its order: on XFeat's heatmap of a real
+    frame, and on a quantised random map whose plateaus tie (every tied maximum is kept by both) and whose peaks
+    touch the borders."""
+    _require("xfeat")
+    import torch
+
+    extractor = create_extractor("xfeat")
+    model = extractor._model  # type: ignore[attr-defined]
+    with torch.inference_mode():
+        grid, _, _ = model.preprocess_tensor(extractor._tensor(_fountain_image(4)))  # type: ignore[attr-defined]
+        real = model.get_kpts_heatmap(model.net(grid)[1])
+    rng = np.random.default_rng(0)
+    ties = torch.from_numpy(rng.integers(0, 6, (1, 1, 61, 83)).astype(np.float32) / 5)
+    for heatmap, threshold in ((real, 0.05), (ties, 0.4), (ties, -1.0)):  # 0.4: a level, kept only above it
+        for kernel in (3, 5):
+            want = model.NMS(heatmap, threshold=threshold, kernel_size=kernel)[0]
+            got = local_maxima(heatmap[0, 0], threshold, kernel)
+            assert len(want) > 20 and torch.equal(got, want)
 
 
 def _texture(width: int, height: int, seed: int) -> np.ndarray:

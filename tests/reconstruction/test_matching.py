@@ -3,6 +3,7 @@ geometry."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -455,3 +456,38 @@ def test_match_pairs_matches_only_the_given_pairs() -> None:
     result = match_pairs(feats, create_matcher("mnn", "xfeat"), [(0, 2), (1, 3)])
     assert sorted(result) == [(0, 2), (1, 3)]
     assert all(len(m) == 40 for m in result.values())  # identical descriptors: every keypoint matches
+
+
+def test_match_pairs_on_threads_gives_the_matches_of_one_thread() -> None:
+    """Pairs on several threads (a lone video's matching): the same matches and pairs, the progress in the pairs'
+    order; a matcher that is not thread-safe still sees one pair at a time."""
+    rng = np.random.default_rng(3)
+    frames = []
+    for size in (300, 300, 300, 300, 300, 60):  # the last frame's 60 keypoints: its pairs stay below 100 matches
+        desc = _unit(rng.normal(size=(size, 16))).astype(np.float32)
+        frames.append(Features(rng.uniform(0, 100, (size, 2)).astype(np.float32), desc, np.ones(size, np.float32),
+                               (100, 100), "xfeat"))
+    for frame in frames[1:5]:  # half of each frame's rows near the first frame's
+        frame.descriptors[:150] = _unit(frames[0].descriptors[:150] + 0.1 * rng.normal(size=(150, 16)))
+    pairs = [(i, j) for i in range(6) for j in range(i + 1, 6)]
+    matcher = create_matcher("mnn", "xfeat")
+    alone = match_pairs(frames, matcher, pairs, min_matches=100)
+    seen: list[tuple[int, int]] = []
+    together = match_pairs(frames, matcher, pairs, lambda done, total: seen.append((done, total)), 100, threads=3)
+    assert list(together) == list(alone) and 0 < len(alone) < len(pairs)
+    for pair, matches in alone.items():
+        np.testing.assert_array_equal(together[pair], matches)
+    assert seen == [(k, len(pairs)) for k in range(1, len(pairs) + 1)]
+
+    class OneAtATime:
+        name, calls, busy = "one", 0, False
+
+        def match(self, a: Features, b: Features) -> np.ndarray:
+            assert not self.busy
+            self.busy, self.calls = True, self.calls + 1
+            time.sleep(0.001)
+            self.busy = False
+            return np.zeros((0, 2), np.int64)
+
+    serial = OneAtATime()
+    assert match_pairs(frames, serial, pairs, threads=4) == {} and serial.calls == len(pairs)
