@@ -4,15 +4,15 @@
     .venv/bin/python bench/bench_spans.py --against /tmp/base --pairs 6 --json store/bench_spans.json
 
 Each pair runs ``howto3d run --stages videos --workers 2`` on the demo video ``honda_civic_8g/v01_battery`` (a data
-root of links, built as ``bench_video.py``'s ``demo1``) into a fresh store, first with the code of CHECKOUT, then
-with this code, reading the command's output through a pipe and stamping every line with the time since the command
-started. A change of 0.5 s is below a lone video's run-to-run spread on a shared machine (10-20 %), but it shows in
-the span it touches: the table gives, per span, each side's seconds in every pair and the median of the pair-by-pair
-ratios (this / CHECKOUT). Spans end at the first line that marks them (``MARKS``); ``exit`` is the time from the
-summary to the end of the output (every process holding the pipe gone), ``process`` the command's own process. A
-second table gives each span's CPU seconds and the cores it kept busy. ``cpu`` is the CPU time (user and system) of
-the command and every process it started (its workers' fork server and workers), sampled every 0.1 s from ``/proc``:
-each process counts with its last sample.
+root of links, built as ``bench_video.py``'s ``demo1``) into a fresh store, with the code of CHECKOUT and with this
+code (CHECKOUT first in odd pairs, this code first in even ones), reading the command's output through a pipe and
+stamping every line with the time since the command started. A change of 0.5 s is below a lone video's run-to-run
+spread on a shared machine (10-20 %), but it shows in the span it touches: the table gives, per span, each side's
+seconds in every pair and the median of the pair-by-pair ratios (this / CHECKOUT). Spans end at the first line that
+marks them (``MARKS``); ``exit`` is the time from the summary to the end of the output (every process holding the
+pipe gone), ``process`` the command's own process. A second table gives each span's CPU seconds and the cores it
+kept busy. ``cpu`` is the CPU time (user and system) of the command and every process it started (its workers' fork
+server and workers), sampled every 0.1 s from ``/proc``: each process counts with its last sample.
 """
 
 from __future__ import annotations
@@ -184,9 +184,18 @@ def main() -> None:
     checkout = args.against.resolve()
     pairs = []
     for k in range(1, args.pairs + 1):
-        base = stamped_run(data, args.store.resolve() / "base", video.DEMO_CAR, args.workers, checkout,
-                           video.checkout_env(checkout))
-        this = stamped_run(data, args.store.resolve() / "this", video.DEMO_CAR, args.workers, None, None)
+        def run_base() -> dict:
+            return stamped_run(data, args.store.resolve() / "base", video.DEMO_CAR, args.workers, checkout,
+                               video.checkout_env(checkout))
+
+        def run_this() -> dict:
+            return stamped_run(data, args.store.resolve() / "this", video.DEMO_CAR, args.workers, None, None)
+
+        # the side that runs first alternates: a drift of the machine within a pair favours neither
+        if k % 2:
+            base, this = run_base(), run_this()
+        else:
+            this, base = run_this(), run_base()
         video.log(f"pair {k}: {base['eof']:.1f} s against {this['eof']:.1f} s (exit {base['returncode']}, "
                   f"{this['returncode']})")
         pairs.append((base, this))
