@@ -78,25 +78,20 @@ def timed(rows: dict[str, list[float]], name: str, work: Callable[[], Any]) -> A
     return result
 
 
-def library_work(data: Path, preset: str, rows: dict[str, list[float]]) -> None:
-    """One lone video's third-party work, part by part, with a lone run's threads (the resources' own objects)
-    at the default settings or those of ``preset``."""
-    import pycolmap
+def _extracted(data: Path, preset: str, rows: dict[str, list[float]]) -> tuple[Any, Any, list[Any], Any]:
+    """The front of the chain, timed into ``rows``: the resources, the frames, the local features, the pairs."""
     import torch  # noqa: F401  (its import has a row of its own; here it would count in the network's load)
 
     from pipeline.alignment.global_descriptors import describe_images
     from pipeline.common.data_root import scan_data_root
-    from pipeline.reconstruction import sfm
     from pipeline.reconstruction.frames import sample_frames
     from pipeline.reconstruction.local_features import extract_frames
-    from pipeline.reconstruction.matching import match_pairs
     from pipeline.settings import Settings, preset_values
-    from resources.models import build_resources, torch_threads
+    from resources.models import build_resources
 
     resources = build_resources(Settings(data_root=str(data), store_root=tempfile.mkdtemp(prefix="floor-"),
                                          **preset_values(preset)))
-    features, descriptor, matcher, settings = (resources[k] for k in ("features", "descriptor", "matcher",
-                                                                      "settings"))
+    features, descriptor, settings = resources["features"], resources["descriptor"], resources["settings"]
     source = next(v for v in scan_data_root(data) if (v.car_key, v.video_key) == VIDEO)
     frames = timed(rows, "frames: decoded and sampled (PyAV, OpenCV)",
                    lambda: sample_frames(source, settings.sampling_config()))
@@ -105,7 +100,27 @@ def library_work(data: Path, preset: str, rows: dict[str, list[float]]) -> None:
                  lambda: describe_images(frames.images, descriptor.descriptor(), descriptor.frame_threads(1)))
     feats = timed(rows, "local features (XFeat)",
                   lambda: extract_frames(features.extractor(), frames.images, features.frame_threads(1)))
-    wanted = settings.frame_pairs(desc)
+    shutil.rmtree(Path(settings.scratch_root).parent, ignore_errors=True)
+    return resources, frames, feats, settings.frame_pairs(desc)
+
+
+def video_inputs(data: Path, preset: str = "") -> tuple[Any, list[Any], list[tuple[int, int]]]:
+    """The demo video's frames, local features and in-video pairs at the default settings (``bench_kernels.py``)."""
+    _, frames, feats, pairs = _extracted(data, preset, {})
+    return frames, feats, pairs
+
+
+def library_work(data: Path, preset: str, rows: dict[str, list[float]]) -> None:
+    """One lone video's third-party work, part by part, with a lone run's threads (the resources' own objects)
+    at the default settings or those of ``preset``."""
+    import pycolmap
+
+    from pipeline.reconstruction import sfm
+    from pipeline.reconstruction.matching import match_pairs
+    from resources.models import torch_threads
+
+    resources, frames, feats, wanted = _extracted(data, preset, rows)
+    matcher, features, settings = resources["matcher"], resources["features"], resources["settings"]
     backend = matcher.matcher()  # as the step does: building it sets torch's threads, the step's own come after
     threads = matcher.pair_threads(1)
     with torch_threads(1 if threads != 1 else 0):
@@ -122,7 +137,6 @@ def library_work(data: Path, preset: str, rows: dict[str, list[float]]) -> None:
             db, Path(tmp) / "images", Path(tmp) / "sparse", config, len(frames.names)))
     largest = max(models.values(), key=lambda m: m.num_reg_images())
     timed(rows, "final bundle adjustment (Ceres through COLMAP)", lambda: sfm.refine_model(largest, config))
-    shutil.rmtree(Path(resources["settings"].scratch_root).parent, ignore_errors=True)
 
 
 def command_seconds(data: Path, store: Path, preset: str) -> float:
