@@ -145,8 +145,8 @@ def build_video_assets() -> list[AssetsDefinition]:
         wanted = settings.frame_pairs(global_descriptors.descriptors)
         backend = matcher.matcher()
         # every core while nothing else runs (a side lane still extracting takes one: its runs count here), a pair on
-        # each with one torch thread: a pair's score blocks stay in its core's cache, 0.65x the time of one pair at a
-        # time on torch's two threads (docs/benchmarks.md, "Session 34")
+        # each with one torch thread: a pair's score blocks stay in its core's cache, 0.67x the time of one pair at a
+        # time on torch's two threads (bench/bench_kernels.py; docs/benchmarks.md, "Session 34")
         threads = matcher.pair_threads(runs_in_progress(context.instance, lanes=True))
         with torch_threads(1 if threads != 1 else 0):
             pairs = match_pairs(local_features.features, backend, wanted, threads=threads)

@@ -54,8 +54,8 @@ __all__ = [
 _EMPTY = np.zeros((0, 2), np.int64)
 
 # Rows of the score matrix computed and reduced at a time. A 256 x 2048 block (2 MB) stays in a core's cache between
-# its product and its two reductions; 1024 rows (8 MB) went out to memory: 0.7-0.8x the time of 1024 rows with one
-# torch thread, the same with two (XFeat's 2048 keypoints; the matches are identical at any chunk size)
+# its product and its two reductions; 1024 rows (8 MB) went out to memory: 0.8-0.9x the time of 1024 rows on one
+# torch thread (XFeat's 2048 keypoints; the matches are identical at any chunk size; bench/bench_kernels.py)
 MNN_CHUNK_ROWS = 256
 
 # Each thread's scratch for the (chunk, M) score matrices of mutual_nearest_neighbours, reused across calls. A fresh
