@@ -19,13 +19,11 @@ interleaved repetitions.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import statistics
 import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -34,14 +32,6 @@ import pandas as pd
 from howto3d.tables import format_table
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def load_bench(name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, ROOT / "bench" / f"{name}.py")
-    assert spec and spec.loader
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def matching_variants(features: list[Any], pairs: list[tuple[int, int]]) -> dict[str, Callable[[], Any]]:
@@ -113,8 +103,9 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--demo", type=Path, default=ROOT / "data" / "demo", help="demo data root (built if missing)")
     args = ap.parse_args()
-    video = load_bench("bench_video")
-    floor = load_bench("bench_floor")
+    import bench_floor as floor  # bench/ is this script's folder: the first entry of sys.path
+
+    video = floor.load_bench("bench_video")
     with tempfile.TemporaryDirectory() as tmp:
         data = video.one_video_root(video.demo_root(args.demo.resolve()), Path(tmp) / "data")
         frames, features, pairs = floor.video_inputs(data)
