@@ -43,7 +43,7 @@ from pipeline.grounding.narration import Narration, NarrationError, load_narrati
 from pipeline.reconstruction.fallback import reconstruct_with_fallback
 from pipeline.reconstruction.frames import FrameSet, VideoDecodeError, sample_frames
 from pipeline.reconstruction.local_features import VideoFeatures, extract_frames
-from pipeline.reconstruction.matching import VideoMatches, match_pairs
+from pipeline.reconstruction.matching import VideoMatches
 from pipeline.reconstruction.sfm import ReconstructionError, SfmModel
 from resources.models import (
     DataRootResource,
@@ -52,7 +52,6 @@ from resources.models import (
     ReconstructionSettings,
     StampsResource,
     runs_in_progress,
-    torch_threads,
 )
 
 from .checks import check_results, check_specs
@@ -143,13 +142,8 @@ def build_video_assets() -> list[AssetsDefinition]:
         t0 = time.perf_counter()
         _check_same_frames(local_features.video, "local features", local_features.names, global_descriptors.names)
         wanted = settings.frame_pairs(global_descriptors.descriptors)
-        backend = matcher.matcher()
-        # every core while nothing else runs (a side lane still extracting takes one: its runs count here), a pair on
-        # each with one torch thread: a pair's score blocks stay in its core's cache, 0.67x the time of one pair at a
-        # time on torch's two threads (bench/bench_kernels.py; docs/benchmarks.md, "Session 34")
-        threads = matcher.pair_threads(runs_in_progress(context.instance, lanes=True))
-        with torch_threads(1 if threads != 1 else 0):
-            pairs = match_pairs(local_features.features, backend, wanted, threads=threads)
+        # every core while nothing else runs: a side lane still extracting takes one (its runs count here)
+        pairs = matcher.match(local_features.features, wanted, runs_in_progress(context.instance, lanes=True))
         result = VideoMatches(local_features.video, matcher.name, pairs)
         sizes = [len(m) for m in pairs.values()] or [0]
         context.log.info(f"{local_features.video}: {len(pairs)} of {len(wanted)} {settings.video_pairing} pairs "

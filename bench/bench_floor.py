@@ -24,7 +24,6 @@ the store's writes, the model sanity check, the training points, the asset metad
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import shutil
@@ -35,7 +34,6 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import pandas as pd
@@ -53,14 +51,6 @@ IMPORTS = {
     "import torch": "import torch",
     "import pycolmap, cv2, av": "import pycolmap, cv2, av",
 }
-
-
-def load_bench(name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, ROOT / "bench" / f"{name}.py")
-    assert spec and spec.loader
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def import_seconds(statement: str) -> float:
@@ -116,16 +106,11 @@ def library_work(data: Path, preset: str, rows: dict[str, list[float]]) -> None:
     import pycolmap
 
     from pipeline.reconstruction import sfm
-    from pipeline.reconstruction.matching import match_pairs
-    from resources.models import torch_threads
-
     resources, frames, feats, wanted = _extracted(data, preset, rows)
     matcher, features, settings = resources["matcher"], resources["features"], resources["settings"]
-    backend = matcher.matcher()  # as the step does: building it sets torch's threads, the step's own come after
-    threads = matcher.pair_threads(1)
-    with torch_threads(1 if threads != 1 else 0):
-        matches = timed(rows, f"mutual nearest neighbours, {len(wanted)} pairs (torch)",
-                        lambda: match_pairs(feats, backend, wanted, threads=threads))
+    matcher.matcher()  # built before the timing, as the step's network loads are
+    matches = timed(rows, f"mutual nearest neighbours, {len(wanted)} pairs (torch)",
+                    lambda: matcher.match(feats, wanted, 1))
     config = settings.sfm_config(features.backend, 1)
     with tempfile.TemporaryDirectory() as tmp:
         db = Path(tmp) / "database.db"
@@ -183,7 +168,7 @@ def main() -> None:
         library_work(args.parts_of, args.preset, work)
         print(json.dumps(work))
         return
-    video = load_bench("bench_video")
+    import bench_video as video  # this folder: the script's own
     data = video.one_video_root(video.demo_root(args.demo.resolve()), args.store.resolve() / "data")
     rows: dict[str, list[float]] = {}
     command: list[float] = []

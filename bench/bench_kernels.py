@@ -103,9 +103,8 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--demo", type=Path, default=ROOT / "data" / "demo", help="demo data root (built if missing)")
     args = ap.parse_args()
-    import bench_floor as floor  # bench/ is this script's folder: the first entry of sys.path
-
-    video = floor.load_bench("bench_video")
+    import bench_floor as floor  # this folder: the script's own
+    import bench_video as video
     with tempfile.TemporaryDirectory() as tmp:
         data = video.one_video_root(video.demo_root(args.demo.resolve()), Path(tmp) / "data")
         frames, features, pairs = floor.video_inputs(data)

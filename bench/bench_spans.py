@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib.util
 import json
 import os
 import re
@@ -30,7 +29,6 @@ import sys
 import threading
 import time
 from pathlib import Path
-from types import ModuleType
 
 import pandas as pd
 
@@ -49,14 +47,6 @@ SPANS = {"to the end of its output": ("", "eof"), "to its summary": ("", "summar
          "of which the matching": ("matches", "sfm"),
          "verification": ("sfm", "mapping"), "mapping to the training points": ("mapping", "training"),
          "the training points": ("training", "trained"), "exit: summary to the end of its output": ("summary", "eof")}
-
-
-def load_bench_video() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("bench_video", ROOT / "bench" / "bench_video.py")
-    assert spec and spec.loader
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _cpu_seconds(pid: int) -> float | None:
@@ -179,7 +169,7 @@ def main() -> None:
     ap.add_argument("--store", type=Path, default=ROOT / "store" / "bench_spans", help="stores go here (wiped)")
     ap.add_argument("--json", help="also write every run's marks to this file")
     args = ap.parse_args()
-    video = load_bench_video()
+    import bench_video as video  # this folder: the script's own
     data = video.one_video_root(video.demo_root(args.demo.resolve()), args.store.resolve() / "data")
     checkout = args.against.resolve()
     pairs = []

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -31,8 +31,8 @@ from pipeline.grounding.narration import Narration
 from pipeline.grounding.supervision import FINGERTIPS, PER_VIDEO_BACKENDS, FrameLocator, HandLocator, create_locator
 from pipeline.reconstruction.fallback import Fallback, FallbackConfig
 from pipeline.reconstruction.frames import FrameSamplingConfig, FrameSet
-from pipeline.reconstruction.local_features import LocalFeatureExtractor, create_extractor
-from pipeline.reconstruction.matching import Matcher, create_matcher, video_pairs
+from pipeline.reconstruction.local_features import Features, LocalFeatureExtractor, create_extractor
+from pipeline.reconstruction.matching import Matcher, create_matcher, match_pairs, video_pairs
 from pipeline.reconstruction.sfm import SfmConfig, SfmModel, verification_trials
 from pipeline.settings import DEFAULTS, Settings, settings_tag
 from resources.io_managers import StoreIOManager
@@ -155,6 +155,16 @@ class MatcherResource(_ModelResource):
 
     def matcher(self) -> Matcher:
         return self._cached(lambda: create_matcher(self.name, features=self.features, device=self.device))
+
+    def match(self, features: Sequence[Features], pairs: Sequence[tuple[int, int]],
+              runs_in_progress: int) -> dict[tuple[int, int], np.ndarray]:
+        """:func:`match_pairs` of ``pairs`` with this matcher, on the :meth:`pair_threads` the runs in progress give,
+        each pair on one torch thread where several run at once: a pair's score blocks stay in its core's cache,
+        0.67x the time of one pair at a time on torch's two threads (bench/bench_kernels.py)."""
+        backend = self.matcher()  # built first: building it sets torch's threads, this call's own come after
+        threads = self.pair_threads(runs_in_progress)
+        with torch_threads(1 if threads != 1 else 0):
+            return match_pairs(features, backend, pairs, threads=threads)
 
 
 class ReconstructionSettings(ConfigurableResource):

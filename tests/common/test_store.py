@@ -143,3 +143,31 @@ def test_mnn_matching_takes_every_core_only_while_its_run_is_alone() -> None:
     assert MatcherResource(alone_threads=-1, device="cuda").pair_threads(runs_in_progress=1) == 1
     # a network's output depends on the threads: LightGlue keeps one per worker
     assert MatcherResource(name="lightglue", alone_threads=-1).pair_threads(runs_in_progress=1) == 1
+
+
+def test_matcher_resource_matches_alone_as_in_a_share_and_restores_torchs_threads() -> None:
+    """A lone run's matching (pairs on every core, one torch thread each) gives the matches of a worker's share (one
+    pair at a time), and leaves torch's thread count as it found it once the matcher is built."""
+    import torch
+
+    from pipeline.reconstruction.matching import match_pairs
+
+    rng = np.random.default_rng(4)
+    desc = rng.normal(size=(5, 200, 16)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=2, keepdims=True)
+    feats = [Features(rng.uniform(0, 100, (200, 2)).astype(np.float32), d, np.ones(200, np.float32), (100, 100),
+                      "xfeat") for d in desc]
+    pairs = [(i, j) for i in range(5) for j in range(i + 1, 5)]
+    matcher = MatcherResource(alone_threads=-1)
+    matcher.matcher()  # building it caps torch at the worker's one thread (limit_torch_threads), as in a run
+    capped = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        alone = matcher.match(feats, pairs, runs_in_progress=1)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(capped)
+    share = match_pairs(feats, matcher.matcher(), pairs)
+    assert list(alone) == list(share) == pairs
+    for pair in pairs:
+        np.testing.assert_array_equal(alone[pair], share[pair])
